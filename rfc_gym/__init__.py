@@ -1,0 +1,24 @@
+"""rfc_gym: Residual Force Control (Yuan & Kitani, NeurIPS 2020) for Gymnasium and Stable-Baselines3.
+
+Importing the package registers the environment ids (``import rfc_gym`` or
+``gym.make("rfc_gym:RFCHumanoid-Explicit-v0")``); nothing heavy is imported here.
+"""
+
+import gymnasium as gym
+
+__version__ = "0.1.0"
+
+ENV_IDS = {
+    "RFCHumanoid-Implicit-v0": "implicit",
+    "RFCHumanoid-Explicit-v0": "explicit",
+    "RFCHumanoid-NoResidual-v0": "none",
+}
+
+for _id, _mode in ENV_IDS.items():
+    if _id not in gym.registry:
+        gym.register(
+            id=_id,
+            entry_point="rfc_gym.envs.humanoid_env:RFCHumanoidEnv",
+            vector_entry_point="rfc_gym.envs.vector:RFCHumanoidVectorEnv",
+            kwargs={"residual": _mode},
+        )

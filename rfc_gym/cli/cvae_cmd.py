@@ -1,0 +1,183 @@
+"""``rfc-gym cvae``: train the CVAE kinematic policy and sample continuations from it.
+
+* ``rfc-gym cvae train [--clips NAME...] --out DIR [--epochs N] [--resume] [--seed S] ...``
+* ``rfc-gym cvae sample --model DIR --clip NAME [--n 5] --out samples.npz [--seed S] [--start F]``
+
+``sample`` takes the clip's ``p`` frames from ``--start`` (default: its opening frames),
+draws ``--n`` continuations of ``f`` frames and writes them with the writer registered for the
+output's suffix in :data:`SAMPLE_WRITERS` (``.npz`` here; other formats plug in there).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from rfc_gym.mocap.clips import REFERENCE_FPS
+
+
+@dataclass(frozen=True)
+class SampleSet:
+    """Sampled continuations of one clip window (world frame, 30 Hz).
+
+    :ivar clip: clip name.
+    :ivar start: clip frame of the first past frame.
+    :ivar fps: frame rate, Hz.
+    :ivar past_qpos: ``(p, nq)`` the observed clip frames.
+    :ivar qpos: ``(n, p + f, nq)`` each sample: the observed frames then its continuation.
+    :ivar future_x: ``(n, f, D)`` decoded states of the continuations.
+    :ivar reference_qpos: ``(k, nq)`` the clip's own frames over the same span (``k ≤ p + f``
+        where the clip ends sooner).
+    """
+
+    clip: str
+    start: int
+    fps: float
+    past_qpos: np.ndarray
+    qpos: np.ndarray
+    future_x: np.ndarray
+    reference_qpos: np.ndarray
+
+
+def sample_continuations(model, seq, n: int, start: int = 0, seed: int = 0) -> SampleSet:
+    """``n`` continuations from ``model`` (a :class:`~rfc_gym.kinematic.model.CVAE`) of the
+    ``p`` frames of ``seq`` (a :class:`~rfc_gym.kinematic.dataset.StateSequence`) from
+    ``start``; ``z`` drawn from a torch generator seeded with ``seed``."""
+    import torch
+
+    from rfc_gym.kinematic.state import continuation_to_qpos
+
+    p, f = model.config.past_frames, model.config.future_frames
+    if seq.x.shape[1] != model.config.state_dim:
+        raise ValueError(
+            f"clip {seq.name!r} has states of size {seq.x.shape[1]} but the model expects "
+            f"{model.config.state_dim}: use the skeleton the model was trained with"
+        )
+    if start < 0 or start + p > seq.num_frames:
+        raise ValueError(
+            f"--start {start} needs {p} past frames but clip {seq.name!r} has {seq.num_frames} "
+            f"frames; use a start in [0, {seq.num_frames - p}]"
+        )
+    if n < 1:
+        raise ValueError(f"--n must be ≥ 1, got {n}")
+    past = torch.as_tensor(seq.x[start : start + p], dtype=torch.float32)
+    gen = torch.Generator().manual_seed(int(seed))
+    with torch.no_grad():
+        fut = model.sample(past[None].expand(n, -1, -1).contiguous(), generator=gen).double().numpy()
+    dt = 1.0 / REFERENCE_FPS
+    last = start + p - 1
+    past_qpos = seq.qpos[start : start + p]
+    cont = np.stack([continuation_to_qpos(seq.qpos[last], seq.x[last], fx, dt) for fx in fut])
+    qpos = np.concatenate([np.broadcast_to(past_qpos, (n,) + past_qpos.shape), cont], axis=1)
+    return SampleSet(
+        clip=seq.name, start=int(start), fps=float(REFERENCE_FPS), past_qpos=past_qpos,
+        qpos=qpos, future_x=fut, reference_qpos=seq.qpos[start : start + p + f],
+    )
+
+
+def write_samples_npz(path: Path, samples: SampleSet) -> None:
+    """Write ``samples`` as an ``.npz`` with one array per :class:`SampleSet` field (atomic)."""
+    from rfc_gym._atomic import atomic_path
+
+    # Write through a file handle: given a path, np.savez appends ".npz" to the temp name.
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        np.savez(
+            fh, clip=np.array(samples.clip), start=np.array(samples.start), fps=np.array(samples.fps),
+            past_qpos=samples.past_qpos, qpos=samples.qpos, future_x=samples.future_x,
+            reference_qpos=samples.reference_qpos,
+        )
+
+
+#: Output suffix → writer. Add e.g. ``".rrd"`` here to write another format.
+SAMPLE_WRITERS: dict[str, Callable[[Path, SampleSet], None]] = {".npz": write_samples_npz}
+
+
+def write_samples(path: str | Path, samples: SampleSet) -> None:
+    """Write ``samples`` with the writer for ``path``'s suffix."""
+    path = Path(path)
+    writer = SAMPLE_WRITERS.get(path.suffix.lower())
+    if writer is None:
+        raise ValueError(
+            f"no sample writer for {path.name!r}; use one of the suffixes {sorted(SAMPLE_WRITERS)}"
+        )
+    writer(path, samples)
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``cvae`` command group to the ``rfc-gym`` parser."""
+    from rfc_gym.kinematic.dataset import DEFAULT_CLIPS
+
+    group = subparsers.add_parser(
+        "cvae",
+        help="train / sample the CVAE kinematic policy (extended motion synthesis)",
+        description="The CVAE that proposes future motion from past motion (RFC supplement).",
+    )
+    sub = group.add_subparsers(dest="cvae_command", required=True, metavar="SUBCOMMAND")
+
+    t = sub.add_parser("train", help="train a CVAE on reference clips")
+    t.add_argument("--clips", nargs="+", default=list(DEFAULT_CLIPS), metavar="NAME",
+                   help=f"clips to train on (default: all of {', '.join(DEFAULT_CLIPS)})")
+    t.add_argument("--out", required=True, help="output directory (checkpoint cvae.pt, tensorboard/)")
+    t.add_argument("--epochs", type=int, default=1000, help="total epochs (default 1000)")
+    t.add_argument("--resume", action="store_true", help="continue OUT/cvae.pt")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--windows-per-epoch", type=int, default=10000)
+    t.add_argument("--batch-size", type=int, default=256)
+    t.add_argument("--past", type=int, default=10, help="past frames p (30 Hz, default 10)")
+    t.add_argument("--future", type=int, default=30, help="future frames f (30 Hz, default 30)")
+    t.add_argument("--heldout-fraction", type=float, default=0.1,
+                   help="tail of each clip held out for evaluation (default 0.1; 0 = none)")
+    t.add_argument("--checkpoint-every", type=int, default=20, help="epochs between checkpoints")
+    t.add_argument("--skeleton", default=None, help="CMU skeleton subject, e.g. 08")
+    t.add_argument("--data-dir", default=None, help="extra data root searched first")
+    t.add_argument("--no-progress", action="store_true", help="no progress bar")
+    t.set_defaults(func=cmd_train)
+
+    s = sub.add_parser("sample", help="sample continuations of a clip's opening frames")
+    s.add_argument("--model", required=True, help="training output directory or checkpoint file")
+    s.add_argument("--clip", required=True, help="clip name or CMU id")
+    s.add_argument("--n", type=int, default=5, help="number of samples (default 5)")
+    s.add_argument("--out", required=True, help=f"output file ({', '.join(sorted(SAMPLE_WRITERS))})")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--start", type=int, default=0, help="clip frame of the first past frame")
+    s.add_argument("--skeleton", default=None, help="CMU skeleton subject, e.g. 08")
+    s.add_argument("--data-dir", default=None, help="extra data root searched first")
+    s.set_defaults(func=cmd_sample)
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from rfc_gym.kinematic.train import train_cvae
+
+    try:
+        result = train_cvae(
+            args.clips, args.out, epochs=args.epochs, windows_per_epoch=args.windows_per_epoch,
+            batch_size=args.batch_size, p=args.past, f=args.future, seed=args.seed,
+            resume=args.resume, progress=not args.no_progress, heldout_fraction=args.heldout_fraction,
+            checkpoint_every=args.checkpoint_every, skeleton=args.skeleton, data_dir=args.data_dir,
+        )
+    except FileExistsError as exc:
+        print(f"rfc-gym: error: {exc}", file=sys.stderr)
+        return 2
+    last = result.history[-1] if result.history else {}
+    print(f"trained to epoch {result.epochs_done}: {result.checkpoint}"
+          + (f" (loss {last['loss']:.4g}, recon {last['recon']:.4g}, kl {last['kl']:.4g})" if last else ""))
+    return 0
+
+
+def cmd_sample(args: argparse.Namespace) -> int:
+    from rfc_gym.kinematic.dataset import clip_state_sequences
+    from rfc_gym.kinematic.train import load_cvae
+
+    if Path(args.out).suffix.lower() not in SAMPLE_WRITERS:
+        raise ValueError(f"no sample writer for {args.out!r}; use one of {sorted(SAMPLE_WRITERS)}")
+    model = load_cvae(args.model)
+    (seq,) = clip_state_sequences([args.clip], skeleton=args.skeleton, data_dir=args.data_dir)
+    samples = sample_continuations(model, seq, n=args.n, start=args.start, seed=args.seed)
+    write_samples(args.out, samples)
+    print(f"wrote {args.n} continuations of {seq.name} (frames {args.start}..) to {args.out}")
+    return 0

@@ -1,0 +1,333 @@
+"""``rfc-gym data``: list the clips and skeletons the package can find, fetch missing ones.
+
+* ``rfc-gym data list [--data-dir DIR] [--json] [--check]``
+* ``rfc-gym data fetch NAME... [--skeleton SS] [--data-dir DIR]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+from rich.console import Console
+from rich.markup import escape
+from rich.table import Table
+
+from rfc_gym.mocap.clips import (
+    CLIPS,
+    DEFAULT_SKELETON,
+    REFERENCE_FPS,
+    ClipSource,
+    asf_relpath,
+    is_subject_id,
+    num_reference_frames,
+    resolve_clip,
+    resolve_skeleton,
+)
+from rfc_gym.mocap.data import (
+    OFFLINE_ENV,
+    DownloadError,
+    cache_root,
+    data_roots,
+    download_data_file,
+    downloads_allowed,
+    find_local_file,
+)
+
+#: Skeletons always listed besides the clips' own subjects: the two the project uses.
+_LISTED_SKELETONS: tuple[str, ...] = ("01", DEFAULT_SKELETON)
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``data`` command group to the ``rfc-gym`` parser."""
+    group = subparsers.add_parser(
+        "data",
+        help="list and fetch CMU motion-capture clips",
+        description="List the clips and skeletons rfc_gym can find, or download missing ones "
+        "from mocap.cs.cmu.edu. Data roots, searched in order: --data-dir, $RFC_GYM_DATA_DIR, "
+        f"the cache {cache_root()}.",
+    )
+    sub = group.add_subparsers(dest="data_command", required=True, metavar="SUBCOMMAND")
+
+    p_list = sub.add_parser("list", help="show the clips and skeletons and whether they are present")
+    p_list.add_argument("--data-dir", default=None, help="extra data root searched first")
+    p_list.add_argument("--json", action="store_true", help="print JSON instead of tables")
+    p_list.add_argument(
+        "--check",
+        action="store_true",
+        help="also build each present clip's reference motion and report its consistency checks",
+    )
+    p_list.set_defaults(func=cmd_list)
+
+    p_fetch = sub.add_parser(
+        "fetch",
+        help="download missing clips (and skeletons) from mocap.cs.cmu.edu",
+        description="Download each clip's .amc, its subject's .asf and the default skeleton into "
+        "the cache (or --data-dir). Files already present in a data root are skipped.",
+    )
+    p_fetch.add_argument(
+        "names",
+        nargs="*",
+        metavar="NAME",
+        help=f"clip name ({', '.join(CLIPS)}) or CMU id such as 90_02",
+    )
+    p_fetch.add_argument(
+        "--skeleton",
+        default=None,
+        metavar="SS",
+        help=f"CMU subject id of the skeleton to fetch too (default {DEFAULT_SKELETON})",
+    )
+    p_fetch.add_argument("--data-dir", default=None, help="download here instead of the cache")
+    p_fetch.set_defaults(func=cmd_fetch)
+
+
+# ----------------------------------------------------------------------------------- data list
+
+
+def _clip_row(name: str, data_dir: str | None) -> tuple[dict[str, Any], ClipSource]:
+    """Facts about one registry clip; reads the AMC (never downloads) to count frames."""
+    source = resolve_clip(name, data_dir=data_dir)
+    row: dict[str, Any] = {
+        "name": source.name,
+        "cmu_id": source.cmu_id,
+        "subject": source.subject,
+        "reward_kind": source.reward_kind,
+        "present": source.amc_path is not None,
+        "path": str(source.amc_path) if source.amc_path else None,
+        "root": _root_of(source.amc_path, source.amc_relpath),
+        "frames_120hz": None,
+        "frames_30hz": None,
+        "duration_s": None,
+        "error": None,
+    }
+    if source.amc_path is not None:
+        from rfc_gym.mocap.amc import read_amc  # lazy: parsing is only needed when files exist
+
+        try:
+            n120 = int(read_amc(source.amc_path).num_frames)
+        except Exception as exc:  # a broken file is reported in the table, not a crash
+            row["error"] = str(exc)
+        else:
+            n30 = num_reference_frames(n120)
+            row["frames_120hz"] = n120
+            row["frames_30hz"] = n30
+            # Time from the first to the last reference frame: what a policy can track.
+            row["duration_s"] = round(max(n30 - 1, 0) / REFERENCE_FPS, 3)
+    return row, source
+
+
+def _root_of(path: Path | None, rel: str | None) -> str | None:
+    """The data root that holds ``path`` (= ``root / rel``)."""
+    if path is None or rel is None:
+        return None
+    return str(path.parents[len(Path(rel).parts) - 1])
+
+
+def _skeleton_rows(data_dir: str | None) -> list[dict[str, Any]]:
+    subjects = list(dict.fromkeys([*_LISTED_SKELETONS, *(c.subject for c in CLIPS.values())]))
+    rows = []
+    for subject in sorted(subjects, key=int):
+        rel = asf_relpath(subject)
+        path = find_local_file(rel, data_dir=data_dir)
+        rows.append(
+            {
+                "subject": subject,
+                "default": subject == DEFAULT_SKELETON,
+                "used_by": [c.name for c in CLIPS.values() if c.subject == subject],
+                "present": path is not None,
+                "path": str(path) if path else None,
+                "root": _root_of(path, rel),
+            }
+        )
+    return rows
+
+
+def cmd_list(args: argparse.Namespace) -> int:
+    """``rfc-gym data list``: exit code 0, or 1 when a present file fails to parse or a check fails."""
+    roots = [str(r) for r in data_roots(args.data_dir)]
+    clip_rows, sources = zip(*(_clip_row(name, args.data_dir) for name in CLIPS))
+    skel_rows = _skeleton_rows(args.data_dir)
+    status = 1 if any(r["error"] for r in clip_rows) else 0
+
+    checks: dict[str, Any] | None = None
+    if args.check:
+        checks, check_status = _run_checks(sources, args.data_dir)
+        status = max(status, check_status)
+
+    if args.json:
+        payload: dict[str, Any] = {
+            "data_roots": roots,
+            "default_skeleton": DEFAULT_SKELETON,
+            "clips": list(clip_rows),
+            "skeletons": skel_rows,
+        }
+        if checks is not None:
+            payload["checks"] = checks
+        print(json.dumps(payload, indent=2, default=str))
+        return status
+
+    console = Console()
+    console.print("Data roots (searched in this order):")
+    for root in roots:
+        console.print(f"  {escape(root)}", highlight=False)
+
+    table = Table(title=f"Clips (frames at {REFERENCE_FPS} Hz)")
+    for col, justify in (
+        ("name", "left"),
+        ("CMU id", "left"),
+        ("frames", "right"),
+        ("duration (s)", "right"),
+        ("reward", "left"),
+        ("present", "left"),
+        ("found in data root", "left"),
+    ):
+        # A root folds onto several lines rather than being cut: the location is the point.
+        table.add_column(col, justify=justify, overflow="fold")  # type: ignore[arg-type]
+    for r in clip_rows:
+        frames = str(r["frames_30hz"]) if r["frames_30hz"] is not None else "-"
+        duration = f"{r['duration_s']:.2f}" if r["duration_s"] is not None else "-"
+        where = r["root"] or "not found"
+        if r["error"]:
+            frames, where = "unreadable", f"{r['path']}: {r['error']}"
+        table.add_row(
+            r["name"], r["cmu_id"], frames, duration, r["reward_kind"],
+            "yes" if r["present"] else "no", escape(where),
+        )
+    console.print(table)
+
+    skel = Table(title=f"Skeletons (default {DEFAULT_SKELETON})")
+    for col in ("subject", "used by", "present", "found in data root"):
+        skel.add_column(col, overflow="fold")
+    for r in skel_rows:
+        label = r["subject"] + (" (default)" if r["default"] else "")
+        skel.add_row(
+            label, ", ".join(r["used_by"]) or "-", "yes" if r["present"] else "no",
+            escape(r["root"] or "not found"),
+        )
+    console.print(skel)
+
+    if not all(r["present"] for r in clip_rows):
+        console.print("Missing clips: run `rfc-gym data fetch NAME` or set RFC_GYM_DATA_DIR.")
+    if checks is not None:
+        _print_checks(console, checks)
+    return status
+
+
+# --------------------------------------------------------------------- data list --check (hook)
+# The consistency checks live in rfc_gym.mocap.reference.check_clip(clip_source, skeleton_path),
+# which returns a report (a dict of named values, or anything printable). This section only runs
+# it for each present clip and prints what comes back.
+
+
+def _run_checks(sources: tuple[ClipSource, ...], data_dir: str | None) -> tuple[dict[str, Any], int]:
+    try:
+        from rfc_gym.mocap.reference import check_clip  # lazy: pulls in MuJoCo
+    except ImportError as exc:
+        msg = f"--check needs rfc_gym.mocap.reference.check_clip, which is unavailable: {exc}"
+        return {s.name: {"error": msg} for s in sources}, 1
+
+    results: dict[str, Any] = {}
+    status = 0
+    for source in sources:
+        if source.amc_path is None:
+            results[source.name] = {"skipped": "amc file not present"}
+            continue
+        try:
+            skeleton = resolve_skeleton(None, clip=source, data_dir=data_dir, download=False)
+            report = check_clip(source, skeleton)
+        except Exception as exc:  # one failing clip must not hide the others' reports
+            results[source.name] = {"error": f"{type(exc).__name__}: {exc}"}
+            status = 1
+            continue
+        results[source.name] = report
+        if isinstance(report, dict) and report.get("ok") is False:
+            status = 1
+    return results, status
+
+
+def _print_checks(console: Console, checks: dict[str, Any]) -> None:
+    for name, report in checks.items():
+        if isinstance(report, dict):
+            table = Table(title=f"check: {name}")
+            table.add_column("item")
+            table.add_column("value")
+            for key, value in report.items():
+                table.add_row(escape(str(key)), escape(str(value)))
+            console.print(table)
+        else:
+            console.print(f"check: {escape(name)}")
+            console.print(escape(str(report)))
+
+
+# ---------------------------------------------------------------------------------- data fetch
+
+
+def _fetch_plan(names: list[str], skeleton: str | None) -> list[str]:
+    """Relative paths to fetch, in order, without duplicates."""
+    rels: list[str] = []
+    for name in names:
+        source = resolve_clip(name)
+        if source.amc_relpath is None:
+            raise ValueError(
+                f"{name!r} is a local file, there is nothing to fetch; give a clip name "
+                f"({', '.join(CLIPS)}) or a CMU id such as 90_02"
+            )
+        rels.append(source.amc_relpath)
+        if source.subject is not None:
+            rels.append(asf_relpath(source.subject))
+    subject = skeleton if skeleton is not None else DEFAULT_SKELETON
+    if not is_subject_id(subject):
+        raise ValueError(
+            f"--skeleton {subject!r} is not a CMU subject id; use the two- or three-digit form of "
+            f"the CMU file names, e.g. {DEFAULT_SKELETON!r} or '124'"
+        )
+    rels.append(asf_relpath(subject))
+    return list(dict.fromkeys(rels))
+
+
+def cmd_fetch(args: argparse.Namespace) -> int:
+    """``rfc-gym data fetch``: exit code 0 when every file is present afterwards, else 1."""
+    if not args.names and args.skeleton is None:
+        print("rfc-gym data fetch: give at least one clip NAME or --skeleton SS", file=sys.stderr)
+        return 1
+    try:
+        rels = _fetch_plan(args.names, args.skeleton)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"rfc-gym data fetch: {exc}", file=sys.stderr)
+        return 1
+
+    dest_root = Path(args.data_dir).expanduser() if args.data_dir else cache_root()
+    failures = 0
+    for rel in rels:
+        local = find_local_file(rel, data_dir=args.data_dir)
+        if local is not None:
+            print(f"present  {rel}  ({local})")
+            continue
+        if not downloads_allowed(None):
+            print(
+                f"failed   {rel}: downloads are disabled by {OFFLINE_ENV}="
+                f"{os.environ.get(OFFLINE_ENV)}; unset it to fetch",
+                file=sys.stderr,
+            )
+            failures += 1
+            continue
+        try:
+            path = download_data_file(rel, dest_root=dest_root)
+        except (DownloadError, OSError) as exc:
+            print(f"failed   {rel}: {exc}", file=sys.stderr)
+            failures += 1
+            continue
+        print(f"fetched  {rel}  ({path}, {path.stat().st_size} bytes)")
+    if failures:
+        print(
+            f"rfc-gym data fetch: {failures} of {len(rels)} file(s) could not be fetched. Check the "
+            f"internet connection, or copy the files (CMU layout subjects/SS/...) into {dest_root} "
+            "or a folder named in RFC_GYM_DATA_DIR.",
+            file=sys.stderr,
+        )
+        return 1
+    return 0

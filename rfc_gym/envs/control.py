@@ -1,0 +1,66 @@
+"""Joint control: action → PD targets, and the two PD controllers.
+
+Action mapping (joint part, per hinge i, a_i ∈ [-1, 1]):
+
+* ``target_mode="range"`` (default, the paper's policy outputs target angles):
+  u_i = c_i + a_i · s_i with c_i the centre and s_i the half-width of the hinge's range (rad), so
+  the action spans the joint's range;
+* ``target_mode="reference"``: u_i = q̂_i(t+1) + a_i · ``reference_target_scale`` (rad), a residual
+  over the next reference frame (easier to learn, not the paper's).
+
+Controllers:
+
+* ``"native"``: MuJoCo position actuators (force = kp(u − q) − kd q̇, clamped to the torque limit)
+  under the implicitfast integrator, which treats the −kd q̇ term implicitly, i.e. solves the same
+  (M + Δt·Kd) system as stable PD; it differs from :class:`StablePD` by the kp·Δt·q̇ prediction
+  term and where torque limits bind (MuJoCo drops the clamped actuator's implicit damping).
+* ``"stable_pd"``: the original's stable PD (Tan et al. 2011):
+  τ = −kp(q + q̇Δt − u) − kd(q̇ + q̈Δt) with q̈ from (M + Kd Δt) q̈ = −c − kp(q + q̇Δt − u) − kd q̇,
+  solved each substep with MuJoCo's sparse L'DL factorisation (``mj_factorM``/``mj_solveM``).
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+CONTROLLERS = ("native", "stable_pd")
+TARGET_MODES = ("range", "reference")
+
+
+class StablePD:
+    """Per-substep stable PD torques for the hinges of one MjData (root dofs get none)."""
+
+    def __init__(self, model: mujoco.MjModel, kp: np.ndarray, kd: np.ndarray, limit: np.ndarray, hinge_dofs: slice):
+        nv = model.nv
+        self.model = model
+        self.dt = model.opt.timestep
+        self.kp = np.zeros(nv)
+        self.kd = np.zeros(nv)
+        self.kp[hinge_dofs] = kp
+        self.kd[hinge_dofs] = kd
+        self.limit = limit
+        self.hinge_dofs = hinge_dofs
+        # Diagonal entries of MuJoCo's sparse (CSR, lower-triangular) mass matrix.
+        self.diag = model.M_rowadr + model.M_rownnz - 1
+        self.kd_dt = self.kd * self.dt
+        self.rhs = np.zeros((1, nv))
+        self.qacc = np.zeros((1, nv))
+        self.err = np.zeros(nv)
+
+    def torque(self, data: mujoco.MjData, target: np.ndarray) -> np.ndarray:
+        """Torques (N·m, clipped) for the hinges; ``data`` must have had ``mj_step1`` run."""
+        hd = self.hinge_dofs
+        qvel = data.qvel
+        err = self.err
+        err[:] = 0.0
+        # q + q̇Δt − u for the hinges (qpos hinge index = dof index + 1 past the free joint).
+        err[hd] = data.qpos[hd.start + 1 : hd.stop + 1] + qvel[hd] * self.dt - target
+        self.rhs[0] = -data.qfrc_bias - self.kp * err - self.kd * qvel
+        data.M[self.diag] += self.kd_dt
+        mujoco.mj_factorM(self.model, data)
+        mujoco.mj_solveM(self.model, data, self.qacc, self.rhs)
+        data.M[self.diag] -= self.kd_dt
+        mujoco.mj_factorM(self.model, data)  # mj_step2 needs the factorisation of M itself
+        tau = -self.kp[hd] * err[hd] - self.kd[hd] * (qvel[hd] + self.qacc[0, hd] * self.dt)
+        return np.clip(tau, -self.limit, self.limit)

@@ -1,0 +1,226 @@
+"""The RFC humanoid imitation env (Gymnasium API).
+
+Ids: ``RFCHumanoid-Implicit-v0`` (joint PD targets + root generalized force η_r),
+``RFCHumanoid-Explicit-v0`` (joint PD targets + a wrench ξ_j and contact point e_j per residual
+body) and ``RFCHumanoid-NoResidual-v0`` (joint PD targets only: the DeepMimic baseline). All share
+the reward: the motion-imitation reward r_im; the residual regulariser is a wrapper
+(:class:`rfc_gym.wrappers.ResidualRegularizer`).
+
+Constructor kwargs (every knob; unknown ones are an error):
+
+========================  ===============  ===================================================
+kwarg                     default          meaning
+========================  ===============  ===================================================
+clip                      "cartwheel"      registry name, CMU id ("90_02") or path to an .amc
+skeleton                  None             .asf path or subject id; None: the clip's own
+                                           subject if present, else 08
+data_dir                  None             extra CMU data root (see ``rfc-gym data list``)
+reward                    None             "world" (DeepMimic) or "local" (EgoPose); None: the
+                                           clip's registry default
+residual                  (set by the id)  "implicit", "explicit" or "none"
+residual_scale            100.0            wrench = action × scale (N, N·m)
+residual_bodies           None             Explicit: body names (default: every body)
+contact_scale             1.0              Explicit: contact point = action × scale (m, body frame)
+frame_skip                15               physics steps (1/450 s) per env step (30 Hz)
+gain_multiplier           1.0              scales every kp and kd
+termination_margin        0.1              terminate when root z < min reference root z − margin (m)
+start_frame               "random"         "random" (reference-state initialisation) or a frame index
+init_noise                0.0              std of Gaussian noise on the initial hinge angles (rad)
+                                           and all velocities (rad/s, m/s)
+obs_frame                 "heading"        velocities in the "heading" or "root" frame
+obs_include_phase         True             append the reference phase
+controller                "native"         "native" (MuJoCo position servos, implicitfast) or
+                                           "stable_pd" (the original's stable PD); native is the
+                                           default because it measured faster (BENCHMARKS.md)
+                                           with the same implicit damping
+target_mode               "range"          joint action → target: "range" (span each joint's
+                                           range) or "reference" (next reference angle + offset)
+reference_target_scale    0.5              rad per unit action in target_mode="reference"
+config                    DEFAULT_HUMANOID the humanoid's physical table (rfc_gym.config)
+========================  ===============  ===================================================
+
+Episodes: reset puts the humanoid in the state of a reference frame (``start_frame``); each step
+advances the reference by one frame; ``terminated`` when the root falls more than
+``termination_margin`` below the reference's lowest root height or the simulation becomes invalid
+(``info["unstable"] = True``: a MuJoCo warning or a non-finite state; the observation is then the
+last valid one and the reward 0); ``truncated`` at the last reference frame.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from rfc_gym.config import DEFAULT_HUMANOID, REWARDS, HumanoidConfig
+from rfc_gym.envs.observations import OBS_FRAMES, build_observation, observation_structure
+from rfc_gym.envs.rewards import imitation_reward
+from rfc_gym.envs.simulation import HumanoidSim, SimOptions
+from rfc_gym.mocap.reference import ReferenceMotion, load_reference
+
+
+class RFCHumanoidEnv(gym.Env):
+    """Residual Force Control humanoid imitating one reference clip. See the module docstring."""
+
+    metadata = {"render_modes": [], "render_fps": 30}
+
+    def __init__(
+        self,
+        clip: str = "cartwheel",
+        skeleton: str | None = None,
+        data_dir: str | None = None,
+        reward: str | None = None,
+        residual: str = "implicit",
+        residual_scale: float = 100.0,
+        residual_bodies: list[str] | tuple[str, ...] | None = None,
+        contact_scale: float = 1.0,
+        frame_skip: int = 15,
+        gain_multiplier: float = 1.0,
+        termination_margin: float = 0.1,
+        start_frame: str | int = "random",
+        init_noise: float = 0.0,
+        obs_frame: str = "heading",
+        obs_include_phase: bool = True,
+        controller: str = "native",
+        target_mode: str = "range",
+        reference_target_scale: float = 0.5,
+        config: HumanoidConfig = DEFAULT_HUMANOID,
+        render_mode: str | None = None,
+        reference: ReferenceMotion | None = None,
+    ):
+        if render_mode is not None:
+            raise ValueError("RFCHumanoid envs do not render; record with rfc_gym.wrappers.RerunRecorder")
+        self.reference = reference if reference is not None else load_reference(clip, skeleton=skeleton, data_dir=data_dir, config=config)
+        ref = self.reference
+        if ref.num_frames < 2:
+            raise ValueError(f"clip {ref.clip_name!r} has {ref.num_frames} frame(s); need at least 2")
+        self.reward_kind = reward if reward is not None else ref.reward_kind
+        if self.reward_kind not in REWARDS:
+            raise ValueError(f"reward must be one of {sorted(REWARDS)} or None, got {reward!r}")
+        if obs_frame not in OBS_FRAMES:
+            raise ValueError(f"obs_frame must be one of {OBS_FRAMES}, got {obs_frame!r}")
+        if not (start_frame == "random" or (isinstance(start_frame, (int, np.integer)) and 0 <= start_frame < ref.num_frames - 1)):
+            raise ValueError(f"start_frame must be 'random' or an int in [0, {ref.num_frames - 2}], got {start_frame!r}")
+        self.sim = HumanoidSim(
+            ref,
+            config,
+            SimOptions(
+                residual=residual,
+                residual_bodies=tuple(residual_bodies) if residual_bodies is not None else None,
+                residual_scale=float(residual_scale),
+                contact_scale=float(contact_scale),
+                controller=controller,
+                frame_skip=int(frame_skip),
+                gain_multiplier=float(gain_multiplier),
+                target_mode=target_mode,
+                reference_target_scale=float(reference_target_scale),
+            ),
+        )
+        self.reward_spec = REWARDS[self.reward_kind]
+        self.termination_margin = float(termination_margin)
+        self.start_frame = start_frame
+        self.init_noise = float(init_noise)
+        self.obs_frame = obs_frame
+        self.obs_include_phase = bool(obs_include_phase)
+        self.residual_mode = residual
+        self.num_joint_actions = self.sim.nj
+        self.residual_body_names = list(self.sim.residual_body_names)
+        self.dt = self.sim.model.opt.timestep * frame_skip
+        self.observation_structure = observation_structure(self.sim.nj, self.obs_include_phase)
+        obs_dim = next(reversed(self.observation_structure.values())).stop
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(obs_dim,), dtype=np.float32)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(self.sim.action_size,), dtype=np.float32)
+        self._min_root_z = ref.min_root_height - self.termination_margin
+        self._ref_feats = {
+            "body_quat": ref.body_quat, "qvel": ref.qvel, "ee_pos": ref.ee_pos, "com": ref.com,
+            "root_pos": ref.qpos[:, 0:3], "root_quat": ref.qpos[:, 3:7],
+        }
+        self.ref_index = 0
+        self._last_obs: np.ndarray | None = None
+
+    # ----------------------------------------------------------------- properties
+    @property
+    def model(self):
+        return self.sim.model
+
+    @property
+    def data(self):
+        return self.sim.data
+
+    # ----------------------------------------------------------------- API
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        options = options or {}
+        start = options.get("start_frame", self.start_frame)
+        ref = self.reference
+        if start == "random":
+            start = int(self.np_random.integers(0, ref.num_frames - 1))
+        self.ref_index = int(start)
+        qpos = ref.qpos[self.ref_index].copy()
+        qvel = ref.qvel[self.ref_index].copy()
+        if self.init_noise > 0:
+            qpos[7:] += self.np_random.normal(0.0, self.init_noise, size=qpos.shape[0] - 7)
+            qvel += self.np_random.normal(0.0, self.init_noise, size=qvel.shape)
+        self.sim.set_state(qpos, qvel)
+        obs = self._observation()
+        self._last_obs = obs
+        return obs.copy(), {"frame": self.ref_index}
+
+    def step(self, action):
+        action = self._check_action(action)
+        sim, ref = self.sim, self.reference
+        nxt = self.ref_index + 1
+        sim.apply_action(action, ref.qpos[nxt, 7:])
+        ok = sim.simulate()
+        residual = sim.residual_state()
+        contact_pos, contact_force, contact_normal = sim.contacts()
+        self.ref_index = nxt
+        truncated = bool(self.ref_index >= ref.num_frames - 1)
+        info: dict[str, Any] = {
+            "frame": self.ref_index,
+            "unstable": not ok,
+            "residual_force": residual.force,
+            "residual_torque": residual.torque,
+            "residual_point": residual.point,
+            "contact_pos": contact_pos,
+            "contact_force": contact_force,
+            "contact_normal_force": contact_normal,
+            "joint_torque": sim.joint_torque(),
+        }
+        if not ok:
+            for k in self.reward_spec.weights:
+                info[f"reward_{k}"] = 0.0
+            return self._last_obs.copy(), 0.0, True, truncated, info
+        sim.refresh()
+        reward, terms = self._reward()
+        for k, v in terms.items():
+            info[f"reward_{k}"] = float(v[0])
+        obs = self._observation()
+        self._last_obs = obs
+        terminated = bool(sim.data.qpos[2] < self._min_root_z)
+        return obs.copy(), float(reward[0]), terminated, truncated, info
+
+    # ----------------------------------------------------------------- helpers
+    def _check_action(self, action) -> np.ndarray:
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != self.action_space.shape:
+            raise ValueError(
+                f"action has shape {a.shape}, expected {self.action_space.shape}: {self.num_joint_actions} "
+                f"joint targets then {self.sim.num_residual_actions} residual values ({self.residual_mode})"
+            )
+        if not np.isfinite(a).all():
+            raise ValueError(f"action contains non-finite values at indices {np.flatnonzero(~np.isfinite(a)).tolist()}")
+        # Actions live in [-1, 1]; anything outside is clipped, as SB3 does for Box spaces.
+        return np.clip(a, -1.0, 1.0)
+
+    def _reward(self):
+        i = self.ref_index
+        sim_feats = {k: v[None] for k, v in self.sim.features().items()}
+        ref_feats = {k: v[i : i + 1] for k, v in self._ref_feats.items()}
+        return imitation_reward(self.reward_kind, self.reward_spec, sim_feats, ref_feats, self.sim.parent_index)
+
+    def _observation(self) -> np.ndarray:
+        d = self.sim.data
+        phase = np.array([self.ref_index / (self.reference.num_frames - 1)]) if self.obs_include_phase else None
+        return build_observation(d.qpos[None], d.qvel[None], phase, self.obs_frame)[0]

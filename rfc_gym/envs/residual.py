@@ -1,0 +1,80 @@
+"""Residual forces: the action layout and how each mode reaches MuJoCo.
+
+* **Implicit** (η_r ∈ R⁶, paper Sec. 4.2): the root's generalized force. The action's force part
+  is in the heading frame and becomes world-frame ``qfrc_applied[0:3]`` (a free joint's
+  translational dofs are world-frame); the torque part, also in the heading frame, becomes
+  ``qfrc_applied[3:6]`` in the root's local frame (a free joint's rotational dofs are local). The
+  heading is taken once per policy step (30 Hz) and the generalized force is held for the
+  ``frame_skip`` substeps.
+* **Explicit** (ξ_j, e_j per body j, paper Sec. 4.1): for each residual body a site at e_j (body
+  frame, metres) and one site-transmission actuator whose 6-D gear is ξ_j (force then torque, body
+  frame) with ctrl = 1. MuJoCo then applies J_e(q)ᵀ ξ_j *every substep*, with the point and wrench
+  moving with the body, entirely in C. The site position and gear are model fields, so every env
+  owns its model copy.
+
+Actions are the policy's [-1, 1] values; wrenches are multiplied by ``residual_scale`` (paper: 100)
+and contact points by ``contact_scale`` (metres, default 1).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from rfc_gym.math3d import heading_quat, quat_conj, quat_mul, quat_rotate
+
+RESIDUAL_MODES = ("none", "implicit", "explicit")
+EXPLICIT_PER_BODY = 9  # contact point (3), force (3), torque (3)
+IMPLICIT_SIZE = 6  # force (3), torque (3)
+
+
+def residual_action_size(mode: str, num_bodies: int) -> int:
+    if mode == "none":
+        return 0
+    if mode == "implicit":
+        return IMPLICIT_SIZE
+    if mode == "explicit":
+        return EXPLICIT_PER_BODY * num_bodies
+    raise ValueError(f"residual mode must be one of {RESIDUAL_MODES}, got {mode!r}")
+
+
+def add_explicit_actuators(spec: mujoco.MjSpec, bodies: list[str]) -> None:
+    """Add a site and a 6-D site actuator per residual body (gear and site pos set per step)."""
+    for name in bodies:
+        body = spec.body(name)
+        site = body.add_site()
+        site.name = f"residual_{name}"
+        site.size = [0.02, 0.0, 0.0]
+        site.rgba = [0.1, 0.6, 1.0, 0.5]
+        act = spec.add_actuator()
+        act.name = f"residual_{name}"
+        act.target = site.name
+        act.trntype = mujoco.mjtTrn.mjTRN_SITE
+        act.gear = np.zeros(6)
+        act.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
+        act.forcelimited = mujoco.mjtLimited.mjLIMITED_FALSE
+
+
+@dataclass
+class ResidualState:
+    """Residual wrenches applied in the current step, world frame (for ``info`` and loggers)."""
+
+    force: np.ndarray  # (nb, 3) N
+    torque: np.ndarray  # (nb, 3) N·m
+    point: np.ndarray  # (nb, 3) m
+
+
+def split_explicit(residual: np.ndarray, num_bodies: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Explicit residual action (…, 9·nb) → contact points, forces, torques (…, nb, 3) each."""
+    r = residual.reshape(residual.shape[:-1] + (num_bodies, EXPLICIT_PER_BODY))
+    return r[..., 0:3], r[..., 3:6], r[..., 6:9]
+
+
+def implicit_generalized_force(eta: np.ndarray, root_quat: np.ndarray, scale: float) -> np.ndarray:
+    """η_r (6,) in the heading frame → free-joint generalized force (6,): world force, local torque."""
+    h = heading_quat(root_quat)
+    f_world = quat_rotate(h, eta[0:3] * scale)
+    tau_local = quat_rotate(quat_mul(quat_conj(root_quat), h), eta[3:6] * scale)
+    return np.concatenate([f_world, tau_local])

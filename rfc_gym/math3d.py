@@ -1,0 +1,175 @@
+"""Rotation helpers on NumPy arrays. One convention everywhere:
+
+* quaternions are **(w, x, y, z)**, MuJoCo's order (rerun wants (x, y, z, w): convert with
+  :func:`wxyz_to_xyzw` at the logging boundary only);
+* the world is **Z-up**; the humanoid's rest pose faces **+x** with its left side at +y;
+* the **heading frame** at a root orientation q is the world frame rotated about +z by the yaw
+  of q's forward (+x body) axis: z stays up, x points where the humanoid faces, projected on the
+  ground plane.
+
+All functions broadcast over leading axes (``q[..., 4]``, ``v[..., 3]``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = [
+    "quat_mul", "quat_conj", "quat_rotate", "quat_rotate_inv", "quat_from_axis_angle",
+    "quat_to_mat", "mat_to_quat", "quat_angle", "quat_normalize", "heading_yaw", "heading_quat",
+    "remove_heading", "yaw_quat", "wxyz_to_xyzw", "rot_x", "rot_y", "rot_z", "make_continuous",
+]
+
+
+def quat_normalize(q: np.ndarray) -> np.ndarray:
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product a ⊗ b (apply b first, then a)."""
+    aw, ax, ay, az = np.moveaxis(a, -1, 0)
+    bw, bx, by, bz = np.moveaxis(b, -1, 0)
+    return np.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        axis=-1,
+    )
+
+
+def quat_conj(q: np.ndarray) -> np.ndarray:
+    return q * np.array([1.0, -1.0, -1.0, -1.0])
+
+
+def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Rotate vectors v by unit quaternions q."""
+    w = q[..., :1]
+    u = q[..., 1:]
+    t = 2.0 * np.cross(u, v)
+    return v + w * t + np.cross(u, t)
+
+
+def quat_rotate_inv(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Rotate vectors v by the inverse of unit quaternions q (world → frame of q)."""
+    return quat_rotate(quat_conj(q), v)
+
+
+def quat_from_axis_angle(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    axis = np.asarray(axis, dtype=float)
+    axis = axis / np.linalg.norm(axis, axis=-1, keepdims=True)
+    half = 0.5 * np.asarray(angle, dtype=float)[..., None]
+    return np.concatenate([np.cos(half), np.sin(half) * axis], axis=-1)
+
+
+def quat_to_mat(q: np.ndarray) -> np.ndarray:
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    m = np.stack(
+        [
+            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+        ],
+        axis=-1,
+    )
+    return m.reshape(q.shape[:-1] + (3, 3))
+
+
+def mat_to_quat(m: np.ndarray) -> np.ndarray:
+    """Rotation matrices → unit quaternions (w ≥ 0), robust for all rotations."""
+    m = np.asarray(m, dtype=float)
+    flat = m.reshape(-1, 3, 3)
+    out = np.empty((flat.shape[0], 4))
+    for i, r in enumerate(flat):
+        tr = r[0, 0] + r[1, 1] + r[2, 2]
+        if tr > 0:
+            s = 2.0 * np.sqrt(tr + 1.0)
+            out[i] = [0.25 * s, (r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s]
+        elif r[0, 0] > r[1, 1] and r[0, 0] > r[2, 2]:
+            s = 2.0 * np.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2])
+            out[i] = [(r[2, 1] - r[1, 2]) / s, 0.25 * s, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s]
+        elif r[1, 1] > r[2, 2]:
+            s = 2.0 * np.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2])
+            out[i] = [(r[0, 2] - r[2, 0]) / s, (r[0, 1] + r[1, 0]) / s, 0.25 * s, (r[1, 2] + r[2, 1]) / s]
+        else:
+            s = 2.0 * np.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1])
+            out[i] = [(r[1, 0] - r[0, 1]) / s, (r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, 0.25 * s]
+    out = quat_normalize(out)
+    out *= np.where(out[:, :1] < 0, -1.0, 1.0)
+    return out.reshape(m.shape[:-2] + (4,))
+
+
+def quat_angle(q: np.ndarray) -> np.ndarray:
+    """Geodesic rotation angle of q in radians, in [0, π] (sign of q ignored)."""
+    vec = np.linalg.norm(q[..., 1:], axis=-1)
+    return 2.0 * np.arctan2(vec, np.abs(q[..., 0]))
+
+
+def yaw_quat(yaw: np.ndarray) -> np.ndarray:
+    """Rotation about world +z by ``yaw`` radians."""
+    yaw = np.asarray(yaw, dtype=float)
+    half = 0.5 * yaw
+    zero = np.zeros_like(half)
+    return np.stack([np.cos(half), zero, zero, np.sin(half)], axis=-1)
+
+
+def heading_yaw(q: np.ndarray) -> np.ndarray:
+    """Yaw (radians, about world +z) of the body +x axis of orientation q."""
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    # First column of the rotation matrix = body x axis in world coordinates.
+    fx = 1 - 2 * (y * y + z * z)
+    fy = 2 * (x * y + w * z)
+    return np.arctan2(fy, fx)
+
+
+def heading_quat(q: np.ndarray) -> np.ndarray:
+    """Pure-yaw quaternion of the heading frame of q."""
+    return yaw_quat(heading_yaw(q))
+
+
+def remove_heading(q: np.ndarray) -> np.ndarray:
+    """q expressed in its own heading frame: heading(q)⁻¹ ⊗ q (heading-invariant)."""
+    return quat_mul(quat_conj(heading_quat(q)), q)
+
+
+def wxyz_to_xyzw(q: np.ndarray) -> np.ndarray:
+    """MuJoCo (w, x, y, z) → rerun / scipy (x, y, z, w)."""
+    return np.concatenate([q[..., 1:], q[..., :1]], axis=-1)
+
+
+def make_continuous(quats: np.ndarray) -> np.ndarray:
+    """Flip signs along axis 0 so consecutive quaternions have a non-negative dot product."""
+    out = np.array(quats, dtype=float, copy=True)
+    for i in range(1, len(out)):
+        if np.dot(out[i], out[i - 1]) < 0:
+            out[i] = -out[i]
+    return out
+
+
+def _rot(axis: int, angle: np.ndarray) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    one, zero = np.ones_like(c), np.zeros_like(c)
+    if axis == 0:
+        rows = [one, zero, zero, zero, c, -s, zero, s, c]
+    elif axis == 1:
+        rows = [c, zero, s, zero, one, zero, -s, zero, c]
+    else:
+        rows = [c, -s, zero, s, c, zero, zero, zero, one]
+    return np.stack(rows, axis=-1).reshape(np.shape(angle) + (3, 3))
+
+
+def rot_x(a):
+    """Rotation matrix about x by a radians."""
+    return _rot(0, np.asarray(a, dtype=float))
+
+
+def rot_y(a):
+    """Rotation matrix about y by a radians."""
+    return _rot(1, np.asarray(a, dtype=float))
+
+
+def rot_z(a):
+    """Rotation matrix about z by a radians."""
+    return _rot(2, np.asarray(a, dtype=float))

@@ -1,0 +1,419 @@
+"""Reference motion: AMC frames (120 Hz) → MuJoCo ``qpos``/``qvel`` at 30 Hz plus the forward-
+kinematics features the rewards need, with the raw data's defects repaired and reported.
+
+Pipeline (one way): AMC values → keep every k-th frame (120/30 = 4; Euler angles are never
+interpolated) → hinge angles in radians onto the humanoid's hinges and the root as a unit
+quaternion (w, x, y, z), sign-continuous → out-of-range angles repaired → FK → vertical placement
+(lowest foot point on the ground, local lift where a body would be below the floor) → ``qvel`` by
+``mj_differentiatePos`` → features. The result is cached on disk (atomic ``.npz``), keyed by the
+input files' hashes, the humanoid config and :data:`REFERENCE_VERSION`.
+
+Defect handling (the CMU data is imperfect, and the clips are mapped onto another subject's
+skeleton, whose ASF limits were measured on that subject):
+
+* **Angles out of the joint range.** For each bone, try the equivalent Euler triples — every angle
+  ± 2π, and for three-hinge bones the twin solution (a + π, π − b, c + π) of ``Rz·Ry·Rx`` — and take
+  the one with the smallest range violation; what is still outside is clipped to the range. The
+  pose then stays reachable by the simulated humanoid, so reference-state initialisation never
+  starts inside a joint limit (which would be a violent first step).
+* **Floor penetration.** The whole clip is shifted so that the lowest foot point of its first frame
+  touches the ground (all eight clips start standing; a percentile over the clip was tried and left
+  the first frame of ballet1 12 cm in the air, because the clip's floor height drifts once mapped
+  onto skeleton 08); frames in which any geom is then below the floor are lifted by a smooth bump (running max over ±``LIFT_WINDOW`` frames, then a moving average of the
+  same width, which is never below the needed lift) instead of lifting the whole clip.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from rfc_gym._atomic import atomic_path
+from rfc_gym.config import DEFAULT_HUMANOID, HumanoidConfig
+from rfc_gym.math3d import make_continuous, mat_to_quat
+from rfc_gym.mocap.amc import read_amc
+from rfc_gym.mocap.asf import Skeleton, euler_matrix, read_asf
+from rfc_gym.mocap.clips import ClipSource, resolve_clip, resolve_skeleton
+from rfc_gym.mocap.data import cache_root, sha256_file
+from rfc_gym.mocap.humanoid import (
+    ASF_TO_MUJOCO,
+    END_EFFECTORS,
+    FOOT_BODIES,
+    Humanoid,
+    build_humanoid,
+)
+
+# Bump to invalidate every cache by hand; the cache key also hashes the source of the modules
+# that compute a reference (see _code_hash), so an edited parser never serves a stale cache.
+REFERENCE_VERSION = 1
+_CODE_MODULES = ("asf.py", "amc.py", "humanoid.py", "reference.py")
+REFERENCE_FPS = 30.0
+# Half-width (frames at 30 Hz) of the smoothing of the per-frame floor-penetration lift.
+LIFT_WINDOW = 5
+# Penetrations shallower than this are normal soft contact and not lifted (metres).
+PENETRATION_TOLERANCE = 0.005
+
+
+@dataclass
+class ReferenceMotion:
+    """A clip on the humanoid at ``fps`` Hz. World frame, Z-up, metres, radians, quats (w,x,y,z).
+
+    :ivar qpos: (T, nq) MuJoCo positions: root pos, root quat, hinge angles.
+    :ivar qvel: (T, nv) finite-difference velocities (root linear in world frame, root angular in
+        the root's local frame, as MuJoCo's free joint defines them); the last row repeats the one
+        before it.
+    :ivar body_pos: (T, nbody, 3) world positions of the bodies (``body_names`` order, root first).
+    :ivar body_quat: (T, nbody, 4) world orientations.
+    :ivar ee_pos: (T, len(ee_names), 3) end-effector (feet, wrists, head) world positions.
+    :ivar com: (T, 3) centre of mass, world.
+    :ivar min_root_height: lowest root height over the clip (m); termination uses it.
+    :ivar report: what was repaired (see :func:`check_clip`).
+    """
+
+    clip_name: str
+    fps: float
+    qpos: np.ndarray
+    qvel: np.ndarray
+    body_pos: np.ndarray
+    body_quat: np.ndarray
+    ee_pos: np.ndarray
+    com: np.ndarray
+    body_names: list[str]
+    ee_names: list[str]
+    skeleton_path: str
+    amc_path: str
+    reward_kind: str
+    report: dict = field(default_factory=dict)
+
+    @property
+    def num_frames(self) -> int:
+        return len(self.qpos)
+
+    @property
+    def duration(self) -> float:
+        """Seconds from the first frame to the last."""
+        return (self.num_frames - 1) / self.fps
+
+    @property
+    def root_height(self) -> np.ndarray:
+        return self.qpos[:, 2]
+
+    @property
+    def min_root_height(self) -> float:
+        return float(self.qpos[:, 2].min())
+
+
+# --------------------------------------------------------------------------------------------
+# AMC values → qpos
+
+
+def amc_to_qpos(skeleton: Skeleton, motion, humanoid: Humanoid, stride: int) -> tuple[np.ndarray, dict]:
+    """Raw AMC values (every ``stride``-th frame) → (T, nq) qpos before vertical placement.
+
+    :returns: qpos and the angle-repair statistics.
+    """
+    frames = np.arange(0, motion.num_frames, stride)
+    T = len(frames)
+    to_rad = np.pi / 180.0 if motion.degrees else 1.0
+    qpos = np.zeros((T, humanoid.model.nq))
+
+    root_vals = motion.values["root"][frames]
+    order = list(skeleton.root_order)
+    t = root_vals[:, [order.index(k) for k in ("tx", "ty", "tz")]] * skeleton.length_to_m
+    r = root_vals[:, [order.index(k) for k in ("rx", "ry", "rz")]] * to_rad
+    qpos[:, 0:3] = t @ ASF_TO_MUJOCO.T
+    root_mats = np.stack([ASF_TO_MUJOCO @ euler_matrix(a, skeleton.root_axis_order) @ ASF_TO_MUJOCO.T for a in r])
+    qpos[:, 3:7] = make_continuous(mat_to_quat(root_mats))
+
+    stats = {"values_out_of_range": 0, "max_excess_deg": 0.0, "fixed_by_equivalent": 0,
+             "clipped": 0, "max_clip_deg": 0.0, "by_joint": {}}
+    by_bone: dict[str, list[int]] = {}
+    for i, h in enumerate(humanoid.hinges):
+        by_bone.setdefault(h.bone, []).append(i)
+    for bone, idx in by_bone.items():
+        hinges = [humanoid.hinges[i] for i in idx]
+        bone_dofs = skeleton.bones[bone].dofs
+        vals = np.zeros((T, len(idx)))
+        if bone in motion.values:
+            raw = motion.values[bone][frames]
+            for k, h in enumerate(hinges):
+                if h.dof in bone_dofs:
+                    vals[:, k] = raw[:, bone_dofs.index(h.dof)] * to_rad
+        lo = np.array([h.range[0] if h.range else -np.inf for h in hinges])
+        hi = np.array([h.range[1] if h.range else np.inf for h in hinges])
+        fixed, s = _repair_angles(vals, lo, hi, twin=len(idx) == 3)
+        for k, h in enumerate(hinges):
+            if s["count"][k]:
+                stats["by_joint"][h.name] = {
+                    "out_of_range": int(s["count"][k]),
+                    "max_excess_deg": round(float(np.degrees(s["excess"][k])), 2),
+                    "clipped": int(s["clipped"][k]),
+                }
+        stats["values_out_of_range"] += int(s["count"].sum())
+        stats["fixed_by_equivalent"] += int(s["fixed"].sum())
+        stats["clipped"] += int(s["clipped"].sum())
+        stats["max_excess_deg"] = max(stats["max_excess_deg"], float(np.degrees(s["excess"].max(initial=0))))
+        stats["max_clip_deg"] = max(stats["max_clip_deg"], float(np.degrees(s["clip_amount"].max(initial=0))))
+        qpos[:, [7 + i for i in idx]] = fixed
+    return qpos, stats
+
+
+def _violation(v: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    return np.maximum(lo - v, 0.0) + np.maximum(v - hi, 0.0)
+
+
+def _wrap_into(v: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Each angle replaced by its ±2π equivalent with the smallest range violation."""
+    cands = np.stack([v, v - 2 * np.pi, v + 2 * np.pi])
+    best = np.argmin(_violation(cands, lo, hi), axis=0)
+    return np.take_along_axis(cands, best[None], axis=0)[0]
+
+
+def _repair_angles(vals: np.ndarray, lo: np.ndarray, hi: np.ndarray, twin: bool):
+    """Repair one bone's hinge angles (T, k) in hinge order (for three hinges: z, y, x Euler).
+
+    For M = Rz(a)·Ry(b)·Rx(c), (a + π, π − b, c + π) is the same rotation (its twin); both and their
+    2π equivalents are tried per frame, the smallest total violation wins, the rest is clipped.
+    """
+    excess0 = _violation(vals, lo, hi)
+    out = vals.copy()
+    bad = excess0.sum(axis=1) > 0
+    if bad.any():
+        cand = [_wrap_into(vals[bad], lo, hi)]
+        if twin:
+            a, b, c = vals[bad, 0], vals[bad, 1], vals[bad, 2]
+            cand.append(_wrap_into(np.stack([a + np.pi, np.pi - b, c + np.pi], axis=1), lo, hi))
+        cand = np.stack(cand)
+        tot = _violation(cand, lo, hi).sum(axis=2)
+        out[bad] = cand[np.argmin(tot, axis=0), np.arange(bad.sum())]
+    remaining = _violation(out, lo, hi)
+    clipped = np.clip(out, lo, hi)
+    return clipped, {
+        "count": (excess0 > 0).sum(axis=0),
+        "excess": excess0.max(axis=0, initial=0),
+        "fixed": ((excess0 > 0) & (remaining == 0)).sum(axis=0),
+        "clipped": (remaining > 0).sum(axis=0),
+        "clip_amount": remaining.max(axis=0, initial=0),
+    }
+
+
+# --------------------------------------------------------------------------------------------
+# Forward kinematics and ground placement
+
+
+def geom_lowest_z(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
+    """Lowest world z (m) of every capsule geom (others: their centre) in the current FK state."""
+    z = data.geom_xpos[:, 2].copy()
+    caps = model.geom_type == mujoco.mjtGeom.mjGEOM_CAPSULE
+    half = model.geom_size[:, 1]
+    axis_z = data.geom_xmat[:, 8]  # z component of each geom's local z axis
+    z[caps] = z[caps] - np.abs(axis_z[caps]) * half[caps] - model.geom_size[caps, 0]
+    return z
+
+
+def forward_kinematics(model: mujoco.MjModel, qpos: np.ndarray):
+    """FK for every frame: body positions (T, nb, 3), quats (T, nb, 4), CoM (T, 3), lowest geom
+    points (T, ngeom), all world frame (world body excluded)."""
+    data = mujoco.MjData(model)
+    T = len(qpos)
+    nb = model.nbody - 1
+    pos = np.empty((T, nb, 3))
+    quat = np.empty((T, nb, 4))
+    com = np.empty((T, 3))
+    low = np.empty((T, model.ngeom))
+    for i in range(T):
+        data.qpos[:] = qpos[i]
+        mujoco.mj_kinematics(model, data)
+        mujoco.mj_comPos(model, data)
+        pos[i] = data.xpos[1:]
+        quat[i] = data.xquat[1:]
+        com[i] = data.subtree_com[1]
+        low[i] = geom_lowest_z(model, data)
+    return pos, quat, com, low
+
+
+def _smooth_lift(need: np.ndarray, window: int) -> np.ndarray:
+    """A smooth per-frame lift that is never below ``need`` (running max, then moving average)."""
+    if not need.any():
+        return need
+    n = len(need)
+    pad = np.pad(need, window, mode="edge")
+    runmax = np.array([pad[i : i + 2 * window + 1].max() for i in range(n + 2 * window)])
+    # The average over ±window of a ±window running max is ≥ the centre value.
+    kernel = np.ones(2 * window + 1) / (2 * window + 1)
+    lift = np.convolve(runmax, kernel, mode="valid")
+    return np.maximum(lift[:n] if len(lift) >= n else np.pad(lift, (0, n - len(lift)), mode="edge"), need)
+
+
+def place_on_ground(model: mujoco.MjModel, qpos: np.ndarray) -> tuple[np.ndarray, dict]:
+    """Shift the clip vertically (see module docstring). Returns new qpos and a report."""
+    _, _, _, low = forward_kinematics(model, qpos)
+    foot_ids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, b) for b in FOOT_BODIES]
+    foot_geoms = np.isin(model.geom_bodyid, foot_ids)
+    body_geoms = model.geom_bodyid > 0
+    foot_low = low[:, foot_geoms].min(axis=1)
+    shift = -foot_low[0]
+    low_all = low[:, body_geoms].min(axis=1) + shift
+    depth = np.maximum(-low_all, 0.0)
+    need = np.where(depth > PENETRATION_TOLERANCE, depth, 0.0)
+    lift = _smooth_lift(need, LIFT_WINDOW)
+    out = qpos.copy()
+    out[:, 2] += shift + lift
+    geom_body = model.geom_bodyid[body_geoms]
+    deepest_frame = int(np.argmax(depth))
+    deepest_body = mujoco.mj_id2name(
+        model, mujoco.mjtObj.mjOBJ_BODY, int(geom_body[np.argmin(low[deepest_frame, body_geoms])])
+    )
+    report = {
+        "ground_shift_m": round(float(shift), 4),
+        "penetration_max_m": round(float(depth.max()), 4),
+        "penetration_frame": deepest_frame,
+        "penetration_body": deepest_body,
+        "penetrating_frames": int((need > 0).sum()),
+        "lifted_frames": int((lift > 1e-6).sum()),
+        "max_lift_m": round(float(lift.max()), 4),
+        "first_frame_foot_height_m": round(float(foot_low[0] + shift + lift[0]), 4),
+    }
+    return out, report
+
+
+def finite_difference_qvel(model: mujoco.MjModel, qpos: np.ndarray, dt: float) -> np.ndarray:
+    """qvel[t] such that integrating it for ``dt`` from qpos[t] gives qpos[t+1]."""
+    T = len(qpos)
+    qvel = np.zeros((T, model.nv))
+    for i in range(T - 1):
+        mujoco.mj_differentiatePos(model, qvel[i], dt, qpos[i], qpos[i + 1])
+    if T > 1:
+        qvel[-1] = qvel[-2]
+    return qvel
+
+
+# --------------------------------------------------------------------------------------------
+# Loading with cache
+
+
+def reference_cache_dir() -> Path:
+    """Processed references live beside the download cache: ``$XDG_CACHE_HOME/rfc_gym/reference``."""
+    return cache_root().parent / "reference"
+
+
+def _code_hash() -> str:
+    h = hashlib.sha256()
+    here = Path(__file__).parent
+    for name in _CODE_MODULES:
+        h.update((here / name).read_bytes())
+    h.update((here.parent / "math3d.py").read_bytes())
+    return h.hexdigest()
+
+
+def _cache_key(asf: Path, amc: Path, config: HumanoidConfig, fps: float) -> str:
+    h = hashlib.sha256()
+    h.update(f"v{REFERENCE_VERSION}|{fps}|{_code_hash()}|".encode())
+    h.update(sha256_file(asf).encode())
+    h.update(sha256_file(amc).encode())
+    h.update(repr(dataclasses.asdict(config)).encode())
+    return h.hexdigest()[:32]
+
+
+def compute_reference(
+    source: ClipSource, skeleton_path: Path, amc_path: Path, config: HumanoidConfig, fps: float
+) -> ReferenceMotion:
+    """Compute a reference without touching the cache."""
+    skeleton = read_asf(skeleton_path)
+    motion = read_amc(amc_path, skeleton)
+    ratio = motion.frame_rate / fps
+    stride = int(round(ratio))
+    if abs(ratio - stride) > 1e-9 or stride < 1:
+        raise ValueError(
+            f"reference fps {fps} must divide the AMC frame rate {motion.frame_rate} (no Euler "
+            "interpolation is done); use 30, 40, 60 or 120"
+        )
+    hum = build_humanoid(skeleton, config)
+    model = hum.model
+    qpos, angle_report = amc_to_qpos(skeleton, motion, hum, stride)
+    qpos, ground_report = place_on_ground(model, qpos)
+    qvel = finite_difference_qvel(model, qpos, 1.0 / fps)
+    pos, quat, com, _ = forward_kinematics(model, qpos)
+    ee_idx = [hum.bodies.index(b) for b in END_EFFECTORS]
+    return ReferenceMotion(
+        clip_name=source.name,
+        fps=fps,
+        qpos=qpos,
+        qvel=qvel,
+        body_pos=pos,
+        body_quat=quat,
+        ee_pos=pos[:, ee_idx],
+        com=com,
+        body_names=list(hum.bodies),
+        ee_names=list(END_EFFECTORS),
+        skeleton_path=str(skeleton_path),
+        amc_path=str(amc_path),
+        reward_kind=source.reward_kind,
+        report={"angles": angle_report, "ground": ground_report, "frames_120hz": motion.num_frames},
+    )
+
+
+_ARRAYS = ("qpos", "qvel", "body_pos", "body_quat", "ee_pos", "com")
+
+
+def load_reference(
+    clip: str | os.PathLike | ClipSource,
+    skeleton: str | os.PathLike | None = None,
+    data_dir: str | os.PathLike | None = None,
+    config: HumanoidConfig = DEFAULT_HUMANOID,
+    fps: float = REFERENCE_FPS,
+    use_cache: bool = True,
+) -> ReferenceMotion:
+    """The reference motion of ``clip`` (registry name, CMU id or ``.amc`` path) on ``skeleton``
+    (``.asf`` path or subject id; default: see :func:`rfc_gym.mocap.clips.resolve_skeleton`)."""
+    source = resolve_clip(clip, data_dir=data_dir)
+    amc_path = source.find_amc(data_dir=data_dir)
+    skel_path = resolve_skeleton(skeleton, clip=source, data_dir=data_dir)
+    if not use_cache:
+        return compute_reference(source, skel_path, amc_path, config, fps)
+    key = _cache_key(skel_path, amc_path, config, fps)
+    path = reference_cache_dir() / f"{source.name}-{key}.npz"
+    if path.is_file():
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                meta = json.loads(str(z["meta"]))
+                arrays = {k: z[k] for k in _ARRAYS}
+            return ReferenceMotion(**arrays, **meta, skeleton_path=str(skel_path), amc_path=str(amc_path))
+        except Exception:  # noqa: BLE001 - a damaged cache entry is recomputed, never trusted
+            pass
+    ref = compute_reference(source, skel_path, amc_path, config, fps)
+    meta = {k: getattr(ref, k) for k in ("clip_name", "fps", "body_names", "ee_names", "reward_kind", "report")}
+    try:
+        with atomic_path(path, suffix=".npz") as tmp:
+            with open(tmp, "wb") as fh:
+                np.savez(fh, meta=json.dumps(meta), **{k: getattr(ref, k) for k in _ARRAYS})
+    except OSError:
+        pass  # a read-only cache only costs recomputation
+    return ref
+
+
+def check_clip(clip, skeleton=None, data_dir=None) -> dict:
+    """Defects found in the raw data of ``clip`` and how they were handled (for ``data list --check``)."""
+    ref = load_reference(clip, skeleton=skeleton, data_dir=data_dir)
+    a, g = ref.report["angles"], ref.report["ground"]
+    return {
+        "clip": ref.clip_name,
+        "frames_30hz": ref.num_frames,
+        "angles_out_of_range": a["values_out_of_range"],
+        "max_excess_deg": round(a["max_excess_deg"], 1),
+        "fixed_by_equivalent": a["fixed_by_equivalent"],
+        "clipped": a["clipped"],
+        "max_clip_deg": round(a["max_clip_deg"], 1),
+        "penetration_max_m": g["penetration_max_m"],
+        "penetration_frame": g["penetration_frame"],
+        "penetration_body": g["penetration_body"],
+        "lifted_frames": g["lifted_frames"],
+        "first_frame_foot_height_m": g["first_frame_foot_height_m"],
+    }

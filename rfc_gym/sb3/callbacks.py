@@ -1,0 +1,179 @@
+"""SB3 callbacks for RFC training: TensorBoard scalars, iteration timing, periodic checkpoints.
+
+One PPO *iteration* = one rollout of ``n_envs × n_steps`` samples followed by one update. SB3
+has no "after the update" hook; the next ``on_rollout_start`` (or ``on_training_end`` after
+the last one) is the first moment the updated parameters are visible, so timing of the update
+and checkpoints happen there.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import defaultdict
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback
+
+__all__ = ["IterationTimer", "RFCTensorboardCallback", "PeriodicCheckpointCallback", "REWARD_PREFIX"]
+
+#: Every ``info`` key starting with this is a reward term (see the env's ``info`` contract).
+REWARD_PREFIX = "reward_"
+#: TensorBoard namespace of our scalars.
+TB_NAMESPACE = "rfc"
+
+
+class IterationTimer(BaseCallback):
+    """Wall time per iteration split into rollout (env stepping + policy forward) and update.
+
+    After each iteration ``last_rollout_s``, ``last_update_s`` and ``last_samples`` hold the
+    values of the iteration that just finished (the update time is known only at the next
+    rollout start or at the end of training); ``history`` keeps ``(samples, rollout_s,
+    update_s)`` for every finished iteration.
+    """
+
+    def __init__(self, verbose: int = 0) -> None:
+        super().__init__(verbose)
+        self.history: list[tuple[int, float, float]] = []
+        self._rollout_start: float | None = None
+        self._rollout_end: float | None = None
+        self._steps_at_start = 0
+        self.last_rollout_s = math.nan
+        self.last_update_s = math.nan
+        self.last_samples = 0
+
+    def _close_iteration(self) -> None:
+        if self._rollout_start is None or self._rollout_end is None:
+            return
+        now = time.perf_counter()
+        self.last_rollout_s = self._rollout_end - self._rollout_start
+        self.last_update_s = now - self._rollout_end
+        self.history.append((self.last_samples, self.last_rollout_s, self.last_update_s))
+        self._rollout_start = self._rollout_end = None
+
+    def _on_rollout_start(self) -> None:
+        self._close_iteration()
+        self._rollout_start = time.perf_counter()
+        self._steps_at_start = self.model.num_timesteps
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_end(self) -> None:
+        self._rollout_end = time.perf_counter()
+        self.last_samples = self.model.num_timesteps - self._steps_at_start
+
+    def _on_training_end(self) -> None:
+        self._close_iteration()
+
+
+class RFCTensorboardCallback(BaseCallback):
+    """Logs per-iteration means of the RFC env's diagnostics to the SB3 logger (TensorBoard).
+
+    Scalars (recorded at each rollout end, written with SB3's own dump of that iteration):
+
+    * ``rfc/reward_<term>``: mean over all steps of the rollout of every ``info["reward_*"]``
+      float (the env's reward terms and the regulariser's ``reward_residual``);
+    * ``rfc/episode_length``: mean length (policy steps) of the episodes that ended in the
+      rollout (omitted when none ended);
+    * ``rfc/residual_force_n`` / ``rfc/residual_torque_nm``: mean over steps and residual bodies
+      of ``‖info["residual_force"]‖`` (N) / ``‖info["residual_torque"]‖`` (N·m), world frame;
+    * ``rfc/unstable_rate``: fraction of steps flagged ``info["unstable"]``;
+    * ``rfc/samples_per_s``: samples of the previous iteration / its wall time (rollout +
+      update), and ``rfc/rollout_s``, ``rfc/update_s`` (seconds).
+    """
+
+    def __init__(self, timer: IterationTimer | None = None, verbose: int = 0) -> None:
+        super().__init__(verbose)
+        self.timer = timer
+        self._sums: dict[str, float] = defaultdict(float)
+        self._counts: dict[str, int] = defaultdict(int)
+        self._episode_lengths: list[int] = []
+        self._current_lengths: np.ndarray | None = None
+
+    def _on_rollout_start(self) -> None:
+        self._sums.clear()
+        self._counts.clear()
+        self._episode_lengths = []
+
+    def _add(self, key: str, value: float) -> None:
+        self._sums[key] += value
+        self._counts[key] += 1
+
+    def _on_step(self) -> bool:
+        infos: list[dict[str, Any]] = self.locals.get("infos", [])
+        dones = np.asarray(self.locals.get("dones", np.zeros(len(infos), dtype=bool)), dtype=bool)
+        if self._current_lengths is None or len(self._current_lengths) != len(infos):
+            self._current_lengths = np.zeros(len(infos), dtype=np.int64)
+        self._current_lengths += 1
+        for info in infos:
+            for key, value in info.items():
+                if key.startswith(REWARD_PREFIX) and isinstance(value, (float, int, np.floating, np.integer)):
+                    self._add(key, float(value))
+            for key, name in (("residual_force", "residual_force_n"), ("residual_torque", "residual_torque_nm")):
+                vectors = info.get(key)
+                if vectors is not None and np.size(vectors):
+                    self._add(name, float(np.linalg.norm(np.reshape(vectors, (-1, 3)), axis=-1).mean()))
+            if "unstable" in info:
+                self._add("unstable_rate", float(bool(info["unstable"])))
+        for i in np.flatnonzero(dones):
+            self._episode_lengths.append(int(self._current_lengths[i]))
+            self._current_lengths[i] = 0
+        return True
+
+    def _on_rollout_end(self) -> None:
+        for key, total in self._sums.items():
+            self.logger.record(f"{TB_NAMESPACE}/{key}", total / max(self._counts[key], 1))
+        if self._episode_lengths:
+            self.logger.record(f"{TB_NAMESPACE}/episode_length", float(np.mean(self._episode_lengths)))
+        timer = self.timer
+        if timer is not None and timer.history:
+            samples, rollout_s, update_s = timer.history[-1]
+            self.logger.record(f"{TB_NAMESPACE}/samples_per_s", samples / max(rollout_s + update_s, 1e-9))
+            self.logger.record(f"{TB_NAMESPACE}/rollout_s", rollout_s)
+            self.logger.record(f"{TB_NAMESPACE}/update_s", update_s)
+
+
+class PeriodicCheckpointCallback(BaseCallback):
+    """Calls ``save_fn(model, iteration)`` after every ``every`` iterations (post-update).
+
+    ``iteration`` is the global iteration count ``num_timesteps // samples_per_iteration`` (it
+    continues across ``--resume``). The save happens at the next rollout start, i.e. after the
+    update of the iteration that completed the multiple of ``every``; the final state is saved
+    by the caller after ``learn`` returns.
+    """
+
+    def __init__(
+        self,
+        save_fn: Callable[[BaseAlgorithm, int], None],
+        every: int,
+        samples_per_iteration: int,
+        verbose: int = 0,
+    ) -> None:
+        super().__init__(verbose)
+        if int(every) < 1:
+            raise ValueError(f"checkpoint every must be >= 1 iteration, got {every!r}.")
+        if int(samples_per_iteration) < 1:
+            raise ValueError(f"samples_per_iteration must be >= 1, got {samples_per_iteration!r}.")
+        self.every = int(every)
+        self.samples_per_iteration = int(samples_per_iteration)
+        self.save_fn = save_fn
+        self.last_saved_iteration: int | None = None
+        self._start_timesteps: int | None = None
+
+    def _on_training_start(self) -> None:
+        self._start_timesteps = self.model.num_timesteps
+
+    def _on_rollout_start(self) -> None:
+        if self.model.num_timesteps == self._start_timesteps:
+            return  # nothing trained yet in this run
+        iteration = self.model.num_timesteps // self.samples_per_iteration
+        if iteration % self.every == 0 and iteration != self.last_saved_iteration:
+            self.save_fn(self.model, iteration)
+            self.last_saved_iteration = iteration
+
+    def _on_step(self) -> bool:
+        return True

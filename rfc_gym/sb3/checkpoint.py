@@ -1,0 +1,223 @@
+"""Crash-safe training checkpoints: model + VecNormalize statistics + a JSON manifest.
+
+Layout of a run folder::
+
+    RUN_DIR/checkpoint.json                       manifest, written last (atomically)
+    RUN_DIR/checkpoints/model_it000010.zip        SB3 model (PPO.save)
+    RUN_DIR/checkpoints/vec_normalize_it000010.pkl VecNormalize statistics (VecNormalize.save)
+
+Every file is written to a temporary name and renamed (:func:`rfc_gym._atomic.atomic_path`), and
+each checkpoint gets new file names, so the manifest, whenever it exists, names a complete and
+consistent pair: a run killed at any moment resumes from its last manifest (losing at most the
+iterations since it). The manifest stores SHA-256 hashes; a file that does not match (truncated,
+edited, from another run) is refused. Older checkpoints are pruned after the manifest moved on.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import time
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.vec_env import VecNormalize
+
+from rfc_gym._atomic import atomic_path, atomic_write_text
+
+__all__ = [
+    "MANIFEST_NAME",
+    "CHECKPOINT_DIR",
+    "MANIFEST_FORMAT",
+    "CheckpointError",
+    "Checkpoint",
+    "sha256_file",
+    "save_checkpoint",
+    "read_checkpoint",
+    "find_checkpoint",
+]
+
+MANIFEST_NAME = "checkpoint.json"
+CHECKPOINT_DIR = "checkpoints"
+#: Bumped when the manifest's meaning changes; older manifests are refused with a clear message.
+MANIFEST_FORMAT = 1
+#: Checkpoints kept on disk (the newest one is what the manifest names; one older as a spare).
+KEEP_CHECKPOINTS = 2
+_FILE_RE = re.compile(r"^(model|vec_normalize)_it(\d+)\.(zip|pkl)$")
+_HASH_CHUNK = 1 << 20
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be used (missing, corrupt, or from a different setup)."""
+
+
+@dataclass(frozen=True)
+class Checkpoint:
+    """A verified checkpoint: its manifest and the absolute paths of its files."""
+
+    run_dir: Path
+    manifest: dict[str, Any]
+    model_path: Path
+    vec_normalize_path: Path | None
+
+    @property
+    def num_timesteps(self) -> int:
+        return int(self.manifest["num_timesteps"])
+
+    @property
+    def iteration(self) -> int:
+        return int(self.manifest["iteration"])
+
+
+def sha256_file(path: str | os.PathLike) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(_HASH_CHUNK), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def save_checkpoint(
+    run_dir: str | os.PathLike,
+    model: BaseAlgorithm,
+    vec_normalize: VecNormalize | None,
+    iteration: int,
+    meta: dict[str, Any],
+) -> Path:
+    """Write model, VecNormalize statistics and (last) the manifest; prune old checkpoints.
+
+    :param meta: run description stored in the manifest (env id, clip, env kwargs, seed, sizes…).
+    :return: the manifest path.
+    """
+    run_dir = Path(run_dir)
+    ckpt_dir = run_dir / CHECKPOINT_DIR
+    ckpt_dir.mkdir(parents=True, exist_ok=True)
+    files: dict[str, dict[str, str]] = {}
+    model_rel = f"{CHECKPOINT_DIR}/model_it{iteration:06d}.zip"
+    with atomic_path(run_dir / model_rel) as tmp:
+        model.save(tmp)  # the temp name ends in ".tmp", so SB3 appends no ".zip"
+    files["model"] = {"path": model_rel, "sha256": sha256_file(run_dir / model_rel)}
+    if vec_normalize is not None:
+        norm_rel = f"{CHECKPOINT_DIR}/vec_normalize_it{iteration:06d}.pkl"
+        with atomic_path(run_dir / norm_rel) as tmp:
+            vec_normalize.save(str(tmp))
+        files["vec_normalize"] = {"path": norm_rel, "sha256": sha256_file(run_dir / norm_rel)}
+    manifest = {
+        "format": MANIFEST_FORMAT,
+        **meta,
+        "num_timesteps": int(model.num_timesteps),
+        "iteration": int(iteration),
+        "saved_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "files": files,
+    }
+    manifest_path = run_dir / MANIFEST_NAME
+    atomic_write_text(manifest_path, json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+    _prune(ckpt_dir, keep_iteration=iteration)
+    return manifest_path
+
+
+def _prune(ckpt_dir: Path, keep_iteration: int) -> None:
+    """Delete all but the newest KEEP_CHECKPOINTS iterations (never the one just written)."""
+    iterations = sorted({int(m.group(2)) for p in ckpt_dir.iterdir() if (m := _FILE_RE.match(p.name))})
+    keep = set(iterations[-KEEP_CHECKPOINTS:]) | {keep_iteration}
+    for p in ckpt_dir.iterdir():
+        m = _FILE_RE.match(p.name)
+        if m and int(m.group(2)) not in keep:
+            p.unlink(missing_ok=True)
+
+
+def find_checkpoint(run_dir: str | os.PathLike) -> Path | None:
+    """The manifest path of ``run_dir`` if it has one."""
+    path = Path(run_dir) / MANIFEST_NAME
+    return path if path.is_file() else None
+
+
+def _verify_file(run_dir: Path, entry: dict[str, str], what: str, manifest_path: Path) -> Path:
+    path = run_dir / entry["path"]
+    if not path.is_file():
+        raise CheckpointError(
+            f"{manifest_path} names {what} file {path}, which does not exist. The run folder is "
+            "incomplete: restore the file, or start a new run (without --resume / another --out)."
+        )
+    digest = sha256_file(path)
+    if digest != entry["sha256"]:
+        raise CheckpointError(
+            f"{what} file {path} is corrupt or was replaced: its SHA-256 {digest[:12]}… does not match "
+            f"{entry['sha256'][:12]}… recorded in {manifest_path}. Restore the original file, or start "
+            "a new run (without --resume / another --out)."
+        )
+    return path
+
+
+def check_model_zip(path: Path) -> None:
+    """Refuse a file that is not a complete SB3 model zip (e.g. truncated)."""
+    try:
+        with zipfile.ZipFile(path) as zf:
+            bad = zf.testzip()
+            names = set(zf.namelist())
+    except (zipfile.BadZipFile, OSError, EOFError) as exc:
+        raise CheckpointError(
+            f"model file {path} is not a readable zip ({exc}): it is truncated or corrupt. Use an "
+            "earlier checkpoint or retrain."
+        ) from exc
+    if bad is not None or "data" not in names:
+        raise CheckpointError(
+            f"model file {path} is damaged (bad member {bad!r}) or not an SB3 model (no 'data' "
+            "entry). Use an earlier checkpoint or retrain."
+        )
+
+
+def read_checkpoint(run_dir: str | os.PathLike, expect: dict[str, Any] | None = None) -> Checkpoint:
+    """Read and verify the manifest of ``run_dir``: format, file hashes, and expected fields.
+
+    :param expect: manifest fields that must be equal (e.g. ``env_id``, ``clip``, ``obs_shape``);
+        a difference is refused, naming the field, both values and the fix.
+    :raises CheckpointError: for a missing, corrupt or mismatched checkpoint.
+    """
+    run_dir = Path(run_dir)
+    manifest_path = run_dir / MANIFEST_NAME
+    if not manifest_path.is_file():
+        raise CheckpointError(
+            f"no checkpoint in {run_dir}: {manifest_path} does not exist. Train first "
+            f"(rfc-gym train --out {run_dir} ...), or drop --resume to start a new run."
+        )
+    try:
+        manifest = json.loads(manifest_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise CheckpointError(
+            f"{manifest_path} is not valid JSON ({exc}); the run folder is damaged. Start a new run "
+            "(another --out)."
+        ) from exc
+    if not isinstance(manifest, dict) or manifest.get("format") != MANIFEST_FORMAT:
+        raise CheckpointError(
+            f"{manifest_path} has manifest format {manifest.get('format') if isinstance(manifest, dict) else None!r}; "
+            f"this rfc_gym reads format {MANIFEST_FORMAT}. Use the rfc_gym version that wrote it, or "
+            "start a new run."
+        )
+    files = manifest.get("files", {})
+    if "model" not in files:
+        raise CheckpointError(f"{manifest_path} names no model file; the run folder is damaged. Start a new run.")
+    model_path = _verify_file(run_dir, files["model"], "model", manifest_path)
+    check_model_zip(model_path)
+    norm_path = None
+    if "vec_normalize" in files:
+        norm_path = _verify_file(run_dir, files["vec_normalize"], "VecNormalize statistics", manifest_path)
+    for key, value in (expect or {}).items():
+        stored = manifest.get(key)
+        if _jsonable(stored) != _jsonable(value):
+            raise CheckpointError(
+                f"checkpoint {manifest_path} was made with {key}={stored!r}, but this run asks for "
+                f"{key}={value!r}. Resume with the same setting ({key}={stored!r}), or start a new run "
+                "in another folder (--out) without --resume."
+            )
+    return Checkpoint(run_dir=run_dir, manifest=manifest, model_path=model_path, vec_normalize_path=norm_path)
+
+
+def _jsonable(value: Any) -> Any:
+    """Normalise a value the way a JSON round trip does (tuples → lists)."""
+    return json.loads(json.dumps(value, sort_keys=True, default=str))

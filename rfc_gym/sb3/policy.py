@@ -1,0 +1,279 @@
+"""The RFC paper's PPO actor-critic for Stable-Baselines3.
+
+What the paper specifies, and how each point is realised here:
+
+* **Separate actor and critic MLPs (512, 256), ReLU.** ``net_arch=dict(pi=[512, 256],
+  vf=[512, 256])`` and ``activation_fn=nn.ReLU`` are the defaults, and the features extractor
+  (a plain ``FlattenExtractor``) is *not* shared (``share_features_extractor=False``): SB3 then
+  builds one extractor for the actor and one for the critic, and ``MlpExtractor`` has had no
+  shared layers since SB3 1.8, so no parameter is common to actor and critic.
+* **Diagonal Gaussian with a fixed standard deviation of 0.1.** ``log_std`` is filled with
+  ``log_std_init = ln 0.1``, has ``requires_grad=False`` and is left out of every optimizer
+  param group, so no update can move it. It is still a registered ``nn.Parameter`` and therefore
+  part of the ``state_dict``: save / load restores it unchanged.
+* **Actor learning rate 5e-5, critic learning rate 3e-4.** SB3 overwrites the ``lr`` of *every*
+  param group with the algorithm's schedule value before each update
+  (``BaseAlgorithm._update_learning_rate``), so per-group learning rates cannot be stored in
+  ``lr``. Instead:
+
+  - the algorithm's ``learning_rate`` (constant or schedule) **is the actor's learning rate**:
+    set ``learning_rate: 5.0e-5`` (the paper's value, :data:`PAPER_POLICY_LR`);
+  - every param group carries an ``lr_scale``; the actor group has 1, the critic group has
+    ``value_lr_ratio`` (default 6 = 3e-4 / 5e-5);
+  - :class:`LRScaledAdam` multiplies each group's ``lr`` by its ``lr_scale`` for the duration of
+    ``step()`` and restores it afterwards, so whatever SB3 (or a schedule) writes into ``lr`` is
+    the actor value and the critic always runs at ``value_lr_ratio`` times it.
+
+  Alternatively pass ``value_lr`` (the critic's absolute learning rate at the start of
+  training); the ratio is then ``value_lr / learning_rate(progress_remaining=1)`` and a schedule
+  scales both alike.
+
+RL Zoo (rl_zoo3 2.9) imports a policy given as a dotted path and ``eval``\\ s a
+``policy_kwargs`` string in a namespace that has ``nn`` and ``th``::
+
+    RFCHumanoid-Explicit-v0:
+      policy: 'rfc_gym.sb3.policy.RFCPolicy'
+      learning_rate: !!float 5e-5          # actor lr; critic = value_lr_ratio x this
+      policy_kwargs: "dict(value_lr_ratio=6.0)"
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.distributions import DiagGaussianDistribution
+from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.type_aliases import Schedule
+from torch import nn
+
+__all__ = [
+    "PAPER_POLICY_LR",
+    "PAPER_VALUE_LR",
+    "PAPER_ACTION_STD",
+    "PAPER_NET_ARCH",
+    "LRScaleMixin",
+    "LRScaledAdam",
+    "RFCPolicy",
+]
+
+#: Actor (policy) learning rate of the RFC paper; use it as the algorithm's ``learning_rate``.
+PAPER_POLICY_LR: float = 5e-5
+#: Critic (value) learning rate of the RFC paper.
+PAPER_VALUE_LR: float = 3e-4
+#: Fixed standard deviation of the Gaussian policy, in normalised action units ([-1, 1]).
+PAPER_ACTION_STD: float = 0.1
+#: Hidden layer sizes of the separate actor and critic MLPs.
+PAPER_NET_ARCH: dict[str, list[int]] = {"pi": [512, 256], "vf": [512, 256]}
+#: Adam epsilon SB3 uses for its own default Adam (it only applies it to ``th.optim.Adam``
+#: itself, so we apply it to our subclass explicitly to keep SB3's numerics).
+SB3_ADAM_EPS: float = 1e-5
+
+#: Name of the per-param-group multiplier honoured by :class:`LRScaleMixin`.
+LR_SCALE_KEY = "lr_scale"
+#: Names given to the two param groups (stored in the group dict for inspection / logging).
+ACTOR_GROUP = "actor"
+CRITIC_GROUP = "critic"
+
+
+class LRScaleMixin:
+    """Optimizer mixin: each param group's effective lr is ``group["lr"] * group["lr_scale"]``.
+
+    SB3 (and any schedule) keeps writing one value into every group's ``lr``; the multiplier is
+    applied only inside :meth:`step`, and ``lr`` is restored afterwards so that what SB3 reads
+    back and logs is its own value. Groups without ``lr_scale`` use 1.
+    """
+
+    param_groups: list[dict[str, Any]]
+
+    def step(self, closure: Any = None) -> Any:  # type: ignore[override]
+        saved = [group["lr"] for group in self.param_groups]
+        try:
+            for group in self.param_groups:
+                group["lr"] = group["lr"] * group.get(LR_SCALE_KEY, 1.0)
+            return super().step(closure)  # type: ignore[misc]
+        finally:
+            for group, lr in zip(self.param_groups, saved):
+                group["lr"] = lr
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        """Load moments and hyper-parameters, but keep the ``lr_scale`` set at construction.
+
+        The scales come from the policy's constructor arguments (``value_lr_ratio``); a
+        checkpoint must not silently override them (e.g. when a run is resumed with a new ratio).
+        """
+        scales = [group.get(LR_SCALE_KEY, 1.0) for group in self.param_groups]
+        super().load_state_dict(state_dict)  # type: ignore[misc]
+        for group, scale in zip(self.param_groups, scales):
+            group[LR_SCALE_KEY] = scale
+
+
+class LRScaledAdam(LRScaleMixin, th.optim.Adam):
+    """``torch.optim.Adam`` whose param groups honour an ``lr_scale`` multiplier."""
+
+
+class RFCPolicy(ActorCriticPolicy):
+    """PPO actor-critic of the RFC paper: separate ReLU MLPs, fixed std, per-network lr.
+
+    Observations are flattened (no shared layers); actions are a diagonal Gaussian over the
+    normalised action in [-1, 1] with a fixed standard deviation ``exp(log_std_init)``
+    (0.1 by default).
+
+    :param observation_space: any space ``FlattenExtractor`` accepts.
+    :param action_space: a ``Box`` (continuous actions only).
+    :param lr_schedule: the algorithm's learning-rate schedule = the **actor's** learning rate.
+    :param value_lr_ratio: critic lr / actor lr (default 6 = 3e-4 / 5e-5, the paper's values).
+        Mutually exclusive with ``value_lr``.
+    :param value_lr: the critic's absolute learning rate at the start of training; the ratio is
+        ``value_lr / lr_schedule(1)``. Mutually exclusive with ``value_lr_ratio``.
+    :param net_arch: ``dict(pi=[...], vf=[...])``; default (512, 256) for both.
+    :param activation_fn: default ``nn.ReLU``.
+    :param log_std_init: log of the fixed action std (default ``ln 0.1``); never trained.
+    :param share_features_extractor: default False (actor and critic share nothing).
+    :param optimizer_class: must honour ``lr_scale`` (subclass :class:`LRScaleMixin`);
+        default :class:`LRScaledAdam`.
+    Other arguments are those of ``ActorCriticPolicy``; gSDE (``use_sde=True``) is refused because
+    its std is state dependent, not fixed.
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        lr_schedule: Schedule,
+        net_arch: dict[str, list[int]] | None = None,
+        activation_fn: type[nn.Module] = nn.ReLU,
+        *,
+        value_lr_ratio: float | None = None,
+        value_lr: float | None = None,
+        log_std_init: float = math.log(PAPER_ACTION_STD),
+        share_features_extractor: bool = False,
+        use_sde: bool = False,
+        optimizer_class: type[th.optim.Optimizer] = LRScaledAdam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+        **kwargs: Any,
+    ) -> None:
+        if not isinstance(action_space, spaces.Box):
+            raise ValueError(
+                f"RFCPolicy needs a continuous Box action space (diagonal Gaussian), got "
+                f"{action_space!r}; use SB3's MlpPolicy for discrete actions."
+            )
+        if use_sde:
+            raise ValueError(
+                "RFCPolicy has a fixed action std; gSDE (use_sde=True) makes it state dependent. "
+                "Remove use_sde from the hyper-parameters (or use SB3's MlpPolicy for gSDE)."
+            )
+        if not (isinstance(optimizer_class, type) and issubclass(optimizer_class, LRScaleMixin)):
+            raise ValueError(
+                f"optimizer_class={optimizer_class!r} does not honour per-group 'lr_scale', so the "
+                "critic would train at the actor's learning rate. Use "
+                "rfc_gym.sb3.policy.LRScaledAdam, or a class deriving from LRScaleMixin."
+            )
+        if value_lr_ratio is not None and value_lr is not None:
+            raise ValueError(
+                f"Give either value_lr_ratio ({value_lr_ratio}) or value_lr ({value_lr}), not both."
+            )
+        if value_lr is not None:
+            actor_lr0 = float(lr_schedule(1.0))
+            if not (actor_lr0 > 0.0 and math.isfinite(actor_lr0)):
+                raise ValueError(
+                    f"value_lr={value_lr} needs a positive initial learning_rate to take a ratio "
+                    f"from, got learning_rate(1)={actor_lr0}; pass value_lr_ratio instead."
+                )
+            value_lr_ratio = float(value_lr) / actor_lr0
+        if value_lr_ratio is None:
+            value_lr_ratio = PAPER_VALUE_LR / PAPER_POLICY_LR
+        if not (value_lr_ratio > 0.0 and math.isfinite(value_lr_ratio)):
+            raise ValueError(f"value_lr_ratio must be a positive finite number, got {value_lr_ratio}.")
+        # Set before super().__init__, which calls _build (where the optimizer is made).
+        self.value_lr_ratio = float(value_lr_ratio)
+
+        if optimizer_kwargs is None:
+            optimizer_kwargs = {"eps": SB3_ADAM_EPS} if issubclass(optimizer_class, th.optim.Adam) else {}
+        if net_arch is None:
+            net_arch = {key: list(sizes) for key, sizes in PAPER_NET_ARCH.items()}
+        super().__init__(
+            observation_space,
+            action_space,
+            lr_schedule,
+            net_arch,
+            activation_fn,
+            log_std_init=log_std_init,
+            share_features_extractor=share_features_extractor,
+            use_sde=False,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
+            **kwargs,
+        )
+
+    # ------------------------------------------------------------------ construction
+    def _build(self, lr_schedule: Schedule) -> None:
+        super()._build(lr_schedule)
+        assert isinstance(self.action_dist, DiagGaussianDistribution)  # Box + no gSDE
+        # Fixed exploration noise: keep log_std as a (saved) parameter but never train it.
+        with th.no_grad():
+            self.log_std.fill_(self.log_std_init)
+        self.log_std.requires_grad_(False)
+        # Replace SB3's single-group optimizer with actor / critic groups.
+        self.optimizer = self.optimizer_class(  # type: ignore[call-arg]
+            self._param_groups(), lr=lr_schedule(1), **self.optimizer_kwargs
+        )
+
+    def _param_groups(self) -> list[dict[str, Any]]:
+        """Actor and critic param groups (trainable parameters only), grouped by module."""
+        actor_modules = [self.pi_features_extractor, self.mlp_extractor.policy_net, self.action_net]
+        critic_modules = [self.vf_features_extractor, self.mlp_extractor.value_net, self.value_net]
+        seen: set[int] = set()
+
+        def collect(modules: list[nn.Module]) -> list[nn.Parameter]:
+            # A shared features extractor (share_features_extractor=True) appears in both lists;
+            # its parameters go to the first group that claims them, the actor's.
+            params = []
+            for module in modules:
+                for p in module.parameters():
+                    if p.requires_grad and id(p) not in seen:
+                        seen.add(id(p))
+                        params.append(p)
+            return params
+
+        actor = collect(actor_modules)
+        critic = collect(critic_modules)
+        stray = [n for n, p in self.named_parameters() if p.requires_grad and id(p) not in seen]
+        if stray:
+            raise RuntimeError(
+                f"RFCPolicy cannot tell whether these parameters belong to the actor or the critic: "
+                f"{stray}. Add them to RFCPolicy._param_groups."
+            )
+        return [
+            {"params": actor, LR_SCALE_KEY: 1.0, "name": ACTOR_GROUP},
+            {"params": critic, LR_SCALE_KEY: self.value_lr_ratio, "name": CRITIC_GROUP},
+        ]
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        # The resolved ratio is saved (not value_lr), because a policy loaded on its own gets a
+        # dummy schedule whose initial value is 0 and no ratio could be derived from it.
+        data.update(value_lr_ratio=self.value_lr_ratio, share_features_extractor=self.share_features_extractor)
+        return data
+
+    # ------------------------------------------------------------------ introspection
+    @property
+    def action_std(self) -> float:
+        """The fixed action standard deviation (normalised action units)."""
+        return float(th.exp(self.log_std.detach()).mean())
+
+    def actor_parameters(self) -> list[nn.Parameter]:
+        """Parameters trained at the actor learning rate."""
+        return list(self._group(ACTOR_GROUP)["params"])
+
+    def critic_parameters(self) -> list[nn.Parameter]:
+        """Parameters trained at the critic learning rate."""
+        return list(self._group(CRITIC_GROUP)["params"])
+
+    def _group(self, name: str) -> dict[str, Any]:
+        for group in self.optimizer.param_groups:
+            if group.get("name") == name:
+                return group
+        raise KeyError(f"no optimizer param group named {name!r}")

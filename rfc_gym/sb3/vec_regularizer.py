@@ -1,0 +1,129 @@
+"""RFC's residual-force regulariser as an SB3 ``VecEnvWrapper`` (batched over the sub-envs).
+
+Same reward as :class:`rfc_gym.wrappers.residual_regularizer.ResidualRegularizer` (one wrapper per
+Gymnasium env), for vector envs that are not a list of Gymnasium envs (the fast RFC vector env):
+``reward_i += w_reg · r_reg(a_i)`` with r_reg computed by the same pure function on the action
+clipped to the action space, and ``infos[i]["reward_residual"]`` = the unweighted r_reg.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
+from stable_baselines3.common.vec_env.base_vec_env import VecEnvStepReturn
+
+from rfc_gym.wrappers.residual_regularizer import (
+    DEFAULT_K_CP,
+    DEFAULT_K_F,
+    DEFAULT_K_R,
+    DEFAULT_W_REG,
+    EXPLICIT_RESIDUAL_SIZE_PER_BODY,
+    IMPLICIT_RESIDUAL_SIZE,
+    INFO_KEY,
+    residual_regularizer_from_action,
+)
+
+__all__ = ["VecResidualRegularizer", "residual_layout"]
+
+_LAYOUT_ATTRS = ("residual_mode", "num_joint_actions", "residual_body_names")
+
+
+def residual_layout(venv: VecEnv) -> tuple[str, int, int]:
+    """``(residual_mode, num_joint_actions, num_residual_bodies)`` of an RFC vector env.
+
+    Looks for the attributes on the vector env itself (and what it wraps) first, then asks sub-env
+    0 through ``get_attr`` (works for ``DummyVecEnv`` / ``SubprocVecEnv`` over RFC envs).
+    """
+    values: dict[str, Any] = {}
+    for name in _LAYOUT_ATTRS:
+        obj: Any = venv
+        while obj is not None and name not in values:
+            if name in getattr(obj, "__dict__", {}) or hasattr(type(obj), name):
+                values[name] = getattr(obj, name)
+            obj = getattr(obj, "venv", None)
+        if name not in values:
+            try:
+                values[name] = venv.get_attr(name, indices=[0])[0]
+            except (AttributeError, NotImplementedError) as exc:
+                raise ValueError(
+                    f"VecResidualRegularizer needs an RFC vector env exposing {name!r} (on the vector "
+                    f"env or through get_attr); {type(venv).__name__} has none ({exc}). Wrap a vector "
+                    "env of RFCHumanoid-Implicit/Explicit envs, or give the layout explicitly."
+                ) from exc
+    return str(values["residual_mode"]), int(values["num_joint_actions"]), len(values["residual_body_names"])
+
+
+class VecResidualRegularizer(VecEnvWrapper):
+    """Adds ``w_reg · r_reg`` to every sub-env's reward (RFC-Implicit or RFC-Explicit).
+
+    :param venv: a vector env of RFC envs with a residual (not NoResidual).
+    :param w_reg, k_f, k_cp, k_r: as :class:`~rfc_gym.wrappers.residual_regularizer.ResidualRegularizer`.
+    :param layout: ``(residual_mode, num_joint_actions, num_residual_bodies)``; None: read with
+        :func:`residual_layout`.
+    """
+
+    def __init__(
+        self,
+        venv: VecEnv,
+        w_reg: float = DEFAULT_W_REG,
+        k_f: float = DEFAULT_K_F,
+        k_cp: float = DEFAULT_K_CP,
+        k_r: float = DEFAULT_K_R,
+        layout: tuple[str, int, int] | None = None,
+    ) -> None:
+        super().__init__(venv)
+        for name, value in (("w_reg", w_reg), ("k_f", k_f), ("k_cp", k_cp), ("k_r", k_r)):
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {value}.")
+        mode, num_joint, num_bodies = layout if layout is not None else residual_layout(venv)
+        if mode == "none":
+            raise ValueError(
+                "the NoResidual env has no residual to regularise; use RFCHumanoid-Implicit-v0 or "
+                "RFCHumanoid-Explicit-v0, or drop the regulariser (env_wrapper: null in the YAML)."
+            )
+        if mode not in ("implicit", "explicit"):
+            raise ValueError(f"unknown residual_mode {mode!r}; expected 'none', 'implicit' or 'explicit'.")
+        space = venv.action_space
+        if not isinstance(space, spaces.Box) or len(space.shape) != 1:
+            raise ValueError(f"expected a 1-D Box action space, got {space!r}.")
+        residual = IMPLICIT_RESIDUAL_SIZE if mode == "implicit" else EXPLICIT_RESIDUAL_SIZE_PER_BODY * num_bodies
+        if num_joint + residual != space.shape[0]:
+            raise ValueError(
+                f"action space has {space.shape[0]} components but a {mode} env with {num_joint} joint "
+                f"actions and {num_bodies} residual bodies needs {num_joint + residual}."
+            )
+        self.residual_mode, self.num_joint_actions, self.num_residual_bodies = mode, num_joint, num_bodies
+        self.w_reg, self.k_f, self.k_cp, self.k_r = float(w_reg), float(k_f), float(k_cp), float(k_r)
+        self._actions: np.ndarray | None = None
+
+    def regularizer(self, actions: np.ndarray) -> np.ndarray:
+        """Unweighted r_reg of a batch of actions ``(num_envs, action_dim)`` → ``(num_envs,)``."""
+        space = self.action_space
+        assert isinstance(space, spaces.Box)
+        clipped = np.clip(np.asarray(actions, dtype=np.float64), space.low, space.high)
+        return residual_regularizer_from_action(
+            clipped, self.residual_mode, self.num_joint_actions, self.num_residual_bodies,
+            self.k_f, self.k_cp, self.k_r,
+        )
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.array(actions, copy=True)
+        self.venv.step_async(actions)
+
+    def step_wait(self) -> VecEnvStepReturn:
+        obs, rewards, dones, infos = self.venv.step_wait()
+        if self._actions is None:
+            raise RuntimeError("step_wait() called without step_async(); call step(actions).")
+        r_reg = self.regularizer(self._actions.reshape(self.num_envs, -1))
+        self._actions = None
+        for info, value in zip(infos, r_reg):
+            info[INFO_KEY] = float(value)
+        rewards = np.asarray(rewards, dtype=np.float32) + np.float32(self.w_reg) * r_reg.astype(np.float32)
+        return obs, rewards, dones, infos
+
+    def reset(self) -> Any:
+        return self.venv.reset()

@@ -1,0 +1,494 @@
+"""Logging primitives: MuJoCo humanoids, residual forces and contacts → a rerun recording.
+
+Every function takes an explicit :class:`rerun.RecordingStream` (never rerun's global stream), so
+each env / evaluation run writes its own recording with its own recording id.
+
+Entity layout (all 3D data is in the MuJoCo **world frame**, Z-up, metres):
+
+=====================================  ===========================================================
+``world/sim/<body>``                   ``Transform3D`` per step: body pose (xpos, xquat→xyzw)
+``world/sim/<body>/<geom>``            static geom shape in the body frame (capsule, box, …)
+``world/ref/<body>[/<geom>]``          the same for the reference pose, translucent ghost
+``world/residual/force``               ``Arrows3D``: residual force f_j at its point e_j, vector =
+                                       f × ``force_scale`` (m per N, default 1 m per 500 N)
+``world/residual/torque``              ``Arrows3D``: residual torque τ_j at e_j, vector =
+                                       τ × ``torque_scale`` (m per N·m, default 1 m per 100 N·m)
+``world/contacts/points``              ``Points3D``: contact positions
+``world/contacts/normal_force``        ``Arrows3D``: normal part of the force on geom2, × scale
+``world/contacts/friction_force``      ``Arrows3D``: tangential (friction) part, × scale
+``scalars/reward/<term>``              ``Scalars``: ``info["reward_<term>"]``; ``.../total``
+``scalars/residual/force/<body>``      ``Scalars``: ‖f_j‖ in N (``.../torque/<body>``: ‖τ_j‖ N·m)
+``scalars/torque/<joint>``             ``Scalars``: joint torque, N·m (hinge) or N (slide)
+=====================================  ===========================================================
+
+Each arrow entity also carries a static ``AnyValues`` component ``scale_m_per_unit`` (and a
+``unit`` string) so the scale is visible in the viewer's selection panel and readable from the file.
+
+Timelines: ``step`` (sequence: policy steps) and ``sim_time`` (duration, seconds), both set with
+:func:`set_time`.
+"""
+
+from __future__ import annotations
+
+import uuid
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import mujoco
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from rfc_gym.math3d import quat_rotate, wxyz_to_xyzw
+
+__all__ = [
+    "APPLICATION_ID", "SIM_ROOT", "REF_ROOT", "RESIDUAL_FORCE_PATH", "RESIDUAL_TORQUE_PATH",
+    "CONTACT_POINTS_PATH", "CONTACT_NORMAL_PATH", "CONTACT_FRICTION_PATH", "SCALARS_ROOT",
+    "DEFAULT_FORCE_SCALE", "DEFAULT_TORQUE_SCALE", "DEFAULT_CONTACT_FORCE_SCALE", "GHOST_RGBA",
+    "new_recording", "default_blueprint", "log_world_axes", "log_model_static", "log_bodies",
+    "log_reference_pose", "log_residual", "log_contacts", "contact_forces_world", "log_scalar",
+    "log_scalars", "log_reward_terms", "log_residual_magnitudes", "log_joint_torques", "set_time",
+    "log_arrow_scales", "body_entity_path", "geom_entity_name", "joint_action_names",
+]
+
+APPLICATION_ID = "rfc_gym"
+
+SIM_ROOT = "world/sim"
+REF_ROOT = "world/ref"
+RESIDUAL_FORCE_PATH = "world/residual/force"
+RESIDUAL_TORQUE_PATH = "world/residual/torque"
+CONTACT_POINTS_PATH = "world/contacts/points"
+CONTACT_NORMAL_PATH = "world/contacts/normal_force"
+CONTACT_FRICTION_PATH = "world/contacts/friction_force"
+SCALARS_ROOT = "scalars"
+
+# Arrow lengths: metres of arrow per unit of force / torque. 1 m per 500 N makes a body-weight
+# residual (~600 N for a 60 kg humanoid) about as long as the humanoid's leg.
+DEFAULT_FORCE_SCALE = 1.0 / 500.0  # m per N
+DEFAULT_TORQUE_SCALE = 1.0 / 100.0  # m per N·m
+# Contact forces per contact point are a fraction of body weight; a longer scale keeps them visible.
+DEFAULT_CONTACT_FORCE_SCALE = 1.0 / 500.0  # m per N
+
+# Translucent blue for the reference ghost (RGBA in [0, 1]).
+GHOST_RGBA = (0.35, 0.6, 1.0, 0.3)
+RESIDUAL_FORCE_RGBA = (1.0, 0.2, 0.1, 1.0)
+RESIDUAL_TORQUE_RGBA = (0.7, 0.2, 1.0, 1.0)
+CONTACT_POINT_RGBA = (1.0, 0.85, 0.0, 1.0)
+CONTACT_NORMAL_RGBA = (0.1, 0.8, 0.2, 1.0)
+CONTACT_FRICTION_RGBA = (0.1, 0.6, 1.0, 1.0)
+ARROW_RADIUS = 0.008  # m, shaft radius of every force / torque arrow
+CONTACT_POINT_RADIUS = 0.015  # m
+
+# A MuJoCo plane with size 0 in x or y is infinite; rerun needs a finite slab.
+INFINITE_PLANE_HALF_EXTENT = 10.0  # m
+# Planes are drawn as a thin box whose top face is the plane (so bodies resting on it sit on it).
+PLANE_THICKNESS = 0.01  # m
+
+# MuJoCo's mjOBJ_* codes used to name objects.
+_OBJ_BODY = mujoco.mjtObj.mjOBJ_BODY
+_OBJ_GEOM = mujoco.mjtObj.mjOBJ_GEOM
+_OBJ_JOINT = mujoco.mjtObj.mjOBJ_JOINT
+
+
+# --------------------------------------------------------------------------------------------
+# Streams, blueprint, time
+# --------------------------------------------------------------------------------------------
+
+def new_recording(
+    recording_name: str | None = None,
+    application_id: str = APPLICATION_ID,
+    recording_id: str | None = None,
+) -> rr.RecordingStream:
+    """A fresh, non-global recording stream with its own recording id (a random UUID by default).
+
+    Nothing is sent anywhere until a sink is attached (``rec.save(path)``, ``rec.memory_recording()``).
+    """
+    rec = rr.RecordingStream(
+        application_id=application_id,
+        recording_id=recording_id if recording_id is not None else str(uuid.uuid4()),
+        make_default=False,
+        make_thread_default=False,
+    )
+    if recording_name is not None:
+        rec.send_recording_name(recording_name)
+    return rec
+
+
+def default_blueprint() -> rrb.Blueprint:
+    """3D view of ``world/**`` beside a time-series view of ``scalars/**``."""
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial3DView(name="humanoid", origin="/world", contents="/world/**"),
+            rrb.TimeSeriesView(name="scalars", origin="/scalars", contents="/scalars/**"),
+            column_shares=[3, 2],
+        ),
+        collapse_panels=False,
+    )
+
+
+def set_time(rec: rr.RecordingStream, step: int, sim_time: float) -> None:
+    """Set both timelines: ``step`` (policy steps, sequence) and ``sim_time`` (seconds, duration)."""
+    rec.set_time("step", sequence=int(step))
+    rec.set_time("sim_time", duration=float(sim_time))
+
+
+def log_world_axes(rec: rr.RecordingStream) -> None:
+    """Declare ``world`` right-handed Z-up (MuJoCo's convention) so the viewer's camera is upright."""
+    rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+
+
+# --------------------------------------------------------------------------------------------
+# Names and paths
+# --------------------------------------------------------------------------------------------
+
+def _name(model: mujoco.MjModel, obj: mujoco.mjtObj, idx: int, prefix: str) -> str:
+    name = mujoco.mj_id2name(model, obj, idx)
+    # Unnamed objects get their index: names must be unique among siblings of an entity path.
+    return name if name else f"{prefix}_{idx}"
+
+
+def body_entity_path(model: mujoco.MjModel, body_id: int, root: str = SIM_ROOT) -> str:
+    """``<root>/<body name>`` (escaped for rerun; unnamed bodies are ``body_<id>``)."""
+    return f"{root}/{rr.escape_entity_path_part(_name(model, _OBJ_BODY, body_id, 'body'))}"
+
+
+def geom_entity_name(model: mujoco.MjModel, geom_id: int) -> str:
+    """Entity path part of a geom: its name, or ``geom_<id>`` when unnamed (escaped for rerun)."""
+    return rr.escape_entity_path_part(_name(model, _OBJ_GEOM, geom_id, "geom"))
+
+
+def joint_action_names(model: mujoco.MjModel, num_joint_actions: int) -> list[str]:
+    """Names for the ``num_joint_actions`` entries of ``info["joint_torque"]``.
+
+    Uses the actuated joints when the model has exactly that many joint actuators, otherwise the
+    non-free joints in model order when their count matches, otherwise ``joint_<i>``.
+    """
+    if model.nu == num_joint_actions and np.all(
+        model.actuator_trntype == mujoco.mjtTrn.mjTRN_JOINT
+    ):
+        return [_name(model, _OBJ_JOINT, int(j), "joint") for j in model.actuator_trnid[:, 0]]
+    hinged = [j for j in range(model.njnt) if model.jnt_type[j] != mujoco.mjtJoint.mjJNT_FREE]
+    if len(hinged) == num_joint_actions:
+        return [_name(model, _OBJ_JOINT, j, "joint") for j in hinged]
+    return [f"joint_{i}" for i in range(num_joint_actions)]
+
+
+# --------------------------------------------------------------------------------------------
+# Geometry
+# --------------------------------------------------------------------------------------------
+
+def _rgba_u8(rgba: Sequence[float]) -> np.ndarray:
+    return np.clip(np.round(np.asarray(rgba, dtype=float) * 255.0), 0, 255).astype(np.uint8)
+
+
+def _geom_rgba(model: mujoco.MjModel, geom_id: int) -> np.ndarray:
+    """A geom's colour as MuJoCo renders it: its material's rgba if it has one, else geom_rgba."""
+    mat = model.geom_matid[geom_id]
+    return np.array(model.mat_rgba[mat] if mat >= 0 else model.geom_rgba[geom_id], dtype=float)
+
+
+def _geom_archetype(
+    model: mujoco.MjModel, geom_id: int, rgba: np.ndarray
+) -> Any | None:
+    """The rerun archetype drawing geom ``geom_id`` in its **body frame** (None: not drawable)."""
+    gtype = model.geom_type[geom_id]
+    size = model.geom_size[geom_id]
+    pos = np.array(model.geom_pos[geom_id], dtype=float)
+    quat_wxyz = np.array(model.geom_quat[geom_id], dtype=float)
+    quat = rr.Quaternion(xyzw=wxyz_to_xyzw(quat_wxyz))
+    color = _rgba_u8(rgba)
+    solid = rr.components.FillMode.Solid
+    if gtype == mujoco.mjtGeom.mjGEOM_CAPSULE:
+        # MuJoCo: centred on the geom frame, half-length size[1] along geom z.
+        # rerun: from its origin to +length along its z. So start at pos − R·(0, 0, half).
+        half = float(size[1])
+        start = pos - quat_rotate(quat_wxyz, np.array([0.0, 0.0, half]))
+        return rr.Capsules3D(
+            lengths=[2.0 * half], radii=[float(size[0])], translations=[start],
+            quaternions=[quat], colors=[color],
+        )
+    if gtype == mujoco.mjtGeom.mjGEOM_CYLINDER:
+        # Both centred, axis along z, MuJoCo size = (radius, half-length).
+        return rr.Cylinders3D(
+            lengths=[2.0 * float(size[1])], radii=[float(size[0])], centers=[pos],
+            quaternions=[quat], colors=[color], fill_mode=solid,
+        )
+    if gtype == mujoco.mjtGeom.mjGEOM_SPHERE:
+        r = float(size[0])
+        return rr.Ellipsoids3D(
+            half_sizes=[[r, r, r]], centers=[pos], quaternions=[quat], colors=[color],
+            fill_mode=solid,
+        )
+    if gtype == mujoco.mjtGeom.mjGEOM_ELLIPSOID:
+        return rr.Ellipsoids3D(
+            half_sizes=[size[:3]], centers=[pos], quaternions=[quat], colors=[color],
+            fill_mode=solid,
+        )
+    if gtype == mujoco.mjtGeom.mjGEOM_BOX:
+        return rr.Boxes3D(
+            half_sizes=[size[:3]], centers=[pos], quaternions=[quat], colors=[color],
+            fill_mode=solid,
+        )
+    if gtype == mujoco.mjtGeom.mjGEOM_PLANE:
+        hx = float(size[0]) if size[0] > 0 else INFINITE_PLANE_HALF_EXTENT
+        hy = float(size[1]) if size[1] > 0 else INFINITE_PLANE_HALF_EXTENT
+        # The slab hangs below the plane: its centre is half a thickness down the plane normal.
+        centre = pos - quat_rotate(quat_wxyz, np.array([0.0, 0.0, 0.5 * PLANE_THICKNESS]))
+        return rr.Boxes3D(
+            half_sizes=[[hx, hy, 0.5 * PLANE_THICKNESS]], centers=[centre], quaternions=[quat],
+            colors=[color], fill_mode=solid,
+        )
+    if gtype == mujoco.mjtGeom.mjGEOM_MESH:
+        mesh = model.geom_dataid[geom_id]
+        if mesh < 0:
+            return None
+        v0, nv = model.mesh_vertadr[mesh], model.mesh_vertnum[mesh]
+        f0, nf = model.mesh_faceadr[mesh], model.mesh_facenum[mesh]
+        # Mesh vertices are in the mesh frame, which the compiler aligned with the geom frame.
+        verts = quat_rotate(quat_wxyz, np.asarray(model.mesh_vert[v0:v0 + nv], dtype=float)) + pos
+        faces = np.asarray(model.mesh_face[f0:f0 + nf], dtype=np.uint32)
+        return rr.Mesh3D(vertex_positions=verts, triangle_indices=faces, albedo_factor=color)
+    return None  # height fields, SDFs, flex: not drawn
+
+
+def log_model_static(
+    rec: rr.RecordingStream,
+    model: mujoco.MjModel,
+    root: str = SIM_ROOT,
+    rgba: Sequence[float] | None = None,
+) -> list[str]:
+    """Log every visible geom's shape once (static) under ``<root>/<body>/<geom>``.
+
+    Shapes are expressed in their **body frame** (the geom's pos/quat in the body are baked in), so
+    the per-step :func:`log_bodies` transforms of ``<root>/<body>`` place them in the world.
+    Geoms with alpha 0 (MuJoCo's invisible collision-only geoms) are skipped.
+
+    :param rgba: one RGBA in [0, 1] for every geom (e.g. :data:`GHOST_RGBA`); None: the model's.
+    :return: the entity paths logged.
+    """
+    log_world_axes(rec)
+    paths: list[str] = []
+    for g in range(model.ngeom):
+        model_rgba = _geom_rgba(model, g)
+        if model_rgba[3] <= 0.0:
+            continue
+        arche = _geom_archetype(model, g, np.asarray(rgba, dtype=float) if rgba is not None else model_rgba)
+        if arche is None:
+            continue
+        path = f"{body_entity_path(model, int(model.geom_bodyid[g]), root)}/{geom_entity_name(model, g)}"
+        rec.log(path, arche, static=True)
+        paths.append(path)
+    return paths
+
+
+def log_bodies(
+    rec: rr.RecordingStream,
+    model: mujoco.MjModel,
+    data: mujoco.MjData,
+    root: str = SIM_ROOT,
+) -> None:
+    """Log each body's world pose (``data.xpos``, ``data.xquat`` wxyz → xyzw) at the current time.
+
+    The world body (id 0) never moves and is left untransformed.
+    """
+    quats = wxyz_to_xyzw(np.asarray(data.xquat, dtype=float))
+    for b in range(1, model.nbody):
+        rec.log(
+            body_entity_path(model, b, root),
+            rr.Transform3D(translation=data.xpos[b], quaternion=rr.Quaternion(xyzw=quats[b])),
+        )
+
+
+def log_reference_pose(
+    rec: rr.RecordingStream,
+    model: mujoco.MjModel,
+    ref_data: mujoco.MjData,
+    qpos: np.ndarray,
+    root: str = REF_ROOT,
+) -> None:
+    """Pose ``ref_data`` at ``qpos`` (``mj_kinematics`` only) and log its bodies under ``root``.
+
+    ``ref_data`` is a separate :class:`mujoco.MjData` of ``model`` owned by the caller, so the
+    simulated state is never touched. Log the ghost's shapes once with
+    ``log_model_static(rec, model, root, rgba=GHOST_RGBA)``.
+    """
+    ref_data.qpos[:] = qpos
+    mujoco.mj_kinematics(model, ref_data)
+    log_bodies(rec, model, ref_data, root)
+
+
+# --------------------------------------------------------------------------------------------
+# Forces
+# --------------------------------------------------------------------------------------------
+
+def log_arrow_scales(
+    rec: rr.RecordingStream,
+    force_scale: float = DEFAULT_FORCE_SCALE,
+    torque_scale: float = DEFAULT_TORQUE_SCALE,
+    contact_force_scale: float = DEFAULT_CONTACT_FORCE_SCALE,
+) -> None:
+    """Attach each arrow entity's scale (static ``AnyValues``) so viewers and readers can undo it."""
+    for path, scale, unit in (
+        (RESIDUAL_FORCE_PATH, force_scale, "N"),
+        (RESIDUAL_TORQUE_PATH, torque_scale, "N·m"),
+        (CONTACT_NORMAL_PATH, contact_force_scale, "N"),
+        (CONTACT_FRICTION_PATH, contact_force_scale, "N"),
+    ):
+        rec.log(
+            path,
+            rr.AnyValues(
+                scale_m_per_unit=float(scale), unit=unit,
+                doc=f"arrow length = value x {scale:g} m/{unit} (1 m per {1.0 / scale:g} {unit})",
+            ),
+            static=True,
+        )
+
+
+def _as_vec3(a: Any) -> np.ndarray:
+    return np.asarray(a, dtype=float).reshape(-1, 3)
+
+
+def log_residual(
+    rec: rr.RecordingStream,
+    points: np.ndarray,
+    forces: np.ndarray,
+    torques: np.ndarray | None = None,
+    names: Sequence[str] | None = None,
+    force_scale: float = DEFAULT_FORCE_SCALE,
+    torque_scale: float = DEFAULT_TORQUE_SCALE,
+) -> None:
+    """Residual forces (and torques) as arrows starting at their application points.
+
+    :param points: (nb, 3) application points e_j, world frame, m.
+    :param forces: (nb, 3) residual forces f_j, world frame, N; drawn as ``forces * force_scale``.
+    :param torques: (nb, 3) residual torques τ_j, world frame, N·m; drawn as
+        ``torques * torque_scale`` on ``world/residual/torque``. None: not logged.
+    :param names: residual body names, used in the arrow labels.
+    """
+    points, forces = _as_vec3(points), _as_vec3(forces)
+    labels = None
+    if names is not None and len(names) == len(forces):
+        labels = [f"{n} {np.linalg.norm(f):.0f} N" for n, f in zip(names, forces)]
+    rec.log(
+        RESIDUAL_FORCE_PATH,
+        rr.Arrows3D(
+            origins=points, vectors=forces * force_scale, labels=labels,
+            colors=[_rgba_u8(RESIDUAL_FORCE_RGBA)], radii=[ARROW_RADIUS],
+        ),
+    )
+    if torques is not None:
+        torques = _as_vec3(torques)
+        rec.log(
+            RESIDUAL_TORQUE_PATH,
+            rr.Arrows3D(
+                origins=points, vectors=torques * torque_scale,
+                colors=[_rgba_u8(RESIDUAL_TORQUE_RGBA)], radii=[ARROW_RADIUS],
+            ),
+        )
+
+
+def contact_forces_world(
+    model: mujoco.MjModel, data: mujoco.MjData
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Positions and world-frame forces of the ``data.ncon`` active contacts.
+
+    ``mj_contactForce`` returns the force in the contact frame, whose axes are the **rows** of
+    ``contact.frame`` (row 0 = normal, pointing from geom1 to geom2; rows 1, 2 = tangents). The
+    world force is therefore ``frame.T @ f``; it is the force geom1 exerts on geom2 (a body resting
+    on the ground plane, geom1, gets an upward normal force).
+
+    :return: ``pos`` (ncon, 3) world m, ``normal_force`` (ncon, 3) world N, ``friction_force``
+        (ncon, 3) world N (tangential part; normal + friction = total contact force).
+    """
+    ncon = int(data.ncon)
+    pos = np.array(data.contact.pos[:ncon], dtype=float).reshape(ncon, 3)
+    normal = np.zeros((ncon, 3))
+    friction = np.zeros((ncon, 3))
+    f6 = np.zeros(6)
+    for i in range(ncon):
+        mujoco.mj_contactForce(model, data, i, f6)
+        frame = np.asarray(data.contact.frame[i], dtype=float).reshape(3, 3)
+        normal[i] = f6[0] * frame[0]
+        friction[i] = f6[1] * frame[1] + f6[2] * frame[2]
+    return pos, normal, friction
+
+
+def log_contacts(
+    rec: rr.RecordingStream,
+    pos: np.ndarray,
+    normal_force: np.ndarray,
+    friction_force: np.ndarray,
+    force_scale: float = DEFAULT_CONTACT_FORCE_SCALE,
+) -> None:
+    """Contact points and their normal / friction forces (world frame; arrows × ``force_scale``).
+
+    Always logs, even with no contacts, so the previous step's contacts disappear.
+    """
+    pos, normal_force, friction_force = _as_vec3(pos), _as_vec3(normal_force), _as_vec3(friction_force)
+    rec.log(
+        CONTACT_POINTS_PATH,
+        rr.Points3D(pos, colors=[_rgba_u8(CONTACT_POINT_RGBA)], radii=[CONTACT_POINT_RADIUS]),
+    )
+    rec.log(
+        CONTACT_NORMAL_PATH,
+        rr.Arrows3D(
+            origins=pos, vectors=normal_force * force_scale,
+            colors=[_rgba_u8(CONTACT_NORMAL_RGBA)], radii=[ARROW_RADIUS],
+        ),
+    )
+    rec.log(
+        CONTACT_FRICTION_PATH,
+        rr.Arrows3D(
+            origins=pos, vectors=friction_force * force_scale,
+            colors=[_rgba_u8(CONTACT_FRICTION_RGBA)], radii=[ARROW_RADIUS],
+        ),
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Scalars
+# --------------------------------------------------------------------------------------------
+
+def log_scalar(rec: rr.RecordingStream, path: str, value: float) -> None:
+    """One ``rr.Scalars`` value at ``scalars/<path>``."""
+    rec.log(f"{SCALARS_ROOT}/{path}", rr.Scalars(float(value)))
+
+
+def log_scalars(rec: rr.RecordingStream, values: Mapping[str, float]) -> None:
+    """``rr.Scalars`` for each ``{relative path: value}`` under ``scalars/``."""
+    for path, value in values.items():
+        log_scalar(rec, path, value)
+
+
+def log_reward_terms(
+    rec: rr.RecordingStream, info: Mapping[str, Any], reward: float | None = None
+) -> None:
+    """``scalars/reward/<term>`` for every ``info["reward_<term>"]``, plus ``reward/total``."""
+    for key, value in info.items():
+        if key.startswith("reward_") and np.ndim(value) == 0:
+            log_scalar(rec, f"reward/{rr.escape_entity_path_part(key[len('reward_'):])}", value)
+    if reward is not None:
+        log_scalar(rec, "reward/total", reward)
+
+
+def log_residual_magnitudes(
+    rec: rr.RecordingStream,
+    forces: np.ndarray,
+    torques: np.ndarray | None,
+    names: Sequence[str],
+) -> None:
+    """``scalars/residual/force/<body>`` = ‖f_j‖ (N), ``scalars/residual/torque/<body>`` = ‖τ_j‖ (N·m)."""
+    forces = _as_vec3(forces)
+    for name, f in zip(names, forces):
+        log_scalar(rec, f"residual/force/{rr.escape_entity_path_part(name)}", np.linalg.norm(f))
+    if torques is not None:
+        for name, t in zip(names, _as_vec3(torques)):
+            log_scalar(rec, f"residual/torque/{rr.escape_entity_path_part(name)}", np.linalg.norm(t))
+
+
+def log_joint_torques(
+    rec: rr.RecordingStream, torques: np.ndarray, names: Sequence[str]
+) -> None:
+    """``scalars/torque/<joint>``: applied joint torques (N·m)."""
+    for name, tau in zip(names, np.asarray(torques, dtype=float).ravel()):
+        log_scalar(rec, f"torque/{rr.escape_entity_path_part(name)}", tau)

@@ -1,0 +1,208 @@
+"""RFC's residual-force regularising reward, as a Gymnasium wrapper and as pure functions.
+
+The RFC paper adds to the imitation reward r_im a term that keeps the residual forces small,
+
+    r = r_im + w_reg · r_reg,
+
+* RFC-Explicit: ``r_reg = exp(−(k_f Σ_j ‖ξ_j‖² + k_cp Σ_j ‖e_j‖²))`` with, for each residual
+  body j, ξ_j = (f_j, τ_j) the 6-D residual wrench and e_j the contact point (body frame);
+* RFC-Implicit: ``r_reg = exp(−k_r ‖η_r‖²)`` with η_r the 6-D residual wrench at the root.
+
+All quantities are the policy's **normalised** action components (the env multiplies the wrench
+by its force scale *after* this), i.e. dimensionless numbers in [-1, 1]. The env clips the
+action to its ``action_space`` before applying it, so the regulariser is computed on the clipped
+action: it penalises what was applied, and an out-of-range policy mean cannot earn an
+arbitrarily small (or large) penalty for components that had no effect beyond the bound.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, SupportsFloat
+
+import gymnasium as gym
+import numpy as np
+
+__all__ = [
+    "DEFAULT_W_REG",
+    "DEFAULT_K_F",
+    "DEFAULT_K_CP",
+    "DEFAULT_K_R",
+    "IMPLICIT_RESIDUAL_SIZE",
+    "EXPLICIT_RESIDUAL_SIZE_PER_BODY",
+    "explicit_regularizer",
+    "implicit_regularizer",
+    "residual_regularizer_from_action",
+    "ResidualRegularizer",
+    "INFO_KEY",
+]
+
+#: Weight of r_reg in the total reward.
+DEFAULT_W_REG: float = 0.1
+#: Explicit mode: weight of the squared residual wrench norms Σ_j ‖(f_j, τ_j)‖².
+DEFAULT_K_F: float = 1.0
+#: Explicit mode: weight of the squared contact-point norms Σ_j ‖e_j‖².
+DEFAULT_K_CP: float = 4.0
+#: Implicit mode: weight of the squared root wrench norm ‖η_r‖².
+DEFAULT_K_R: float = 1.0
+
+#: Implicit residual action: [force (3), torque (3)].
+IMPLICIT_RESIDUAL_SIZE = 6
+#: Explicit residual action per body: [contact point e_j (3), force f_j (3), torque τ_j (3)].
+EXPLICIT_RESIDUAL_SIZE_PER_BODY = 9
+_WRENCH_SIZE = 6
+_POINT_SIZE = 3
+
+#: Key of the unweighted r_reg in ``info`` (total reward = env reward + w_reg · this).
+INFO_KEY = "reward_residual"
+
+
+def explicit_regularizer(
+    contact_points: np.ndarray, wrenches: np.ndarray, k_f: float = DEFAULT_K_F, k_cp: float = DEFAULT_K_CP
+) -> np.ndarray:
+    """RFC-Explicit regulariser ``exp(−(k_f Σ_j ‖ξ_j‖² + k_cp Σ_j ‖e_j‖²))``, in (0, 1].
+
+    :param contact_points: e_j, shape ``(..., nb, 3)``, normalised action units (body frame).
+    :param wrenches: ξ_j = (f_j, τ_j), shape ``(..., nb, 6)``, normalised action units.
+    :param k_f: weight of the wrench term (≥ 0).
+    :param k_cp: weight of the contact-point term (≥ 0).
+    :return: shape ``(...)`` (a 0-d array for a single step).
+    """
+    e = np.asarray(contact_points, dtype=np.float64)
+    xi = np.asarray(wrenches, dtype=np.float64)
+    if e.shape[-1:] != (_POINT_SIZE,) or xi.shape[-1:] != (_WRENCH_SIZE,) or e.shape[:-1] != xi.shape[:-1]:
+        raise ValueError(
+            f"contact_points must be (..., nb, 3) and wrenches (..., nb, 6) with the same leading "
+            f"shape; got {e.shape} and {xi.shape}."
+        )
+    energy = k_f * np.sum(xi * xi, axis=(-2, -1)) + k_cp * np.sum(e * e, axis=(-2, -1))
+    return np.exp(-energy)
+
+
+def implicit_regularizer(eta: np.ndarray, k_r: float = DEFAULT_K_R) -> np.ndarray:
+    """RFC-Implicit regulariser ``exp(−k_r ‖η_r‖²)``, in (0, 1].
+
+    :param eta: root residual wrench (force, torque), shape ``(..., 6)``, normalised action units.
+    :param k_r: weight (≥ 0).
+    :return: shape ``(...)``.
+    """
+    eta = np.asarray(eta, dtype=np.float64)
+    if eta.shape[-1:] != (_WRENCH_SIZE,):
+        raise ValueError(f"eta must have shape (..., 6) = (force, torque); got {eta.shape}.")
+    return np.exp(-k_r * np.sum(eta * eta, axis=-1))
+
+
+def residual_regularizer_from_action(
+    action: np.ndarray,
+    residual_mode: str,
+    num_joint_actions: int,
+    num_residual_bodies: int = 1,
+    k_f: float = DEFAULT_K_F,
+    k_cp: float = DEFAULT_K_CP,
+    k_r: float = DEFAULT_K_R,
+) -> np.ndarray:
+    """r_reg from full (already clipped) actions ``(..., num_joint_actions + residual)``.
+
+    Splits the residual part by the env layout (see the module docstring) and applies
+    :func:`explicit_regularizer` or :func:`implicit_regularizer`. Batched over leading axes.
+    """
+    action = np.asarray(action, dtype=np.float64)
+    residual = action[..., num_joint_actions:]
+    if residual_mode == "implicit":
+        if residual.shape[-1] != IMPLICIT_RESIDUAL_SIZE:
+            raise ValueError(
+                f"implicit residual must have {IMPLICIT_RESIDUAL_SIZE} components after the "
+                f"{num_joint_actions} joint actions; the action has {residual.shape[-1]}."
+            )
+        return implicit_regularizer(residual, k_r)
+    if residual_mode == "explicit":
+        expected = EXPLICIT_RESIDUAL_SIZE_PER_BODY * num_residual_bodies
+        if residual.shape[-1] != expected:
+            raise ValueError(
+                f"explicit residual for {num_residual_bodies} bodies must have {expected} components "
+                f"after the {num_joint_actions} joint actions; the action has {residual.shape[-1]}."
+            )
+        per_body = residual.reshape(residual.shape[:-1] + (num_residual_bodies, EXPLICIT_RESIDUAL_SIZE_PER_BODY))
+        return explicit_regularizer(per_body[..., :_POINT_SIZE], per_body[..., _POINT_SIZE:], k_f, k_cp)
+    raise ValueError(f"residual_mode must be 'implicit' or 'explicit' to regularise; got {residual_mode!r}.")
+
+
+class ResidualRegularizer(gym.Wrapper):
+    """Adds ``w_reg · r_reg`` to the reward of an RFC env (Implicit or Explicit).
+
+    ``info["reward_residual"]`` holds the **unweighted** r_reg in (0, 1], so
+    ``reward = inner reward + w_reg * info["reward_residual"]``.
+
+    The layout is read from ``env.unwrapped``: ``residual_mode`` ("implicit" / "explicit"),
+    ``num_joint_actions`` and ``residual_body_names``. r_reg is computed on the action clipped to
+    the action space (what the env applies), before the env's force scaling.
+
+    :param env: an RFC env with a residual (not NoResidual).
+    :param w_reg: weight of r_reg in the reward (≥ 0).
+    :param k_f: Explicit: weight of Σ_j ‖(f_j, τ_j)‖².
+    :param k_cp: Explicit: weight of Σ_j ‖e_j‖².
+    :param k_r: Implicit: weight of ‖η_r‖².
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        w_reg: float = DEFAULT_W_REG,
+        k_f: float = DEFAULT_K_F,
+        k_cp: float = DEFAULT_K_CP,
+        k_r: float = DEFAULT_K_R,
+    ) -> None:
+        super().__init__(env)
+        for name, value in (("w_reg", w_reg), ("k_f", k_f), ("k_cp", k_cp), ("k_r", k_r)):
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{name} must be a finite number ≥ 0, got {value}.")
+        base = env.unwrapped
+        missing = [a for a in ("residual_mode", "num_joint_actions", "residual_body_names") if not hasattr(base, a)]
+        if missing:
+            raise ValueError(
+                f"ResidualRegularizer needs an RFC env exposing {missing} on env.unwrapped; got "
+                f"{type(base).__name__}. Wrap an RFCHumanoid-Implicit/Explicit env."
+            )
+        mode = base.residual_mode
+        if mode == "none":
+            raise ValueError(
+                "the NoResidual env has no residual to regularise; use RFCHumanoid-Implicit-v0 or "
+                "RFCHumanoid-Explicit-v0, or drop the ResidualRegularizer wrapper."
+            )
+        if mode not in ("implicit", "explicit"):
+            raise ValueError(f"unknown residual_mode {mode!r}; expected 'none', 'implicit' or 'explicit'.")
+        if not isinstance(env.action_space, gym.spaces.Box) or len(env.action_space.shape) != 1:
+            raise ValueError(f"expected a 1-D Box action space, got {env.action_space!r}.")
+        self.residual_mode: str = mode
+        self.num_joint_actions: int = int(base.num_joint_actions)
+        self.num_residual_bodies: int = len(base.residual_body_names)
+        residual_size = (
+            IMPLICIT_RESIDUAL_SIZE
+            if mode == "implicit"
+            else EXPLICIT_RESIDUAL_SIZE_PER_BODY * self.num_residual_bodies
+        )
+        if self.num_joint_actions + residual_size != env.action_space.shape[0]:
+            raise ValueError(
+                f"action space has {env.action_space.shape[0]} components but a {mode} env with "
+                f"{self.num_joint_actions} joint actions and {self.num_residual_bodies} residual bodies "
+                f"needs {self.num_joint_actions + residual_size}."
+            )
+        self.w_reg, self.k_f, self.k_cp, self.k_r = float(w_reg), float(k_f), float(k_cp), float(k_r)
+
+    def regularizer(self, action: np.ndarray) -> float:
+        """Unweighted r_reg of one action (clipped to the action space first)."""
+        space = self.env.action_space
+        clipped = np.clip(np.asarray(action, dtype=np.float64), space.low, space.high)
+        return float(
+            residual_regularizer_from_action(
+                clipped, self.residual_mode, self.num_joint_actions, self.num_residual_bodies,
+                self.k_f, self.k_cp, self.k_r,
+            )
+        )
+
+    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        r_reg = self.regularizer(action)
+        info = dict(info)
+        info[INFO_KEY] = r_reg
+        return obs, float(reward) + self.w_reg * r_reg, terminated, truncated, info

@@ -1,0 +1,210 @@
+"""RFCPolicy on a real Gymnasium env (Pendulum-v1): architecture, fixed std, per-network lr.
+
+The learning-rate tests rely on a property of Adam: on its first step the update of every
+parameter is ``lr * g / (|g| + eps)``, i.e. ``lr * sign(g)`` when eps is negligible. With
+``eps = 1e-12`` (test only) each parameter that received a gradient moves by exactly its
+group's learning rate, so the median |Δθ| of the actor and critic layers *is* their lr.
+``n_steps = batch_size = 64`` and ``n_epochs = 1`` make one PPO update exactly one Adam step.
+"""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3 import PPO
+from torch import nn
+
+from rfc_gym.sb3.policy import LRScaledAdam, RFCPolicy
+
+ACTOR_LR = 5e-5  # the paper's policy learning rate
+CRITIC_LR = 3e-4  # the paper's value learning rate
+TINY_EPS = 1e-12  # makes Adam's first step exactly lr * sign(grad)
+REL_TOL = 0.10  # the brief's tolerance on learning-rate ratios
+
+
+def make_model(learning_rate=ACTOR_LR, eps: float | None = TINY_EPS, **policy_kwargs) -> PPO:
+    if eps is not None:
+        policy_kwargs.setdefault("optimizer_kwargs", {"eps": eps})
+    return PPO(
+        RFCPolicy,
+        gym.make("Pendulum-v1"),
+        n_steps=64,
+        batch_size=64,
+        n_epochs=1,
+        learning_rate=learning_rate,
+        policy_kwargs=policy_kwargs,
+        seed=0,
+        device="cpu",
+    )
+
+
+# Parameter names of each network, written out independently of the policy's own grouping.
+ACTOR_PREFIXES = ("mlp_extractor.policy_net.", "action_net.")
+CRITIC_PREFIXES = ("mlp_extractor.value_net.", "value_net.")
+
+
+def snapshot(model: PPO) -> dict[str, th.Tensor]:
+    return {n: p.detach().clone() for n, p in model.policy.named_parameters()}
+
+
+def median_step(model: PPO, before: dict[str, th.Tensor], prefixes: tuple[str, ...]) -> float:
+    """Median |Δθ| over the parameters (that moved) of the layers named by ``prefixes``."""
+    deltas = [
+        (p.detach() - before[n]).abs().flatten()
+        for n, p in model.policy.named_parameters()
+        if n.startswith(prefixes)
+    ]
+    d = th.cat(deltas)
+    moved = d[d > 0]
+    assert moved.numel() > 0.5 * d.numel(), "most parameters should receive a gradient"
+    return float(moved.median())
+
+
+def test_architecture_matches_paper():
+    policy = make_model(eps=None).policy
+    for net in (policy.mlp_extractor.policy_net, policy.mlp_extractor.value_net):
+        linears = [m for m in net if isinstance(m, nn.Linear)]
+        assert [(m.in_features, m.out_features) for m in linears] == [(3, 512), (512, 256)]
+        assert sum(isinstance(m, nn.ReLU) for m in net) == 2
+    assert policy.action_net.in_features == 256 and policy.value_net.in_features == 256
+    actor = {id(p) for n, p in policy.named_parameters() if n.startswith(ACTOR_PREFIXES)}
+    critic = {id(p) for n, p in policy.named_parameters() if n.startswith(CRITIC_PREFIXES)}
+    assert actor and critic and not actor & critic
+    assert policy.share_features_extractor is False
+    assert policy.pi_features_extractor is not policy.vf_features_extractor
+    # log_std: fixed at ln 0.1, not trainable, in no optimizer group; SB3's Adam eps kept.
+    assert not policy.log_std.requires_grad
+    assert np.allclose(policy.log_std.detach().numpy(), math.log(0.1))
+    grouped = {id(p) for g in policy.optimizer.param_groups for p in g["params"]}
+    assert id(policy.log_std) not in grouped
+    assert grouped == actor | critic
+    assert isinstance(policy.optimizer, LRScaledAdam)
+    assert all(g["eps"] == 1e-5 for g in policy.optimizer.param_groups)
+
+
+def test_std_stays_fixed_through_learning():
+    model = make_model(eps=None)  # the real optimizer settings
+    log_std_before = model.policy.log_std.detach().clone()
+    model.learn(total_timesteps=192)  # three PPO updates
+    assert th.equal(model.policy.log_std.detach(), log_std_before)
+    obs = th.as_tensor(np.array([[1.0, 0.0, 0.5], [0.0, 1.0, -2.0]], dtype=np.float32))
+    std = model.policy.get_distribution(obs).distribution.stddev
+    assert th.allclose(std, th.full_like(std, 0.1), rtol=1e-6)
+
+
+def test_one_step_moves_actor_and_critic_by_their_learning_rates():
+    model = make_model()
+    before = snapshot(model)
+    model.learn(total_timesteps=64)  # exactly one Adam step
+    actor = median_step(model, before, ACTOR_PREFIXES)
+    critic = median_step(model, before, CRITIC_PREFIXES)
+    assert actor == pytest.approx(ACTOR_LR, rel=REL_TOL)
+    assert critic == pytest.approx(CRITIC_LR, rel=REL_TOL)
+    assert critic / actor == pytest.approx(6.0, rel=REL_TOL)
+    # What SB3 wrote (and logs) is restored after the step.
+    assert all(g["lr"] == ACTOR_LR for g in model.policy.optimizer.param_groups)
+
+
+def test_linear_schedule_scales_both_and_keeps_ratio():
+    # One update happens at progress_remaining = 0 (64 of 64 steps collected): lr = 0.2 * 5e-5.
+    model = make_model(learning_rate=lambda p: ACTOR_LR * (0.2 + 0.8 * p))
+    before = snapshot(model)
+    model.learn(total_timesteps=64)
+    actor = median_step(model, before, ACTOR_PREFIXES)
+    critic = median_step(model, before, CRITIC_PREFIXES)
+    assert actor == pytest.approx(0.2 * ACTOR_LR, rel=REL_TOL)
+    assert critic == pytest.approx(0.2 * CRITIC_LR, rel=REL_TOL)
+    assert critic / actor == pytest.approx(6.0, rel=REL_TOL)
+
+
+def test_save_load_round_trip_keeps_actions_std_and_ratio(tmp_path):
+    model = make_model()
+    model.learn(total_timesteps=64)
+    path = tmp_path / "rfc_ppo.zip"
+    model.save(path)
+    loaded = PPO.load(path, env=gym.make("Pendulum-v1"), device="cpu")
+    assert isinstance(loaded.policy, RFCPolicy)
+    obs = np.random.default_rng(0).uniform(-1, 1, size=(16, 3)).astype(np.float32)
+    a0, _ = model.predict(obs, deterministic=True)
+    a1, _ = loaded.predict(obs, deterministic=True)
+    np.testing.assert_array_equal(a0, a1)
+    assert not loaded.policy.log_std.requires_grad
+    log_std = loaded.policy.log_std.detach().clone()
+    # Adam's moments came back too ...
+    saved_state = model.policy.optimizer.state_dict()["state"]
+    loaded_state = loaded.policy.optimizer.state_dict()["state"]
+    assert saved_state.keys() == loaded_state.keys() and len(saved_state) > 0
+    for k in saved_state:
+        assert th.equal(saved_state[k]["exp_avg"], loaded_state[k]["exp_avg"])
+    # ... and training continues at 5e-5 / 3e-4. Forget the moments so that the next update is
+    # again a first Adam step, whose size is exactly the learning rate of each group.
+    loaded.policy.optimizer.state.clear()
+    before = snapshot(loaded)
+    loaded.learn(total_timesteps=64, reset_num_timesteps=False)
+    assert median_step(loaded, before, ACTOR_PREFIXES) == pytest.approx(ACTOR_LR, rel=REL_TOL)
+    assert median_step(loaded, before, CRITIC_PREFIXES) == pytest.approx(CRITIC_LR, rel=REL_TOL)
+    assert th.equal(loaded.policy.log_std.detach(), log_std)
+
+
+def test_value_lr_gives_absolute_critic_rate():
+    model = make_model(value_lr=1e-4)
+    assert model.policy.value_lr_ratio == pytest.approx(2.0)
+    before = snapshot(model)
+    model.learn(total_timesteps=64)
+    assert median_step(model, before, CRITIC_PREFIXES) == pytest.approx(1e-4, rel=REL_TOL)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(value_lr=1e-4, value_lr_ratio=2.0), "not both"),
+        (dict(optimizer_class=th.optim.Adam), "lr_scale"),
+        (dict(value_lr_ratio=-1.0), "positive"),
+    ],
+)
+def test_bad_arguments_are_refused(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        make_model(eps=None, **kwargs)
+
+
+def test_gsde_refused():
+    with pytest.raises(ValueError, match="use_sde"):
+        PPO(RFCPolicy, gym.make("Pendulum-v1"), use_sde=True, n_steps=64, batch_size=64, device="cpu")
+
+
+ZOO_YAML = """\
+Pendulum-v1:
+  policy: 'rfc_gym.sb3.policy.RFCPolicy'
+  n_timesteps: 64
+  n_envs: 1
+  n_steps: 64
+  batch_size: 64
+  n_epochs: 1
+  learning_rate: !!float 5e-5
+  policy_kwargs: "dict(value_lr_ratio=6.0, net_arch=dict(pi=[512, 256], vf=[512, 256]), activation_fn=nn.ReLU)"
+"""
+
+
+def test_rl_zoo_builds_the_policy_from_yaml(tmp_path):
+    exp_manager = pytest.importorskip("rl_zoo3.exp_manager")
+    import argparse
+
+    config = tmp_path / "ppo.yml"
+    config.write_text(ZOO_YAML)
+    manager = exp_manager.ExperimentManager(
+        argparse.Namespace(), "ppo", "Pendulum-v1", str(tmp_path / "logs"),
+        config=str(config), verbose=0, device="cpu",
+    )
+    model, _ = manager.setup_experiment()
+    policy = model.policy
+    assert type(policy) is RFCPolicy
+    assert policy.value_lr_ratio == pytest.approx(6.0)
+    assert [g["lr"] * g["lr_scale"] for g in policy.optimizer.param_groups] == pytest.approx(
+        [ACTOR_LR, CRITIC_LR]
+    )
+    assert policy.action_std == pytest.approx(0.1, rel=1e-6)
+    model.env.close()

@@ -1,0 +1,660 @@
+"""rerun logging: primitives on a hand-written MuJoCo model, the recorder wrapper, the SB3 callback.
+
+Every recording is read back with rerun's own reader (``rerun.chunk.RrdReader``) and compared
+with the values that were passed in or with hand-computed geometry / physics.
+"""
+
+from __future__ import annotations
+
+import gc
+import os
+import subprocess
+import sys
+import textwrap
+import warnings
+from collections import defaultdict
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+import pyarrow as pa
+import pytest
+from rerun.chunk import RrdReader
+
+from rfc_gym.math3d import quat_rotate
+from rfc_gym.viz import rerun_log as rl
+from rfc_gym.wrappers.rerun_recorder import RerunRecorder
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+# A small "humanoid": free torso capsule with hinged capsule limbs, plus a free box and a free
+# sphere (with a cylinder and a mesh on it) so every drawable geom type appears.
+TOY_MJCF = """
+<mujoco model="toy">
+  <option timestep="0.005"/>
+  <asset>
+    <mesh name="tet" vertex="0 0 0  0.1 0 0  0 0.1 0  0 0 0.1"/>
+  </asset>
+  <worldbody>
+    <geom name="floor" type="plane" size="0 0 0.1" rgba="0.8 0.8 0.8 1"/>
+    <body name="torso" pos="0 0 1.2">
+      <freejoint name="root"/>
+      <geom name="torso_geom" type="capsule" fromto="0 0 -0.2 0 0 0.2" size="0.1"/>
+      <geom type="sphere" pos="0 0 0.35" size="0.09"/>
+      <body name="left_thigh" pos="0 0.1 -0.25">
+        <joint name="left_hip" type="hinge" axis="0 1 0" range="-90 90"/>
+        <geom name="left_thigh_geom" type="capsule" fromto="0 0 0 0 0 -0.4" size="0.05"/>
+        <body name="left_shin" pos="0 0 -0.45">
+          <joint name="left_knee" type="hinge" axis="0 1 0" range="-150 0"/>
+          <geom name="left_shin_geom" type="capsule" fromto="0 0 0 0.05 0 -0.4" size="0.04"/>
+          <geom name="left_foot" type="box" pos="0.05 0 -0.45" size="0.1 0.04 0.02"/>
+        </body>
+      </body>
+      <body name="right_thigh" pos="0 -0.1 -0.25">
+        <joint name="right_hip" type="hinge" axis="0 1 0" range="-90 90"/>
+        <geom name="right_thigh_geom" type="capsule" fromto="0 0 0 0 0 -0.4" size="0.05"/>
+      </body>
+      <body name="arm" pos="0 0.15 0.15">
+        <joint name="shoulder" type="hinge" axis="1 0 0"/>
+        <geom name="arm_geom" type="capsule" fromto="0 0 0 0 0.3 0" size="0.04"/>
+        <geom name="hand" type="ellipsoid" pos="0 0.35 0" size="0.03 0.05 0.02"/>
+        <geom name="invisible" type="sphere" size="0.01" rgba="1 1 1 0"/>
+      </body>
+    </body>
+    <body name="crate" pos="1 0 0.21">
+      <freejoint/>
+      <geom name="crate_geom" type="box" size="0.1 0.15 0.2" mass="3"/>
+    </body>
+    <body name="ball" pos="-1 0 0.5">
+      <freejoint/>
+      <geom name="ball_geom" type="sphere" size="0.1"/>
+      <geom name="ball_can" type="cylinder" size="0.03 0.1" pos="0 0 0.15"/>
+      <geom name="ball_tet" type="mesh" mesh="tet" pos="0 0 -0.2"/>
+    </body>
+  </worldbody>
+  <actuator>
+    <motor joint="left_hip"/><motor joint="left_knee"/><motor joint="right_hip"/>
+    <motor joint="shoulder"/>
+  </actuator>
+</mujoco>
+"""
+
+GRAVITY = 9.81  # m/s², MuJoCo's default |gravity|
+
+
+def box_on_plane_mjcf(tilt_deg: float) -> str:
+    """A 4 kg box resting on a plane tilted by ``tilt_deg`` about +y (friction 1 > tan 15°)."""
+    return f"""
+    <mujoco>
+      <option timestep="0.002"/>
+      <worldbody>
+        <geom name="ground" type="plane" size="5 5 0.1" euler="0 {tilt_deg} 0" friction="1 0.005 0.0001"/>
+        <body name="box" pos="0 0 0.3" euler="0 {tilt_deg} 0">
+          <freejoint/>
+          <geom type="box" size="0.2 0.15 0.1" mass="4" friction="1 0.005 0.0001"/>
+        </body>
+      </worldbody>
+    </mujoco>"""
+
+
+# ------------------------------------------------------------------------------------------
+# Reading recordings back
+# ------------------------------------------------------------------------------------------
+
+_SKIP_COLUMNS = {"rerun.controls.RowId", "log_time"}
+
+
+def read_rrd(path: Path) -> dict[str, list[dict[str, Any]]]:
+    """entity path → rows; a row maps ``step`` / ``sim_time`` (s) / component names to values.
+
+    Static rows have no ``step``. Read with ``RrdReader(path).stream()`` so it also works for a
+    file whose footer has not been written yet.
+    """
+    rows: dict[str, list[dict[str, Any]]] = defaultdict(list)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # "no footer" warning for still-open files
+        reader = RrdReader(path)
+        for chunk in reader.stream():
+            batch = chunk.to_record_batch()
+            columns: dict[str, list[Any]] = {}
+            for name in batch.schema.names:
+                if name in _SKIP_COLUMNS:
+                    continue
+                col = batch.column(name)
+                if name == "sim_time":
+                    columns[name] = [None if v is None else v * 1e-9
+                                     for v in col.cast(pa.int64()).to_pylist()]
+                else:
+                    columns[name] = col.to_pylist()
+            for i in range(batch.num_rows):
+                rows[chunk.entity_path].append(
+                    {k: v[i] for k, v in columns.items() if v[i] is not None}
+                )
+    return rows
+
+
+def by_step(rows: dict[str, list[dict[str, Any]]], entity: str, component: str) -> dict[int, np.ndarray]:
+    """{step: component value as an array} for one entity's temporal rows."""
+    out = {}
+    for row in rows["/" + entity]:
+        if "step" in row and component in row:
+            value = np.asarray(row[component], dtype=float)
+            # An empty batch reads back as []; every batch that can be empty here is of 3-vectors.
+            out[row["step"]] = value if value.size else np.zeros((0, 3))
+    return out
+
+
+def static_value(rows: dict[str, list[dict[str, Any]]], entity: str, component: str) -> np.ndarray:
+    values = [r[component] for r in rows["/" + entity] if "step" not in r and component in r]
+    assert len(values) == 1, f"{entity}:{component}: {len(values)} static values"
+    return np.asarray(values[0], dtype=float)
+
+
+def has_footer(path: Path) -> bool:
+    """True when the file was closed properly (``RrdReader.store()`` needs the footer)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            RrdReader(path).store()
+        except RuntimeError as err:  # rerun 0.41: "Legacy RRD without footer: <path> ..."
+            if "without footer" in str(err):
+                return False
+            raise
+    return True
+
+
+def xyzw_rotate(q_xyzw: np.ndarray, v: np.ndarray) -> np.ndarray:
+    q = np.asarray(q_xyzw, dtype=float)
+    return quat_rotate(np.concatenate([q[3:], q[:3]]), np.asarray(v, dtype=float))
+
+
+# ------------------------------------------------------------------------------------------
+# Primitives
+# ------------------------------------------------------------------------------------------
+
+@pytest.fixture()
+def toy() -> tuple[mujoco.MjModel, mujoco.MjData]:
+    model = mujoco.MjModel.from_xml_string(TOY_MJCF)
+    return model, mujoco.MjData(model)
+
+
+def test_static_geometry_matches_mjcf(tmp_path: Path, toy) -> None:
+    model, data = toy
+    path = tmp_path / "static.rrd"
+    rec = rl.new_recording("static")
+    rec.save(path)
+    logged = rl.log_model_static(rec, model)
+    rec.disconnect()
+    rows = read_rrd(path)
+
+    # Every named visible geom, the unnamed sphere as geom_<id>; the alpha-0 geom is skipped.
+    assert "world/sim/torso/geom_2" in logged
+    assert "world/sim/arm/invisible" not in logged
+    assert "world/sim/world/floor" in logged and "world/sim/ball/ball_tet" in logged
+
+    # Shin capsule: fromto (0,0,0)→(0.05,0,−0.4) in the shin body frame, radius 0.04. rerun's
+    # capsule runs from its translation along its rotated +z for `length`.
+    ent = "world/sim/left_shin/left_shin_geom"
+    start = static_value(rows, ent, "Capsules3D:translations")[0]
+    quat = static_value(rows, ent, "Capsules3D:quaternions")[0]
+    length = static_value(rows, ent, "Capsules3D:lengths")[0]
+    end = start + xyzw_rotate(quat, [0.0, 0.0, length])
+    ends = sorted([tuple(np.round(start, 5)), tuple(np.round(end, 5))])
+    np.testing.assert_allclose(ends, sorted([(0.0, 0.0, 0.0), (0.05, 0.0, -0.4)]), atol=1e-5)
+    assert static_value(rows, ent, "Capsules3D:radii")[0] == pytest.approx(0.04)
+
+    # Foot box: centre (0.05, 0, −0.45) in the shin frame, half sizes as in the MJCF.
+    ent = "world/sim/left_shin/left_foot"
+    np.testing.assert_allclose(static_value(rows, ent, "Boxes3D:centers")[0], [0.05, 0, -0.45], atol=1e-6)
+    np.testing.assert_allclose(static_value(rows, ent, "Boxes3D:half_sizes")[0], [0.1, 0.04, 0.02], atol=1e-6)
+    # Infinite floor: a slab whose top face is z = 0.
+    centre = static_value(rows, "world/sim/world/floor", "Boxes3D:centers")[0]
+    half = static_value(rows, "world/sim/world/floor", "Boxes3D:half_sizes")[0]
+    assert centre[2] + half[2] == pytest.approx(0.0, abs=1e-6)
+    # Mesh: the tetrahedron's 4 vertices, 4 faces, shifted by the geom offset (0, 0, −0.2).
+    verts = static_value(rows, "world/sim/ball/ball_tet", "Mesh3D:vertex_positions")
+    assert verts.shape == (4, 3)
+    tet = np.array([[0, 0, 0], [0.1, 0, 0], [0, 0.1, 0], [0, 0, 0.1]]) + [0, 0, -0.2]
+    # MuJoCo re-centres meshes on their centroid and moves geom_pos by the same amount.
+    np.testing.assert_allclose(np.sort(verts, axis=0), np.sort(tet, axis=0), atol=1e-5)
+
+
+def test_capsules_in_world_match_mujoco(tmp_path: Path, toy) -> None:
+    """Body transform ∘ static capsule = MuJoCo's geom_xpos ± half-length along geom_xmat's z."""
+    model, data = toy
+    data.qpos[3:7] = [np.cos(0.3), 0.2 * np.sin(0.3), np.sin(0.3) * 0.6, np.sin(0.3) * 0.77]
+    data.qpos[3:7] /= np.linalg.norm(data.qpos[3:7])
+    data.qpos[7:11] = [0.4, -0.8, -0.3, 1.1]
+    mujoco.mj_kinematics(model, data)
+    path = tmp_path / "world.rrd"
+    rec = rl.new_recording()
+    rec.save(path)
+    rl.log_model_static(rec, model)
+    rl.set_time(rec, 0, 0.0)
+    rl.log_bodies(rec, model, data)
+    rec.disconnect()
+    rows = read_rrd(path)
+    for geom in ("torso_geom", "left_thigh_geom", "left_shin_geom", "arm_geom"):
+        g = model.geom(geom).id
+        body = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, model.geom_bodyid[g])
+        ent = f"world/sim/{body}/{geom}"
+        t = by_step(rows, f"world/sim/{body}", "Transform3D:translation")[0][0]
+        q = by_step(rows, f"world/sim/{body}", "Transform3D:quaternion")[0][0]
+        start = static_value(rows, ent, "Capsules3D:translations")[0]
+        cq = static_value(rows, ent, "Capsules3D:quaternions")[0]
+        length = static_value(rows, ent, "Capsules3D:lengths")[0]
+        p0 = t + xyzw_rotate(q, start)
+        p1 = t + xyzw_rotate(q, start + xyzw_rotate(cq, [0, 0, length]))
+        axis = data.geom_xmat[g].reshape(3, 3)[:, 2] * model.geom_size[g][1]
+        expected = sorted([tuple(data.geom_xpos[g] - axis), tuple(data.geom_xpos[g] + axis)])
+        np.testing.assert_allclose(sorted([tuple(p0), tuple(p1)]), expected, atol=1e-5)
+
+
+def simulate_and_log(model: mujoco.MjModel, data: mujoco.MjData, path: Path, steps: int = 40):
+    """Drop the toy, push the torso with a known residual wrench, log each step via the primitives.
+
+    Returns per-step ground truth: the wrench applied, its point, ncon, contacts, sim time.
+    """
+    rng = np.random.default_rng(0)
+    torso = model.body("torso").id
+    names = rl.joint_action_names(model, model.nu)
+    rec = rl.new_recording("primitives")
+    rec.save(path, default_blueprint=rl.default_blueprint())
+    rl.log_model_static(rec, model)
+    rl.log_arrow_scales(rec)
+    truth: list[dict[str, Any]] = []
+    for k in range(steps):
+        force = rng.normal(scale=200.0, size=3)
+        torque = rng.normal(scale=20.0, size=3)
+        data.xfrc_applied[torso] = np.concatenate([force, torque])
+        data.ctrl[:] = rng.normal(size=model.nu)
+        for _ in range(6):
+            mujoco.mj_step(model, data)
+        # xfrc_applied acts at the body's centre of mass.
+        point = data.xipos[torso].copy()
+        pos, normal, friction = rl.contact_forces_world(model, data)
+        info = {
+            "reward_pose": float(np.exp(-k / 10)), "reward_vel": 0.25,
+            "residual_force": force[None], "residual_torque": torque[None],
+            "residual_point": point[None], "joint_torque": data.ctrl.copy(),
+        }
+        rl.set_time(rec, k, data.time)
+        rl.log_bodies(rec, model, data)
+        rl.log_residual(rec, info["residual_point"], info["residual_force"], info["residual_torque"],
+                        names=["torso"])
+        rl.log_residual_magnitudes(rec, info["residual_force"], info["residual_torque"], ["torso"])
+        rl.log_contacts(rec, pos, normal, friction)
+        rl.log_reward_terms(rec, info, reward=info["reward_pose"] + info["reward_vel"])
+        rl.log_joint_torques(rec, info["joint_torque"], names)
+        truth.append(dict(info, ncon=int(data.ncon), contact_pos=pos, normal=normal,
+                          friction=friction, time=float(data.time), xpos=data.xpos.copy()))
+    rec.disconnect()
+    return truth
+
+
+def test_logged_values_match_inputs(tmp_path: Path, toy) -> None:
+    model, data = toy
+    path = tmp_path / "prim.rrd"
+    truth = simulate_and_log(model, data, path)
+    rows = read_rrd(path)
+    for ent in ("world/sim/torso", "world/sim/left_shin", "world/residual/force",
+                "world/residual/torque", "world/contacts/points", "world/contacts/normal_force",
+                "world/contacts/friction_force", "scalars/reward/pose", "scalars/reward/total",
+                "scalars/residual/force/torso", "scalars/torque/left_knee"):
+        assert "/" + ent in rows, f"{ent} missing; have {sorted(rows)}"
+
+    fvec = by_step(rows, "world/residual/force", "Arrows3D:vectors")
+    forig = by_step(rows, "world/residual/force", "Arrows3D:origins")
+    tvec = by_step(rows, "world/residual/torque", "Arrows3D:vectors")
+    npts = by_step(rows, "world/contacts/points", "Points3D:positions")
+    nvec = by_step(rows, "world/contacts/normal_force", "Arrows3D:vectors")
+    torso_t = by_step(rows, "world/sim/torso", "Transform3D:translation")
+    total = by_step(rows, "scalars/reward/total", "Scalars:scalars")
+    knee = by_step(rows, "scalars/torque/left_knee", "Scalars:scalars")
+    fmag = by_step(rows, "scalars/residual/force/torso", "Scalars:scalars")
+    assert sorted(fvec) == list(range(len(truth)))
+    sim_times = {r["step"]: r["sim_time"] for r in rows["/world/residual/force"] if "step" in r}
+    for k, t in enumerate(truth):
+        # Arrows are float32 on disk.
+        np.testing.assert_allclose(fvec[k][0] / rl.DEFAULT_FORCE_SCALE, t["residual_force"][0], rtol=1e-5, atol=1e-3)
+        np.testing.assert_allclose(forig[k][0], t["residual_point"][0], atol=1e-6)
+        np.testing.assert_allclose(tvec[k][0] / rl.DEFAULT_TORQUE_SCALE, t["residual_torque"][0], rtol=1e-5, atol=1e-4)
+        assert len(npts.get(k, [])) == t["ncon"]
+        if t["ncon"]:
+            np.testing.assert_allclose(npts[k], t["contact_pos"], atol=1e-6)
+            np.testing.assert_allclose(nvec[k] / rl.DEFAULT_CONTACT_FORCE_SCALE, t["normal"], rtol=1e-5, atol=1e-3)
+        np.testing.assert_allclose(torso_t[k][0], t["xpos"][model.body("torso").id], atol=1e-6)
+        assert total[k][0] == pytest.approx(t["reward_pose"] + t["reward_vel"])
+        assert knee[k][0] == pytest.approx(t["joint_torque"][1])
+        assert fmag[k][0] == pytest.approx(np.linalg.norm(t["residual_force"][0]))
+        assert sim_times[k] == pytest.approx(t["time"], abs=1e-9)
+    # The drop produced contacts and their number changed over time.
+    counts = {t["ncon"] for t in truth}
+    assert max(counts) > 0 and len(counts) > 1
+    # The scale is written next to the arrows.
+    assert static_value(rows, "world/residual/force", "scale_m_per_unit")[0] == pytest.approx(rl.DEFAULT_FORCE_SCALE)
+
+
+def test_reference_ghost_pose(tmp_path: Path, toy) -> None:
+    model, data = toy
+    qpos_before = data.qpos.copy()
+    ref_qpos = model.qpos0.copy()
+    ref_qpos[:3] = [0.3, -0.2, 1.5]  # root position; identity rotation, hinges at 0
+    path = tmp_path / "ref.rrd"
+    rec = rl.new_recording()
+    rec.save(path)
+    rl.log_model_static(rec, model, rl.REF_ROOT, rgba=rl.GHOST_RGBA)
+    rl.set_time(rec, 0, 0.0)
+    rl.log_reference_pose(rec, model, mujoco.MjData(model), ref_qpos)
+    rec.disconnect()
+    rows = read_rrd(path)
+    torso = by_step(rows, "world/ref/torso", "Transform3D:translation")[0][0]
+    thigh = by_step(rows, "world/ref/left_thigh", "Transform3D:translation")[0][0]
+    shin = by_step(rows, "world/ref/left_shin", "Transform3D:translation")[0][0]
+    np.testing.assert_allclose(torso, [0.3, -0.2, 1.5], atol=1e-6)
+    np.testing.assert_allclose(thigh, [0.3, -0.1, 1.25], atol=1e-6)  # + (0, 0.1, −0.25)
+    np.testing.assert_allclose(shin, [0.3, -0.1, 0.80], atol=1e-6)  # + (0, 0, −0.45)
+    colors = static_value(rows, "world/ref/torso/torso_geom", "Capsules3D:colors")
+    assert int(colors[0]) & 0xFF == round(rl.GHOST_RGBA[3] * 255)  # RGBA packed, alpha low byte
+    np.testing.assert_array_equal(data.qpos, qpos_before)  # the simulated state is untouched
+
+
+@pytest.mark.parametrize("tilt_deg", [0.0, 15.0])
+def test_contact_forces_balance_gravity(tilt_deg: float) -> None:
+    """A box at rest: contact forces carry its weight; on a slope, split as m·g·cos / m·g·sin."""
+    model = mujoco.MjModel.from_xml_string(box_on_plane_mjcf(tilt_deg))
+    data = mujoco.MjData(model)
+    for _ in range(1500):  # 3 s: settle
+        mujoco.mj_step(model, data)
+    assert np.linalg.norm(data.qvel) < 1e-2, "box did not come to rest"
+    pos, normal, friction = rl.contact_forces_world(model, data)
+    assert len(pos) == data.ncon >= 3
+    weight = 4.0 * GRAVITY
+    theta = np.deg2rad(tilt_deg)
+    # Plane normal: +z rotated about +y by tilt.
+    n = np.array([np.sin(theta), 0.0, np.cos(theta)])
+    nsum, fsum = normal.sum(axis=0), friction.sum(axis=0)
+    assert np.linalg.norm(nsum) == pytest.approx(weight * np.cos(theta), rel=0.02)
+    np.testing.assert_allclose(nsum / np.linalg.norm(nsum), n, atol=1e-6)
+    assert np.linalg.norm(fsum) == pytest.approx(weight * np.sin(theta), rel=0.02, abs=0.02 * weight)
+    np.testing.assert_allclose(np.abs(friction @ n), 0.0, atol=1e-9)  # friction is tangential
+    np.testing.assert_allclose(nsum + fsum, [0.0, 0.0, weight], rtol=0.0, atol=0.02 * weight)
+    # MuJoCo's own generalized constraint force on the free joint's translation (world frame).
+    np.testing.assert_allclose(nsum + fsum, data.qfrc_constraint[:3], atol=1e-6 * weight)
+
+
+# ------------------------------------------------------------------------------------------
+# Wrapper, on a toy env that has the RFC env's interface and real physics
+# ------------------------------------------------------------------------------------------
+
+class ToyRFCEnv(gym.Env):
+    """The toy model behind the RFC env interface: joint torques + an implicit residual on the torso."""
+
+    FRAME_SKIP = 6
+    RESIDUAL_SCALE = 100.0  # action units → N, N·m
+
+    def __init__(self, max_steps: int = 20) -> None:
+        self.model = mujoco.MjModel.from_xml_string(TOY_MJCF)
+        self.data = mujoco.MjData(self.model)
+        self.num_joint_actions = self.model.nu
+        self.residual_mode = "implicit"
+        self.residual_body_names = ["torso"]
+        self.dt = self.model.opt.timestep * self.FRAME_SKIP
+        qpos = np.tile(self.model.qpos0, (max_steps + 5, 1))
+        qpos[:, 2] = 1.0 + 0.01 * np.arange(len(qpos))  # reference root rises 1 cm per frame
+        self.reference = SimpleNamespace(qpos=qpos)
+        self.ref_index = 0
+        self.max_steps = max_steps
+        n = self.num_joint_actions + 6
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (n,), np.float32)
+        nobs = self.model.nq + self.model.nv
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (nobs,), np.float64)
+        self._t = 0
+
+    def _obs(self) -> np.ndarray:
+        return np.concatenate([self.data.qpos, self.data.qvel])
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        mujoco.mj_resetData(self.model, self.data)
+        mujoco.mj_forward(self.model, self.data)
+        self._t = 0
+        self.ref_index = 0
+        return self._obs(), {}
+
+    def step(self, action):
+        a = np.asarray(action, dtype=float)
+        torso = self.model.body("torso").id
+        force = a[self.num_joint_actions:self.num_joint_actions + 3] * self.RESIDUAL_SCALE
+        torque = a[self.num_joint_actions + 3:] * self.RESIDUAL_SCALE
+        self.data.ctrl[:] = a[: self.num_joint_actions]
+        self.data.xfrc_applied[torso] = np.concatenate([force, torque])
+        for _ in range(self.FRAME_SKIP):
+            mujoco.mj_step(self.model, self.data)
+        self._t += 1
+        self.ref_index = self._t
+        pos, normal, friction = rl.contact_forces_world(self.model, self.data)
+        info = {
+            "reward_pose": float(np.exp(-abs(self.data.qpos[2] - 1.0))),
+            "reward_residual": float(-1e-4 * force @ force),
+            "unstable": False,
+            "residual_force": force[None], "residual_torque": torque[None],
+            "residual_point": self.data.xipos[torso][None].copy(),
+            "contact_pos": pos, "contact_normal_force": normal, "contact_force": normal + friction,
+            "joint_torque": self.data.ctrl.copy(),
+        }
+        reward = info["reward_pose"] + info["reward_residual"]
+        truncated = self._t >= self.max_steps
+        return self._obs(), reward, False, truncated, info
+
+
+def run_episode(env: gym.Env, steps: int, seed: int = 0, raise_at: int | None = None):
+    rng = np.random.default_rng(seed)
+    env.reset(seed=seed)
+    infos, rewards = [], []
+    for k in range(steps):
+        if raise_at is not None and k == raise_at:
+            raise RuntimeError("boom inside the loop")
+        _, r, term, trunc, info = env.step(rng.uniform(-1, 1, env.action_space.shape))
+        infos.append(info)
+        rewards.append(r)
+        if term or trunc:
+            break
+    return infos, rewards
+
+
+def test_recorder_logs_info_values(tmp_path: Path) -> None:
+    path = tmp_path / "toy.rrd"
+    env = RerunRecorder(ToyRFCEnv(max_steps=8), path, recording_name="toy")
+    infos, rewards = run_episode(env, 8)
+    env.close()
+    assert has_footer(path)
+    rows = read_rrd(path)
+    fvec = by_step(rows, "world/residual/force", "Arrows3D:vectors")
+    forig = by_step(rows, "world/residual/force", "Arrows3D:origins")
+    npts = by_step(rows, "world/contacts/points", "Points3D:positions")
+    nfric = by_step(rows, "world/contacts/friction_force", "Arrows3D:vectors")
+    ghost = by_step(rows, "world/ref/torso", "Transform3D:translation")
+    total = by_step(rows, "scalars/reward/total", "Scalars:scalars")
+    assert "/scalars/reward/residual" in rows and "/scalars/torque/shoulder" in rows
+    # Step 0 is the reset state (no residual: an empty arrow set), then one state per env step.
+    assert len(fvec.get(0, [])) == 0
+    assert sorted(ghost) == list(range(len(infos) + 1))
+    for k, (info, r) in enumerate(zip(infos, rewards), start=1):
+        np.testing.assert_allclose(fvec[k] / rl.DEFAULT_FORCE_SCALE, info["residual_force"], rtol=1e-5, atol=1e-3)
+        np.testing.assert_allclose(forig[k], info["residual_point"], atol=1e-6)
+        assert len(npts.get(k, [])) == len(info["contact_pos"])
+        friction = info["contact_force"] - info["contact_normal_force"]
+        np.testing.assert_allclose(nfric.get(k, np.zeros((0, 3))) / rl.DEFAULT_CONTACT_FORCE_SCALE,
+                                   friction, rtol=1e-5, atol=1e-3)
+        assert ghost[k][0][2] == pytest.approx(1.0 + 0.01 * k)  # reference qpos[ref_index = k]
+        assert total[k][0] == pytest.approx(r)
+    assert any(len(i["contact_pos"]) for i in infos)
+
+
+def test_recorder_timelines_continue_across_episodes(tmp_path: Path) -> None:
+    path = tmp_path / "two_episodes.rrd"
+    env = RerunRecorder(ToyRFCEnv(max_steps=3), path, every=2)
+    run_episode(env, 10)
+    run_episode(env, 10)
+    env.close()
+    rows = read_rrd(path)
+    t = sorted((r["step"], r["sim_time"]) for r in rows["/world/sim/torso"] if "step" in r)
+    # every=2 over 3-step episodes: reset, step 2, step 3 (the episode end) per episode.
+    assert [s for s, _ in t] == list(range(6))
+    dt = 6 * 0.005
+    np.testing.assert_allclose([x for _, x in t], np.array([0, 2, 3, 4, 6, 7]) * dt, atol=1e-9)
+
+
+def test_two_recorders_write_two_recordings(tmp_path: Path) -> None:
+    paths = [tmp_path / "env0.rrd", tmp_path / "env1.rrd"]
+    envs = [RerunRecorder(ToyRFCEnv(max_steps=n), p) for n, p in zip((3, 5), paths)]
+    for env in envs:
+        run_episode(env, 10)
+    for env in envs:
+        env.close()
+    ids = []
+    for env, p, n in zip(envs, paths, (3, 5)):
+        recs = RrdReader(p).recordings()
+        assert len(recs) == 1
+        assert recs[0].recording_id == env.recording_id and recs[0].application_id == "rfc_gym"
+        ids.append(recs[0].recording_id)
+        steps = by_step(read_rrd(p), "world/sim/torso", "Transform3D:translation")
+        assert sorted(steps) == list(range(n + 1))  # each file holds only its own env's states
+    assert ids[0] != ids[1]
+
+
+def test_recorder_flushes_at_episode_end(tmp_path: Path) -> None:
+    path = tmp_path / "open.rrd"
+    env = RerunRecorder(ToyRFCEnv(max_steps=4), path)
+    run_episode(env, 10)
+    # Still open (no footer), but the finished episode is on disk.
+    assert not has_footer(path)
+    steps = by_step(read_rrd(path), "world/sim/torso", "Transform3D:translation")
+    assert sorted(steps) == list(range(5))
+    env.close()
+    assert has_footer(path)
+
+
+def test_recorder_file_complete_after_exception(tmp_path: Path) -> None:
+    path = tmp_path / "crash.rrd"
+    env = RerunRecorder(ToyRFCEnv(max_steps=50), path)
+    with pytest.raises(RuntimeError, match="boom"):
+        run_episode(env, 50, raise_at=6)
+    del env  # never closed: the finalizer closes the file when the wrapper is collected
+    gc.collect()
+    assert has_footer(path)
+    steps = by_step(read_rrd(path), "world/residual/force", "Arrows3D:vectors")
+    assert sorted(steps) == list(range(7))  # reset + 6 steps before the exception
+
+
+def test_recorder_file_complete_after_uncaught_exception(tmp_path: Path) -> None:
+    """An uncaught exception ends the interpreter; the atexit hook still writes a whole file."""
+    path = tmp_path / "uncaught.rrd"
+    script = textwrap.dedent(f"""
+        import sys
+        sys.path.insert(0, {str(Path(__file__).parent)!r})
+        from test_rerun import ToyRFCEnv, run_episode
+        from rfc_gym.wrappers.rerun_recorder import RerunRecorder
+        env = RerunRecorder(ToyRFCEnv(max_steps=50), {str(path)!r})
+        run_episode(env, 50, raise_at=5)
+    """)
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                          timeout=120, cwd=REPO_ROOT)
+    assert proc.returncode != 0 and "boom inside the loop" in proc.stderr
+    assert has_footer(path)
+    steps = by_step(read_rrd(path), "world/residual/force", "Arrows3D:vectors")
+    assert sorted(steps) == list(range(6))
+
+
+@pytest.mark.parametrize("kwargs", [{"path": None}, {"enabled": False}])
+def test_disabled_recorder_only_forwards(tmp_path: Path, kwargs: dict[str, Any]) -> None:
+    path = tmp_path / "never.rrd"
+    env = RerunRecorder(ToyRFCEnv(max_steps=5), **{"path": path, **kwargs})
+    assert env.recording is None and env.recording_id is None
+    infos, rewards = run_episode(env, 5)
+    env.close()
+    plain_infos, plain_rewards = run_episode(ToyRFCEnv(max_steps=5), 5)
+    assert rewards == plain_rewards
+    np.testing.assert_array_equal(infos[-1]["residual_force"], plain_infos[-1]["residual_force"])
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_recorder_rejects_bad_arguments(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="every"):
+        RerunRecorder(ToyRFCEnv(), tmp_path / "x.rrd", every=0)
+    with pytest.raises(ValueError, match="force_scale"):
+        RerunRecorder(ToyRFCEnv(), tmp_path / "x.rrd", force_scale=0.0)
+
+
+# ------------------------------------------------------------------------------------------
+# SB3 callback
+# ------------------------------------------------------------------------------------------
+
+def test_eval_callback_records_every_k_iterations(tmp_path: Path) -> None:
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    from rfc_gym.sb3.rerun_callback import RerunEvalCallback
+
+    venv = VecNormalize(DummyVecEnv([lambda: ToyRFCEnv(max_steps=8)]), norm_reward=False)
+    model = PPO("MlpPolicy", venv, n_steps=8, batch_size=8, n_epochs=1, seed=0,
+                policy_kwargs={"net_arch": [8]}, device="cpu")
+    seen: list[np.ndarray] = []
+    predict = model.predict
+
+    def spy(obs, **kw):
+        seen.append(np.array(obs))
+        return predict(obs, **kw)
+
+    model.predict = spy  # type: ignore[method-assign]
+    cb = RerunEvalCallback(lambda: ToyRFCEnv(max_steps=5), tmp_path / "run", every_iterations=2)
+    model.learn(total_timesteps=8 * 4, callback=cb)
+    files = sorted((tmp_path / "run" / "rerun").iterdir())
+    assert [f.name for f in files] == ["iter_0002.rrd", "iter_0004.rrd"]  # no temporary left
+    for f in files:
+        assert has_footer(f)
+        steps = by_step(read_rrd(f), "world/residual/force", "Arrows3D:vectors")
+        assert sorted(steps) == list(range(6))  # reset + 5 steps
+    # The policy saw VecNormalize-normalised observations: (obs − mean) / sqrt(var + eps), clipped.
+    raw0 = ToyRFCEnv().reset()[0]
+    rms = venv.obs_rms
+    expected = np.clip((raw0 - rms.mean) / np.sqrt(rms.var + venv.epsilon), -venv.clip_obs, venv.clip_obs)
+    # Two recorded episodes of 5 predictions each; [5] is the second one's reset observation
+    # (no env step happens after it, so obs_rms is still the statistics it was normalised with).
+    assert len(seen) == 10
+    np.testing.assert_allclose(seen[5], expected, rtol=1e-6, atol=1e-6)
+    assert not np.allclose(seen[5], raw0)
+
+
+# ------------------------------------------------------------------------------------------
+# The real env (written by the lead): fails until RFCHumanoid-Explicit-v0 exists
+# ------------------------------------------------------------------------------------------
+
+def test_recorder_on_real_env(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import rfc_gym  # noqa: F401  (registers the env ids)
+
+    shared = REPO_ROOT.parent / "shared" / "cmu_mocap"
+    if "RFC_GYM_DATA_DIR" not in os.environ and shared.is_dir():
+        monkeypatch.setenv("RFC_GYM_DATA_DIR", str(shared))
+    path = tmp_path / "cartwheel.rrd"
+    env = RerunRecorder(gym.make("RFCHumanoid-Explicit-v0", clip="cartwheel"), path)
+    infos, _ = run_episode(env, 5)
+    env.close()
+    assert len(infos) == 5
+    rows = read_rrd(path)
+    fvec = by_step(rows, "world/residual/force", "Arrows3D:vectors")
+    forig = by_step(rows, "world/residual/force", "Arrows3D:origins")
+    npts = by_step(rows, "world/contacts/points", "Points3D:positions")
+    for k, info in enumerate(infos, start=1):
+        nb = len(env.unwrapped.residual_body_names)
+        assert np.shape(info["residual_force"]) == (nb, 3)
+        np.testing.assert_allclose(fvec[k] / rl.DEFAULT_FORCE_SCALE, info["residual_force"], rtol=1e-5, atol=1e-3)
+        np.testing.assert_allclose(forig[k], info["residual_point"], atol=1e-5)
+        assert len(npts.get(k, [])) == len(info["contact_pos"])
+    root = mujoco.mj_id2name(env.unwrapped.model, mujoco.mjtObj.mjOBJ_BODY, 1)
+    assert f"/world/sim/{root}" in rows and f"/world/ref/{root}" in rows
+    assert any(e.startswith("/scalars/reward/") for e in rows)

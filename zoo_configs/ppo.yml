@@ -1,0 +1,40 @@
+# PPO hyper-parameters of the RFC paper (Yuan & Kitani 2020, supplement Table 2), RL Zoo format.
+#
+# This file is the ONE source of hyper-parameters for both training paths:
+#   python -m rl_zoo3.train --algo ppo --env RFCHumanoid-Implicit-v0 --gym-packages rfc_gym \
+#       -conf zoo_configs/ppo.yml --env-kwargs clip:"'cartwheel'"
+#   rfc-gym train --env RFCHumanoid-Implicit-v0 --clip cartwheel      (reads this file; its CLI
+#       flags only override sizes: --timesteps, --n-envs, --n-steps, --batch-size)
+#
+# Paper values: gamma 0.95, GAE lambda 0.95, 50 000 samples per iteration (n_envs x n_steps =
+# 16 x 3125), mini-batch 2048, 10 epochs, clip 0.2, 2000 iterations (n_timesteps = 2000 x 50 000
+# = 1e8), actor lr 5e-5 and critic lr 3e-4 (RFCPolicy: critic lr = value_lr_ratio x learning_rate),
+# fixed action std 0.1 (RFCPolicy default), actor/critic MLPs (512, 256) ReLU (RFCPolicy default).
+# Observations are normalised with running statistics, rewards are not.
+# n_envs = 16: the rollout is stepped 16 envs at a time (one per core on a 16-core machine for
+# the vector env; RL Zoo steps them in one process with DummyVecEnv).
+# NB: floats in exponent notation need !!float (PyYAML reads a bare 5e-5 as a string).
+
+RFCHumanoid-Implicit-v0: &rfc_ppo
+  n_timesteps: !!float 1e8
+  policy: 'rfc_gym.sb3.policy.RFCPolicy'
+  policy_kwargs: "dict(value_lr_ratio=6.0)"
+  learning_rate: !!float 5e-5
+  n_envs: 16
+  n_steps: 3125
+  batch_size: 2048
+  n_epochs: 10
+  gamma: 0.95
+  gae_lambda: 0.95
+  clip_range: 0.2
+  ent_coef: 0.0
+  normalize: "dict(norm_obs=True, norm_reward=False)"
+  env_wrapper: rfc_gym.wrappers.residual_regularizer.ResidualRegularizer
+
+RFCHumanoid-Explicit-v0:
+  <<: *rfc_ppo
+
+RFCHumanoid-NoResidual-v0:
+  <<: *rfc_ppo
+  # No residual force, so nothing to regularise.
+  env_wrapper: null
