@@ -40,7 +40,7 @@ from rfc_gym.config import DEFAULT_HUMANOID, HumanoidConfig
 from rfc_gym.math3d import make_continuous, mat_to_quat
 from rfc_gym.mocap.amc import read_amc
 from rfc_gym.mocap.asf import Skeleton, euler_matrix, read_asf
-from rfc_gym.mocap.clips import ClipSource, resolve_clip, resolve_skeleton
+from rfc_gym.mocap.clips import REFERENCE_FPS, ClipSource, resolve_clip, resolve_skeleton
 from rfc_gym.mocap.data import cache_root, sha256_file
 from rfc_gym.mocap.humanoid import (
     ASF_TO_MUJOCO,
@@ -54,7 +54,6 @@ from rfc_gym.mocap.humanoid import (
 # that compute a reference (see _code_hash), so an edited parser never serves a stale cache.
 REFERENCE_VERSION = 1
 _CODE_MODULES = ("asf.py", "amc.py", "humanoid.py", "reference.py")
-REFERENCE_FPS = 30.0
 # Half-width (frames at 30 Hz) of the smoothing of the per-frame floor-penetration lift.
 LIFT_WINDOW = 5
 # Penetrations shallower than this are normal soft contact and not lifted (metres).

@@ -1,0 +1,455 @@
+"""Train an RFC humanoid with SB3 PPO, the paper's way, with crash-safe checkpoints.
+
+Hyper-parameters come from ONE file, the RL Zoo YAML ``zoo_configs/ppo.yml`` (the same file
+``python -m rl_zoo3.train -conf zoo_configs/ppo.yml`` reads); callers may only override sizes
+(total timesteps, ``n_envs``, ``n_steps``, ``batch_size``).
+
+Env stack (innermost first)::
+
+    make_train_env(...)       fast RFC vector env (or DummyVecEnv / SubprocVecEnv of gym.make)
+    VecResidualRegularizer    + w_reg · r_reg (the YAML's env_wrapper ResidualRegularizer)
+    VecMonitor                episode return (regulariser included) / length for SB3's logs
+    VecNormalize              running observation normalisation only (norm_reward=False)
+
+Run folder: ``checkpoint.json`` + ``checkpoints/`` (see :mod:`rfc_gym.sb3.checkpoint`),
+``tensorboard/`` (SB3 scalars + ``rfc/*`` from :class:`~rfc_gym.sb3.callbacks.RFCTensorboardCallback`).
+"""
+
+from __future__ import annotations
+
+import copy
+import importlib
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import torch as th
+import yaml
+from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+from stable_baselines3.common.utils import set_random_seed
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecMonitor, VecNormalize
+from torch import nn
+
+import rfc_gym
+from rfc_gym.sb3.callbacks import IterationTimer, PeriodicCheckpointCallback, RFCTensorboardCallback
+from rfc_gym.sb3.checkpoint import Checkpoint, CheckpointError, read_checkpoint, save_checkpoint
+from rfc_gym.sb3.vec_regularizer import VecResidualRegularizer
+
+__all__ = [
+    "ENV_IDS",
+    "CONFIG_ENV",
+    "VEC_ENV_KINDS",
+    "LinearSchedule",
+    "ZooHyperparams",
+    "TrainConfig",
+    "TrainResult",
+    "find_config",
+    "load_hyperparams",
+    "make_train_env",
+    "wrap_train_env",
+    "train",
+]
+
+#: The RFC env ids this trainer knows.
+ENV_IDS: tuple[str, ...] = ("RFCHumanoid-Implicit-v0", "RFCHumanoid-Explicit-v0", "RFCHumanoid-NoResidual-v0")
+#: Environment variable naming the YAML when it is not passed explicitly.
+CONFIG_ENV = "RFC_GYM_PPO_CONFIG"
+#: Where the YAML lives in a source checkout (repo_root/zoo_configs/ppo.yml).
+_REPO_CONFIG = Path(rfc_gym.__file__).resolve().parent.parent / "zoo_configs" / "ppo.yml"
+#: Base vector env choices for :func:`make_train_env`.
+VEC_ENV_KINDS: tuple[str, ...] = ("auto", "fast", "dummy", "subproc")
+#: Class path of the Gymnasium regulariser in the YAML; rfc-gym train applies its VecEnv twin.
+REGULARIZER_WRAPPER = "rfc_gym.wrappers.residual_regularizer.ResidualRegularizer"
+#: TensorBoard run name (SB3 appends _1, _2…; a resumed run continues the latest one).
+TB_LOG_NAME = "PPO"
+#: Zoo keys that describe the run rather than PPO's constructor.
+_ZOO_RUN_KEYS = {"n_timesteps", "n_envs", "policy", "policy_kwargs", "normalize", "env_wrapper", "env_kwargs"}
+#: PPO constructor keys a YAML entry may set.
+_PPO_KEYS = {
+    "learning_rate", "n_steps", "batch_size", "n_epochs", "gamma", "gae_lambda", "clip_range",
+    "clip_range_vf", "normalize_advantage", "ent_coef", "vf_coef", "max_grad_norm", "use_sde",
+    "sde_sample_freq", "target_kl", "stats_window_size",
+}
+#: Keys that scale the run (and only these may be overridden from the command line).
+SIZE_KEYS = ("n_timesteps", "n_envs", "n_steps", "batch_size")
+
+
+class LinearSchedule:
+    """``initial · progress_remaining`` (RL Zoo's ``lin_<value>`` schedules), picklable."""
+
+    def __init__(self, initial: float) -> None:
+        self.initial = float(initial)
+
+    def __call__(self, progress_remaining: float) -> float:
+        return progress_remaining * self.initial
+
+    def __repr__(self) -> str:
+        return f"lin_{self.initial}"
+
+
+@dataclass
+class ZooHyperparams:
+    """One YAML entry, split into what builds the env and what builds PPO.
+
+    :ivar raw: the entry after size overrides (JSON-able; stored in the manifest).
+    :ivar n_timesteps: total samples to train on.
+    :ivar n_envs: sub-envs stepped per policy step.
+    :ivar policy: the policy class (or an SB3 policy name).
+    :ivar ppo_kwargs: keyword arguments for ``PPO(...)`` (schedules resolved, policy_kwargs evaluated).
+    :ivar normalize_kwargs: ``VecNormalize`` kwargs, or None for no normalisation.
+    :ivar wrappers: ``(class path, kwargs)`` of the YAML's ``env_wrapper`` entries, in order.
+    :ivar env_kwargs: env kwargs given in the YAML (the CLI's ``--clip`` etc. are added on top).
+    """
+
+    raw: dict[str, Any]
+    n_timesteps: int
+    n_envs: int
+    policy: Any
+    ppo_kwargs: dict[str, Any]
+    normalize_kwargs: dict[str, Any] | None
+    wrappers: list[tuple[str, dict[str, Any]]]
+    env_kwargs: dict[str, Any]
+
+    @property
+    def samples_per_iteration(self) -> int:
+        return self.n_envs * int(self.ppo_kwargs["n_steps"])
+
+
+def find_config(path: str | os.PathLike | None = None) -> Path:
+    """The hyper-parameter YAML: ``path``, else ``$RFC_GYM_PPO_CONFIG``, else the checkout's file."""
+    candidates = [Path(path)] if path is not None else []
+    if path is None and os.environ.get(CONFIG_ENV):
+        candidates.append(Path(os.environ[CONFIG_ENV]))
+    if path is None:
+        candidates.append(_REPO_CONFIG)
+    for candidate in candidates:
+        if candidate.is_file():
+            return candidate
+    raise FileNotFoundError(
+        f"PPO hyper-parameter file not found (looked at {', '.join(map(str, candidates))}). Pass "
+        f"--config PATH to zoo_configs/ppo.yml of the rfc_gym source tree, or set ${CONFIG_ENV}."
+    )
+
+
+def _eval_python(text: str, what: str) -> Any:
+    # RL Zoo evals these strings with nn / th in scope; do the same, with only harmless builtins.
+    namespace = {"__builtins__": {"dict": dict, "list": list, "tuple": tuple, "float": float, "int": int}, "nn": nn, "th": th}
+    try:
+        return eval(text, namespace)  # noqa: S307 - trusted config file, like RL Zoo
+    except Exception as exc:  # noqa: BLE001
+        raise ValueError(f"cannot evaluate {what} {text!r} from the YAML: {exc}. Write it as e.g. \"dict(a=1)\".") from exc
+
+
+def _schedule(value: Any, key: str) -> Any:
+    if isinstance(value, str):
+        kind, _, initial = value.partition("_")
+        if kind != "lin":
+            raise ValueError(f"{key}: {value!r} is not a number or 'lin_<value>'; fix the YAML.")
+        return LinearSchedule(float(initial))
+    if isinstance(value, (int, float)):
+        return float(value)
+    raise ValueError(f"{key}: {value!r} is not a number or 'lin_<value>'; fix the YAML.")
+
+
+def _import(path: str) -> Any:
+    module, _, name = path.rpartition(".")
+    try:
+        return getattr(importlib.import_module(module), name)
+    except (ImportError, AttributeError) as exc:
+        raise ValueError(f"cannot import {path!r} named in the YAML ({exc}); fix the dotted path.") from exc
+
+
+def _wrapper_entries(value: Any) -> list[tuple[str, dict[str, Any]]]:
+    """RL Zoo's ``env_wrapper`` forms: null, "a.B", {"a.B": {kw}}, or a list of those."""
+    if value is None:
+        return []
+    items = value if isinstance(value, list) else [value]
+    out = []
+    for item in items:
+        if isinstance(item, str):
+            out.append((item, {}))
+        elif isinstance(item, dict) and len(item) == 1:
+            name, kwargs = next(iter(item.items()))
+            out.append((str(name), dict(kwargs or {})))
+        else:
+            raise ValueError(f"env_wrapper entry {item!r} must be a class path or {{path: {{kwargs}}}}; fix the YAML.")
+    return out
+
+
+def load_hyperparams(
+    env_id: str, config: str | os.PathLike | None = None, overrides: dict[str, int | None] | None = None
+) -> ZooHyperparams:
+    """Read ``env_id``'s entry of the YAML and apply size overrides (None values are ignored).
+
+    :raises ValueError: unknown env id, an override of a non-size key, or a key we do not support.
+    """
+    path = find_config(config)
+    with open(path) as fh:
+        table = yaml.safe_load(fh)
+    if not isinstance(table, dict) or env_id not in table:
+        known = ", ".join(sorted(table)) if isinstance(table, dict) else "none"
+        raise ValueError(f"{path} has no entry for {env_id!r}; entries: {known}. Add one or fix --env.")
+    raw = copy.deepcopy(table[env_id])
+    for key, value in (overrides or {}).items():
+        if key not in SIZE_KEYS:
+            raise ValueError(f"only sizes may be overridden ({', '.join(SIZE_KEYS)}); got {key!r}. Edit {path} instead.")
+        if value is not None:
+            if int(value) < 1:
+                raise ValueError(f"{key} must be >= 1, got {value}.")
+            raw[key] = int(value)
+    unknown = set(raw) - _ZOO_RUN_KEYS - _PPO_KEYS
+    if unknown:
+        raise ValueError(
+            f"{path} entry {env_id!r} has keys rfc-gym train does not support: {sorted(unknown)}; "
+            f"supported: {sorted(_ZOO_RUN_KEYS | _PPO_KEYS)}. Remove them or train with RL Zoo."
+        )
+    ppo_kwargs = {k: raw[k] for k in _PPO_KEYS if k in raw}
+    for key in ("learning_rate", "clip_range", "clip_range_vf"):
+        if key in ppo_kwargs:
+            ppo_kwargs[key] = _schedule(ppo_kwargs[key], key)
+    ppo_kwargs.setdefault("n_steps", 2048)
+    policy_kwargs = raw.get("policy_kwargs")
+    if isinstance(policy_kwargs, str):
+        policy_kwargs = _eval_python(policy_kwargs, "policy_kwargs")
+    if policy_kwargs:
+        ppo_kwargs["policy_kwargs"] = dict(policy_kwargs)
+    policy = raw.get("policy", "MlpPolicy")
+    if isinstance(policy, str) and "." in policy:
+        policy = _import(policy)
+    normalize = raw.get("normalize", False)
+    normalize_kwargs: dict[str, Any] | None
+    if isinstance(normalize, str):
+        normalize = _eval_python(normalize, "normalize")
+    if normalize is True:
+        normalize_kwargs = {}
+    elif isinstance(normalize, dict):
+        normalize_kwargs = dict(normalize)
+    else:
+        normalize_kwargs = None
+    if normalize_kwargs is not None and "gamma" in raw:
+        normalize_kwargs["gamma"] = float(raw["gamma"])  # as RL Zoo does (only used by norm_reward)
+    return ZooHyperparams(
+        raw=raw,
+        n_timesteps=int(float(raw["n_timesteps"])),
+        n_envs=int(raw.get("n_envs", 1)),
+        policy=policy,
+        ppo_kwargs=ppo_kwargs,
+        normalize_kwargs=normalize_kwargs,
+        wrappers=_wrapper_entries(raw.get("env_wrapper")),
+        env_kwargs=dict(raw.get("env_kwargs") or {}),
+    )
+
+
+def _fast_vec_env_factory() -> Any | None:
+    try:
+        module = importlib.import_module("rfc_gym.envs.vector")
+    except ImportError:
+        return None
+    return getattr(module, "make_sb3_vec_env", None)
+
+
+def make_train_env(
+    env_id: str, n_envs: int, seed: int, env_kwargs: dict[str, Any] | None = None, kind: str = "auto"
+) -> VecEnv:
+    """The base (unwrapped) vector env of the rollout: THE place that picks the implementation.
+
+    :param kind: ``"fast"`` the RFC vector env (``rfc_gym.envs.vector.make_sb3_vec_env``),
+        ``"dummy"`` / ``"subproc"`` SB3's DummyVecEnv / SubprocVecEnv over ``gym.make(env_id)``,
+        ``"auto"`` fast when available, else dummy.
+    :param seed: sub-env i is seeded with ``seed + i``.
+    """
+    if kind not in VEC_ENV_KINDS:
+        raise ValueError(f"unknown vector env kind {kind!r}; choose one of {', '.join(VEC_ENV_KINDS)}.")
+    env_kwargs = dict(env_kwargs or {})
+    fast = _fast_vec_env_factory() if kind in ("auto", "fast") else None
+    if kind == "fast" and fast is None:
+        raise ValueError(
+            "the fast RFC vector env (rfc_gym.envs.vector.make_sb3_vec_env) is not available in this "
+            "install; use --vec-env dummy or subproc."
+        )
+    if fast is not None:
+        return fast(env_id, n_envs, seed, **env_kwargs)
+    import rfc_gym.envs  # noqa: F401 - registers the ids in this (and every worker) process
+
+    def make(rank: int):
+        def _thunk() -> gym.Env:
+            import rfc_gym.envs  # noqa: F401, PLC0415 - SubprocVecEnv workers start from scratch
+
+            return gym.make(env_id, **env_kwargs)
+
+        return _thunk
+
+    factories = [make(i) for i in range(n_envs)]
+    venv: VecEnv = SubprocVecEnv(factories, start_method="spawn") if kind == "subproc" else DummyVecEnv(factories)
+    venv.seed(seed)
+    return venv
+
+
+def wrap_train_env(venv: VecEnv, hp: ZooHyperparams, vec_normalize_path: str | os.PathLike | None = None) -> VecEnv:
+    """Regulariser (if the YAML asks for it), VecMonitor, then VecNormalize (new or loaded)."""
+    for name, kwargs in hp.wrappers:
+        if name != REGULARIZER_WRAPPER:
+            raise ValueError(
+                f"env_wrapper {name!r} has no vector-env version in rfc-gym train (only {REGULARIZER_WRAPPER}); "
+                "remove it from the YAML or train with RL Zoo (python -m rl_zoo3.train)."
+            )
+        venv = VecResidualRegularizer(venv, **kwargs)
+    venv = VecMonitor(venv)
+    if hp.normalize_kwargs is None:
+        return venv
+    if vec_normalize_path is not None:
+        venv = VecNormalize.load(str(vec_normalize_path), venv)
+        venv.training = True  # keep updating the running statistics where they left off
+        return venv
+    return VecNormalize(venv, **hp.normalize_kwargs)
+
+
+@dataclass
+class TrainConfig:
+    """What to train and where (see ``rfc-gym train --help``).
+
+    :ivar timesteps: total samples of the run (None: the YAML's n_timesteps; on --resume the
+        target stored in the checkpoint).
+    :ivar n_envs, n_steps, batch_size: size overrides of the YAML (None: YAML / checkpoint).
+    :ivar checkpoint_every: K, save after every K iterations (plus at the end).
+    :ivar threads: torch CPU threads (None: torch's default).
+    """
+
+    env_id: str
+    clip: str
+    out_dir: Path
+    timesteps: int | None = None
+    n_envs: int | None = None
+    n_steps: int | None = None
+    batch_size: int | None = None
+    seed: int = 0
+    checkpoint_every: int = 10
+    resume: bool = False
+    threads: int | None = None
+    config: Path | None = None
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    vec_env: str = "auto"
+    progress_bar: bool = True
+    tensorboard: bool = True
+    device: str = "cpu"
+    verbose: int = 1
+    extra_callbacks: list[BaseCallback] = field(default_factory=list)
+
+
+@dataclass
+class TrainResult:
+    model: PPO
+    run_dir: Path
+    checkpoint: Checkpoint
+    timer: IterationTimer
+
+
+def _json_safe(value: Any) -> Any:
+    return json.loads(json.dumps(value, default=repr))
+
+
+def _check_resume_sizes(cfg: TrainConfig, manifest: dict[str, Any], path: Path) -> None:
+    for key, asked in (("n_envs", cfg.n_envs), ("n_steps", cfg.n_steps), ("batch_size", cfg.batch_size)):
+        if asked is not None and int(asked) != int(manifest[key]):
+            raise CheckpointError(
+                f"checkpoint {path} was trained with {key}={manifest[key]}, --resume asks for {asked}: "
+                f"an exact continuation needs the same size. Drop --{key.replace('_', '-')} or start a new "
+                "run (another --out)."
+            )
+
+
+def train(cfg: TrainConfig) -> TrainResult:
+    """Train (or resume) one run; returns the model and the final checkpoint."""
+    if cfg.env_id not in ENV_IDS:
+        raise ValueError(f"unknown env id {cfg.env_id!r}; valid: {', '.join(ENV_IDS)}.")
+    if cfg.threads is not None:
+        th.set_num_threads(int(cfg.threads))
+    run_dir = Path(cfg.out_dir)
+    env_kwargs = {**cfg.env_kwargs, "clip": cfg.clip}
+    ckpt: Checkpoint | None = None
+    if cfg.resume:
+        ckpt = read_checkpoint(run_dir, expect={"env_id": cfg.env_id, "clip": cfg.clip, "env_kwargs": _json_safe(env_kwargs)})
+        _check_resume_sizes(cfg, ckpt.manifest, run_dir / "checkpoint.json")
+        sizes = {k: ckpt.manifest[k] for k in ("n_envs", "n_steps", "batch_size")}
+        target = int(cfg.timesteps) if cfg.timesteps is not None else int(ckpt.manifest["total_timesteps"])
+        seed = int(ckpt.manifest["seed"])
+    else:
+        if (run_dir / "checkpoint.json").exists():
+            raise CheckpointError(
+                f"{run_dir} already holds a run ({run_dir / 'checkpoint.json'}). Add --resume to continue "
+                "it, or choose another --out."
+            )
+        sizes = {"n_envs": cfg.n_envs, "n_steps": cfg.n_steps, "batch_size": cfg.batch_size}
+        target = None if cfg.timesteps is None else int(cfg.timesteps)
+        seed = int(cfg.seed)
+    hp = load_hyperparams(cfg.env_id, cfg.config, {**sizes, "n_timesteps": target})
+    if cfg.env_id.endswith("NoResidual-v0") and any(n == REGULARIZER_WRAPPER for n, _ in hp.wrappers):
+        raise ValueError(f"the YAML applies {REGULARIZER_WRAPPER} to {cfg.env_id}, which has no residual; set env_wrapper: null.")
+    env_kwargs = {**hp.env_kwargs, **env_kwargs}
+    set_random_seed(seed)
+
+    base = make_train_env(cfg.env_id, hp.n_envs, seed, env_kwargs, kind=cfg.vec_env)
+    obs_shape = list(base.observation_space.shape or ())
+    action_shape = list(base.action_space.shape or ())
+    if ckpt is not None:
+        for key, now in (("obs_shape", obs_shape), ("action_shape", action_shape)):
+            if list(ckpt.manifest[key]) != now:
+                base.close()
+                raise CheckpointError(
+                    f"checkpoint {run_dir / 'checkpoint.json'} was made for {key}={ckpt.manifest[key]} but "
+                    f"{cfg.env_id} with clip {cfg.clip!r} now has {key}={now} (the env changed). Start a "
+                    "new run (another --out) without --resume."
+                )
+    venv = wrap_train_env(base, hp, ckpt.vec_normalize_path if ckpt is not None else None)
+    tb_dir = str(run_dir / "tensorboard") if cfg.tensorboard else None
+    if ckpt is not None:
+        model = PPO.load(ckpt.model_path, env=venv, device=cfg.device)
+        model.tensorboard_log = tb_dir
+        model.verbose = cfg.verbose
+    else:
+        model = PPO(hp.policy, venv, seed=seed, device=cfg.device, tensorboard_log=tb_dir, verbose=cfg.verbose, **hp.ppo_kwargs)
+
+    meta = {
+        "env_id": cfg.env_id,
+        "clip": cfg.clip,
+        "env_kwargs": _json_safe(env_kwargs),
+        "seed": seed,
+        "n_envs": hp.n_envs,
+        "n_steps": int(hp.ppo_kwargs["n_steps"]),
+        "batch_size": int(model.batch_size),
+        "samples_per_iteration": hp.samples_per_iteration,
+        "total_timesteps": hp.n_timesteps,
+        "obs_shape": obs_shape,
+        "action_shape": action_shape,
+        "hyperparams": _json_safe(hp.raw),
+        "vec_env": type(base).__name__,
+        "rfc_gym_version": rfc_gym.__version__,
+    }
+
+    def save(m: PPO, iteration: int) -> None:
+        save_checkpoint(run_dir, m, m.get_vec_normalize_env(), iteration, meta)
+
+    timer = IterationTimer()
+    checkpoints = PeriodicCheckpointCallback(save, cfg.checkpoint_every, hp.samples_per_iteration)
+    callbacks = CallbackList([timer, RFCTensorboardCallback(timer), checkpoints, *cfg.extra_callbacks])
+    remaining = hp.n_timesteps - model.num_timesteps
+    try:
+        if remaining > 0:
+            model.learn(
+                total_timesteps=remaining,
+                callback=callbacks,
+                reset_num_timesteps=ckpt is None,
+                tb_log_name=TB_LOG_NAME,
+                progress_bar=cfg.progress_bar,
+            )
+        final_iteration = model.num_timesteps // hp.samples_per_iteration
+        if ckpt is None or final_iteration != ckpt.iteration:
+            save(model, final_iteration)
+    finally:
+        venv.close()
+    return TrainResult(model=model, run_dir=run_dir, checkpoint=read_checkpoint(run_dir), timer=timer)
+
