@@ -4,6 +4,8 @@ Importing the package registers the environment ids (``import rfc_gym`` or
 ``gym.make("rfc_gym:RFCHumanoid-Explicit-v0")``); nothing heavy is imported here.
 """
 
+import importlib
+
 import gymnasium as gym
 
 __version__ = "0.1.0"
@@ -22,3 +24,10 @@ for _id, _mode in ENV_IDS.items():
             vector_entry_point="rfc_gym.envs.vector:RFCHumanoidVectorEnv",
             kwargs={"residual": _mode},
         )
+
+
+def __getattr__(name: str):
+    # `rfc_gym.wrappers` without an explicit import, and without importing it eagerly.
+    if name in ("wrappers", "envs", "mocap", "sb3", "kinematic", "viz", "metrics"):
+        return importlib.import_module(f"rfc_gym.{name}")
+    raise AttributeError(f"module 'rfc_gym' has no attribute {name!r}")

@@ -25,31 +25,45 @@ def quat_normalize(q: np.ndarray) -> np.ndarray:
     return q / np.linalg.norm(q, axis=-1, keepdims=True)
 
 
+# Speed (these run a few dozen times per env step on tiny arrays, where each NumPy call costs
+# ~0.3 µs and np.cross / np.moveaxis / np.stack cost 4–20 µs): the products below are written
+# with precomputed index and sign tables. They perform exactly the same floating-point operations
+# in the same order as the textbook component formulas (x − y is computed as x + (−y), which IEEE
+# rounds identically), so results are bitwise unchanged.
+# Hamilton product, column i: a_i · (b permuted by _MUL_PERM[i]) · _MUL_SIGN[i] (i = x, y, z).
+_MUL_PERM = np.array([[1, 0, 3, 2], [2, 3, 0, 1], [3, 2, 1, 0]])
+_MUL_SIGN = np.array([[-1.0, 1.0, -1.0, 1.0], [-1.0, 1.0, 1.0, -1.0], [-1.0, -1.0, 1.0, 1.0]])
+_CONJ_SIGN = np.array([1.0, -1.0, -1.0, -1.0])
+# Cross product u × v = u[_C1]·v[_C2] − u[_C2]·v[_C1] (component order of np.cross).
+_C1 = np.array([1, 2, 0])
+_C2 = np.array([2, 0, 1])
+
+
+def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    return u.take(_C1, axis=-1) * v.take(_C2, axis=-1) - u.take(_C2, axis=-1) * v.take(_C1, axis=-1)
+
+
 def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product a ⊗ b (apply b first, then a)."""
-    aw, ax, ay, az = np.moveaxis(a, -1, 0)
-    bw, bx, by, bz = np.moveaxis(b, -1, 0)
-    return np.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        axis=-1,
-    )
+    a = np.asarray(a)
+    b = np.asarray(b)
+    # (…, 3, 4): row i is a_i times b permuted and signed for column i (i = x, y, z).
+    t = a[..., 1:, None] * (b.take(_MUL_PERM, axis=-1) * _MUL_SIGN)
+    return a[..., 0:1] * b + t[..., 0, :] + t[..., 1, :] + t[..., 2, :]
 
 
 def quat_conj(q: np.ndarray) -> np.ndarray:
-    return q * np.array([1.0, -1.0, -1.0, -1.0])
+    return q * _CONJ_SIGN
 
 
 def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Rotate vectors v by unit quaternions q."""
+    q = np.asarray(q)
+    v = np.asarray(v)
     w = q[..., :1]
     u = q[..., 1:]
-    t = 2.0 * np.cross(u, v)
-    return v + w * t + np.cross(u, t)
+    t = 2.0 * _cross(u, v)
+    return v + w * t + _cross(u, t)
 
 
 def quat_rotate_inv(q: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -103,7 +117,10 @@ def mat_to_quat(m: np.ndarray) -> np.ndarray:
 
 def quat_angle(q: np.ndarray) -> np.ndarray:
     """Geodesic rotation angle of q in radians, in [0, π] (sign of q ignored)."""
-    vec = np.linalg.norm(q[..., 1:], axis=-1)
+    q = np.asarray(q)
+    v = q[..., 1:]
+    # = np.linalg.norm(v, axis=-1) (the same sum of squares and square root), without its overhead.
+    vec = np.sqrt(np.add.reduce(v * v, axis=-1))
     return 2.0 * np.arctan2(vec, np.abs(q[..., 0]))
 
 
@@ -111,13 +128,16 @@ def yaw_quat(yaw: np.ndarray) -> np.ndarray:
     """Rotation about world +z by ``yaw`` radians."""
     yaw = np.asarray(yaw, dtype=float)
     half = 0.5 * yaw
-    zero = np.zeros_like(half)
-    return np.stack([np.cos(half), zero, zero, np.sin(half)], axis=-1)
+    out = np.zeros(yaw.shape + (4,))
+    out[..., 0] = np.cos(half)
+    out[..., 3] = np.sin(half)
+    return out
 
 
 def heading_yaw(q: np.ndarray) -> np.ndarray:
     """Yaw (radians, about world +z) of the body +x axis of orientation q."""
-    w, x, y, z = np.moveaxis(q, -1, 0)
+    q = np.asarray(q)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     # First column of the rotation matrix = body x axis in world coordinates.
     fx = 1 - 2 * (y * y + z * z)
     fy = 2 * (x * y + w * z)

@@ -180,8 +180,8 @@ def mini_parse_asf(text: str) -> MiniASF:
 
 
 def mini_parse_amc(text: str) -> list[dict[str, list[float]]]:
-    """Frames of an AMC file: one dict bone → values per frame (a frame starts at its 'root' line's
-    preceding number; here simply every 'root' line opens a new frame)."""
+    """Frames of an AMC file, one dict bone → raw values per frame. Independent of the frame
+    numbers: every 'root' line (the first bone of each CMU frame) opens a new frame."""
     frames: list[dict[str, list[float]]] = []
     for raw in text.splitlines():
         words = raw.split()

@@ -229,11 +229,6 @@ def test_asf_malformed_limits_single_line(acclaim):
     _raises_at(parse_asf, "\n".join(short) + "\n", 32, "3 dofs but 1 limits")
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG rfc_gym/mocap/asf.py _fill_bone: an error in a limits block that spans several "
-    "lines is reported at the block's last line, not at the malformed line",
-)
 def test_asf_malformed_limits_continuation_line(acclaim):
     lines = _asf_lines(acclaim)
     k = 33  # lfemur's second limits line '(-70.0 70.0)' of a three-line block (32-34)

@@ -479,7 +479,8 @@ def test_recorder_logs_info_values(tmp_path: Path) -> None:
     nfric = by_step(rows, "world/contacts/friction_force", "Arrows3D:vectors")
     ghost = by_step(rows, "world/ref/torso", "Transform3D:translation")
     total = by_step(rows, "scalars/reward/total", "Scalars:scalars")
-    assert "/scalars/reward/residual" in rows and "/scalars/torque/shoulder" in rows
+    shoulder = by_step(rows, "scalars/torque/shoulder", "Scalars:scalars")
+    residual_term = by_step(rows, "scalars/reward/residual", "Scalars:scalars")
     # Step 0 is the reset state (no residual: an empty arrow set), then one state per env step.
     assert len(fvec.get(0, [])) == 0
     assert sorted(ghost) == list(range(len(infos) + 1))
@@ -492,6 +493,8 @@ def test_recorder_logs_info_values(tmp_path: Path) -> None:
                                    friction, rtol=1e-5, atol=1e-3)
         assert ghost[k][0][2] == pytest.approx(1.0 + 0.01 * k)  # reference qpos[ref_index = k]
         assert total[k][0] == pytest.approx(r)
+        assert residual_term[k][0] == pytest.approx(info["reward_residual"])
+        assert shoulder[k][0] == pytest.approx(info["joint_torque"][3])  # 4th actuated joint
     assert any(len(i["contact_pos"]) for i in infos)
 
 
@@ -642,19 +645,35 @@ def test_recorder_on_real_env(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -
         monkeypatch.setenv("RFC_GYM_DATA_DIR", str(shared))
     path = tmp_path / "cartwheel.rrd"
     env = RerunRecorder(gym.make("RFCHumanoid-Explicit-v0", clip="cartwheel"), path)
-    infos, _ = run_episode(env, 5)
+    base = env.unwrapped
+    rng = np.random.default_rng(0)
+    env.reset(seed=0)
+    infos, rewards, ref_root = [], [], []
+    for _ in range(5):
+        _, reward, _, _, info = env.step(rng.uniform(-1, 1, env.action_space.shape).astype(np.float32))
+        infos.append(info)
+        rewards.append(float(reward))
+        ref_root.append(np.asarray(base.reference.qpos[base.ref_index][:3]))
+    root = mujoco.mj_id2name(base.model, mujoco.mjtObj.mjOBJ_BODY, 1)
+    nb = len(base.residual_body_names)
     env.close()
-    assert len(infos) == 5
     rows = read_rrd(path)
     fvec = by_step(rows, "world/residual/force", "Arrows3D:vectors")
     forig = by_step(rows, "world/residual/force", "Arrows3D:origins")
+    tvec = by_step(rows, "world/residual/torque", "Arrows3D:vectors")
     npts = by_step(rows, "world/contacts/points", "Points3D:positions")
-    for k, info in enumerate(infos, start=1):
-        nb = len(env.unwrapped.residual_body_names)
+    ghost = by_step(rows, f"world/ref/{root}", "Transform3D:translation")
+    total = by_step(rows, "scalars/reward/total", "Scalars:scalars")
+    assert f"/world/sim/{root}" in rows
+    for k, (info, reward) in enumerate(zip(infos, rewards), start=1):
         assert np.shape(info["residual_force"]) == (nb, 3)
         np.testing.assert_allclose(fvec[k] / rl.DEFAULT_FORCE_SCALE, info["residual_force"], rtol=1e-5, atol=1e-3)
+        np.testing.assert_allclose(tvec[k] / rl.DEFAULT_TORQUE_SCALE, info["residual_torque"], rtol=1e-5, atol=1e-3)
         np.testing.assert_allclose(forig[k], info["residual_point"], atol=1e-5)
         assert len(npts.get(k, [])) == len(info["contact_pos"])
-    root = mujoco.mj_id2name(env.unwrapped.model, mujoco.mjtObj.mjOBJ_BODY, 1)
-    assert f"/world/sim/{root}" in rows and f"/world/ref/{root}" in rows
-    assert any(e.startswith("/scalars/reward/") for e in rows)
+        np.testing.assert_allclose(ghost[k][0], ref_root[k - 1], atol=1e-5)
+        assert total[k][0] == pytest.approx(reward, rel=1e-6, abs=1e-9)
+        for key, value in info.items():
+            if key.startswith("reward_"):
+                logged = by_step(rows, f"scalars/reward/{key[len('reward_'):]}", "Scalars:scalars")
+                assert logged[k][0] == pytest.approx(float(value), rel=1e-6, abs=1e-9)

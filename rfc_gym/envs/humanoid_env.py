@@ -167,6 +167,34 @@ class RFCHumanoidEnv(gym.Env):
         self._last_obs = obs
         return obs.copy(), {"frame": self.ref_index}
 
+    def set_reference(self, reference: ReferenceMotion, index: int = 0) -> None:
+        """Track ``reference`` from its frame ``index`` on (``ref_index = index``), without touching
+        the simulation state; the next step's target and reward use frame ``index + 1``.
+
+        Recomputes the reward features and the fall threshold (``reference.min_root_height −
+        termination_margin``, m) exactly as the constructor does. The reference must be of this
+        env's humanoid (same ``nq``/``nv``/bodies) with at least ``index + 2`` frames. Used by
+        :class:`rfc_gym.wrappers.kinematic_targets.KinematicPolicyTargets` to swap in generated
+        motion; ``reset`` picks its start frame from whatever reference is set.
+        """
+        if reference.qpos.shape[1:] != self.reference.qpos.shape[1:] or reference.qvel.shape[1:] != self.reference.qvel.shape[1:] \
+                or reference.body_quat.shape[1:] != self.reference.body_quat.shape[1:]:
+            raise ValueError(
+                f"reference {reference.clip_name!r} has qpos/qvel/bodies {reference.qpos.shape[1:]}/"
+                f"{reference.qvel.shape[1:]}/{reference.body_quat.shape[1:2]}, this env's humanoid needs "
+                f"{self.reference.qpos.shape[1:]}/{self.reference.qvel.shape[1:]}/{self.reference.body_quat.shape[1:2]}; "
+                "build it on the env's skeleton"
+            )
+        if not 0 <= int(index) <= reference.num_frames - 2:
+            raise ValueError(f"index must be in [0, {reference.num_frames - 2}] for a reference of {reference.num_frames} frames, got {index}")
+        self.reference = reference
+        self._min_root_z = reference.min_root_height - self.termination_margin
+        self._ref_feats = {
+            "body_quat": reference.body_quat, "qvel": reference.qvel, "ee_pos": reference.ee_pos, "com": reference.com,
+            "root_pos": reference.qpos[:, 0:3], "root_quat": reference.qpos[:, 3:7],
+        }
+        self.ref_index = int(index)
+
     def step(self, action):
         action = self._check_action(action)
         sim, ref = self.sim, self.reference

@@ -8,6 +8,7 @@ and reports what was applied. Rewards, observations and episode logic live elsew
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import mujoco
@@ -34,6 +35,9 @@ _FATAL_WARNINGS = (
     mujoco.mjtWarning.mjWARN_BADQPOS,
     mujoco.mjtWarning.mjWARN_BADQVEL,
 )
+_FATAL_WARNING_IDS = np.array([int(w) for w in _FATAL_WARNINGS])
+# Pyramidal friction cone with condim 3: 2·(3 − 1) = 4 constraint rows per contact.
+_PYRAMID_ROWS_DIM3 = 4
 
 
 @dataclass(frozen=True)
@@ -52,9 +56,20 @@ class SimOptions:
 
 
 class HumanoidSim:
-    """The humanoid's model and data plus the action → physics step."""
+    """The humanoid's model and data plus the action → physics step.
 
-    def __init__(self, reference: ReferenceMotion, config: HumanoidConfig, options: SimOptions):
+    :param template: another, not yet stepped, ``HumanoidSim`` built with the same reference,
+        config and options; its compiled model is copied instead of building the humanoid again
+        (the vector env builds N cores this way: one build, N−1 ``MjModel`` copies).
+    """
+
+    def __init__(
+        self,
+        reference: ReferenceMotion,
+        config: HumanoidConfig,
+        options: SimOptions,
+        template: HumanoidSim | None = None,
+    ):
         if options.residual not in RESIDUAL_MODES:
             raise ValueError(f"residual must be one of {RESIDUAL_MODES}, got {options.residual!r}")
         if options.controller not in CONTROLLERS:
@@ -65,12 +80,22 @@ class HumanoidSim:
             raise ValueError(f"frame_skip must be ≥ 1, got {options.frame_skip}")
         self.options = options
         self.reference = reference
-        hum = build_humanoid(
-            read_asf(reference.skeleton_path), config, actuator="position" if options.controller == "native" else "motor"
-        )
+        if template is not None:
+            if template.options != options or template.reference is not reference:
+                raise ValueError("template must be a HumanoidSim with the same reference and options")
+            hum = template.humanoid
+        else:
+            hum = build_humanoid(
+                read_asf(reference.skeleton_path), config, actuator="position" if options.controller == "native" else "motor"
+            )
         self.humanoid = hum
         self.body_names = list(hum.bodies)
-        if options.residual == "explicit":
+        if template is not None:
+            # An exact copy of the template's compiled model (its per-step fields, the Explicit
+            # site positions and gears, are rewritten before every step).
+            self.model = copy.deepcopy(template.model)
+            self.residual_body_names = list(template.residual_body_names)
+        elif options.residual == "explicit":
             names = list(options.residual_bodies) if options.residual_bodies is not None else list(self.body_names)
             unknown = [n for n in names if n not in self.body_names]
             if unknown or not names:
@@ -121,9 +146,16 @@ class HumanoidSim:
                 [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, f"residual_{n}") for n in self.residual_body_names]
             )
             self.data.ctrl[self.res_act_ids] = 1.0
+            m.site_sameframe[self.res_site_ids] = 0  # site_pos changes every step: no "same frame as body" shortcut
         self.target = np.zeros(self.nj)
         self._residual = np.zeros(self.num_residual_actions)
-        self._warn0 = 0
+        # Views into MjData's buffers (stable for the data's lifetime): attribute access on
+        # MjData costs ~0.1–0.4 µs per call and these are read every step.
+        self._warning_number = self.data.warning.number
+        self._qpos = self.data.qpos
+        self._qvel = self.data.qvel
+        self._ctrl = self.data.ctrl
+        self._qfrc_applied = self.data.qfrc_applied
 
     # ------------------------------------------------------------------ state
     def set_state(self, qpos: np.ndarray, qvel: np.ndarray) -> None:
@@ -136,8 +168,7 @@ class HumanoidSim:
         mujoco.mj_forward(self.model, d)
 
     def _warning_count(self) -> int:
-        w = self.data.warning
-        return sum(int(w[k].number) for k in _FATAL_WARNINGS)
+        return int(self._warning_number[_FATAL_WARNING_IDS].sum())
 
     # ------------------------------------------------------------------ step
     def apply_action(self, action: np.ndarray, ref_next_hinges: np.ndarray | None) -> None:
@@ -149,12 +180,12 @@ class HumanoidSim:
         else:
             self.target = ref_next_hinges + a_joint * o.reference_target_scale
         if o.controller == "native":
-            self.data.ctrl[: self.nj] = self.target
+            self._ctrl[: self.nj] = self.target
         res = action[self.nj :]
         self._residual = res
-        m, d = self.model, self.data
+        m = self.model
         if o.residual == "implicit":
-            d.qfrc_applied[0:6] = implicit_generalized_force(res, d.qpos[3:7], o.residual_scale)
+            self._qfrc_applied[0:6] = implicit_generalized_force(res, self._qpos[3:7], o.residual_scale)
         elif o.residual == "explicit":
             e, f, tau = split_explicit(res, len(self.residual_body_names))
             m.site_pos[self.res_site_ids] = e * o.contact_scale
@@ -174,8 +205,13 @@ class HumanoidSim:
                 mujoco.mj_step1(m, d)
                 d.ctrl[: self.nj] = spd.torque(d, self.target)
                 mujoco.mj_step2(m, d)
-        ok = self._warning_count() == warn0 and np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()
-        return bool(ok)
+        if self._warning_count() != warn0:
+            return False
+        # One reduction instead of two isfinite passes: a sum is finite iff every term is (or
+        # it overflowed, in which case the element-wise check decides).
+        if np.isfinite(self._qpos.sum() + self._qvel.sum()):
+            return True
+        return bool(np.isfinite(self._qpos).all() and np.isfinite(self._qvel).all())
 
     def residual_state(self) -> ResidualState:
         """World-frame residual wrenches applied in the last substep (call before ``refresh``)."""
@@ -216,18 +252,29 @@ class HumanoidSim:
         """Contact points (ncon, 3) and total / normal contact forces on the humanoid (ncon, 3), world, N."""
         m, d = self.model, self.data
         n = d.ncon
-        pos = np.empty((n, 3))
-        total = np.empty((n, 3))
-        normal = np.empty((n, 3))
-        buf = np.zeros(6)
-        for i in range(n):
-            c = d.contact[i]
-            mujoco.mj_contactForce(m, d, i, buf)
-            frame = c.frame.reshape(3, 3)  # rows: normal, tangent 1, tangent 2 (world)
-            pos[i] = c.pos
-            total[i] = frame.T @ buf[:3]
-            normal[i] = frame[0] * buf[0]
-        return pos, total, normal
+        if n == 0:
+            return np.empty((0, 3)), np.empty((0, 3)), np.empty((0, 3))
+        con = d.contact
+        dim, adr = con.dim, con.efc_address
+        frame = con.frame.reshape(n, 3, 3)  # rows: normal, tangent 1, tangent 2 (world)
+        if m.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL and (dim == 3).all() and (adr >= 0).all():
+            # Vectorised mj_contactForce (mju_decodePyramid): normal = Σ of the 4 pyramid edge
+            # forces, friction_k = (p_2k − p_2k+1) · μ_k, in the contact frame.
+            p = d.efc_force[adr[:, None] + np.arange(_PYRAMID_ROWS_DIM3)]
+            mu = con.friction
+            local = np.empty((n, 3))
+            local[:, 0] = p[:, 0] + p[:, 1] + p[:, 2] + p[:, 3]
+            local[:, 1] = (p[:, 0] - p[:, 1]) * mu[:, 0]
+            local[:, 2] = (p[:, 2] - p[:, 3]) * mu[:, 1]
+        else:
+            local = np.empty((n, 3))
+            buf = np.zeros(6)
+            for i in range(n):
+                mujoco.mj_contactForce(m, d, i, buf)
+                local[i] = buf[:3]
+        total = np.matmul(local[:, None, :], frame)[:, 0]  # Σ_k f_k · frame row k
+        normal = frame[:, 0] * local[:, 0:1]
+        return con.pos.copy(), total, normal
 
     def joint_torque(self) -> np.ndarray:
         return self.data.actuator_force[: self.nj].copy()

@@ -323,29 +323,31 @@ def _fill_bone(lines: _Lines, bone: Bone, body: list[tuple[int, list[str]]], to_
                 raise lines.error(ln, f"unknown dof {bad[0] if bad else '(none)'!r}; valid: {' '.join(_VALID_DOFS)}")
             bone.dofs = dofs
         elif k == "limits":
-            # One "(lo hi)" pair per dof; the pairs may span several lines.
-            text = " ".join(tok[1:])
-            lns = [ln]
-            while text.count("(") < len(bone.dofs) and i + 1 < len(body) and body[i + 1][1][0].startswith("("):
+            # One "(lo hi)" pair per dof; the pairs may span several lines. Each token keeps its
+            # line number so an error points at the line of the faulty pair.
+            toks: list[tuple[int, str]] = [(ln, t) for t in " ".join(tok[1:]).replace("(", " ( ").replace(")", " ) ").split()]
+            last_ln = ln
+            while sum(t == "(" for _, t in toks) < len(bone.dofs) and i + 1 < len(body) and body[i + 1][1][0].startswith("("):
                 i += 1
-                lns.append(body[i][0])
-                text += " " + " ".join(body[i][1])
-            pairs = text.replace("(", " ( ").replace(")", " ) ").split()
+                last_ln = body[i][0]
+                toks += [(last_ln, t) for t in " ".join(body[i][1]).replace("(", " ( ").replace(")", " ) ").split()]
             limits = []
             j = 0
-            while j < len(pairs):
-                if pairs[j] != "(" or j + 3 >= len(pairs) or pairs[j + 3] != ")":
-                    raise lines.error(lns[-1], f"malformed limits {text!r}; expected '(lo hi)' per dof")
+            while j < len(toks):
+                pair_ln = toks[j][0]
+                if toks[j][1] != "(" or j + 3 >= len(toks) or toks[j + 3][1] != ")":
+                    text = " ".join(t for l, t in toks if l == pair_ln)
+                    raise lines.error(pair_ln, f"malformed limits {text!r}; expected '(lo hi)' per dof")
                 lim = []
-                for t in pairs[j + 1 : j + 3]:
+                for tln, t in toks[j + 1 : j + 3]:
                     if t.lower() in ("inf", "-inf", "+inf"):
                         lim.append(None)
                     else:
-                        lim.append(_floats(lines, lns[-1], [t], 1, "limits")[0])
+                        lim.append(_floats(lines, tln, [t], 1, "limits")[0])
                 limits.append(tuple(lim))
                 j += 4
             if len(limits) != len(bone.dofs):
-                raise lines.error(lns[-1], f"bone {bone.name!r} has {len(bone.dofs)} dofs but {len(limits)} limits")
+                raise lines.error(last_ln, f"bone {bone.name!r} has {len(bone.dofs)} dofs but {len(limits)} limits")
             for d, (lo, hi) in zip(bone.dofs, limits):
                 scale = to_rad if d in _ROTATION_DOFS else 1.0
                 bone.limits.append((None if lo is None else lo * scale, None if hi is None else hi * scale))

@@ -416,3 +416,58 @@ def check_clip(clip, skeleton=None, data_dir=None) -> dict:
         "lifted_frames": g["lifted_frames"],
         "first_frame_foot_height_m": g["first_frame_foot_height_m"],
     }
+
+
+# --------------------------------------------------------------------------------------------
+# References of generated (not recorded) motion
+
+
+def reference_from_qpos(
+    qpos: np.ndarray,
+    qvel: np.ndarray | None,
+    model_or_humanoid: mujoco.MjModel | Humanoid,
+    clip_name: str,
+    fps: float = REFERENCE_FPS,
+    *,
+    skeleton_path: str = "",
+    amc_path: str = "",
+    reward_kind: str = "local",
+    report: dict | None = None,
+) -> ReferenceMotion:
+    """A :class:`ReferenceMotion` of frames that come from elsewhere (e.g. motion synthesised by
+    the CVAE kinematic policy): the forward-kinematics features are computed here, nothing is
+    repaired, placed on the ground or cached.
+
+    :param qpos: (T, nq) world frame, root quaternion (w, x, y, z).
+    :param qvel: (T, nv) MuJoCo velocities (root linear world m/s, root angular body-frame
+        rad/s); None: forward finite differences over ``1 / fps`` s (as :func:`load_reference`).
+    :param model_or_humanoid: the humanoid's ``MjModel`` (body names read from it, end effectors
+        :data:`~rfc_gym.mocap.humanoid.END_EFFECTORS`) or a :class:`Humanoid`.
+    :param fps: frame rate, Hz.
+    :param skeleton_path: the ``.asf`` the humanoid was built from (``RFCHumanoidEnv`` rebuilds
+        the humanoid from it when constructed on this reference; not needed for ``set_reference``).
+    """
+    model = model_or_humanoid.model if isinstance(model_or_humanoid, Humanoid) else model_or_humanoid
+    qpos = np.asarray(qpos, dtype=np.float64)
+    if qpos.ndim != 2 or qpos.shape[1] != model.nq:
+        raise ValueError(f"qpos must be (T, {model.nq}) for this humanoid, got {qpos.shape}")
+    if qvel is None:
+        qvel = finite_difference_qvel(model, qpos, 1.0 / fps)
+    qvel = np.asarray(qvel, dtype=np.float64)
+    if qvel.shape != (len(qpos), model.nv):
+        raise ValueError(f"qvel must be ({len(qpos)}, {model.nv}) to match qpos, got {qvel.shape}")
+    if isinstance(model_or_humanoid, Humanoid):
+        bodies = list(model_or_humanoid.bodies)
+    else:
+        bodies = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, i) for i in range(1, model.nbody)]
+    missing = [b for b in END_EFFECTORS if b not in bodies]
+    if missing:
+        raise ValueError(f"the model lacks the end-effector bodies {missing}; pass an rfc_gym humanoid's model")
+    pos, quat, com, _ = forward_kinematics(model, qpos)
+    ee_idx = [bodies.index(b) for b in END_EFFECTORS]
+    return ReferenceMotion(
+        clip_name=clip_name, fps=float(fps), qpos=qpos, qvel=qvel, body_pos=pos, body_quat=quat,
+        ee_pos=pos[:, ee_idx], com=com, body_names=bodies, ee_names=list(END_EFFECTORS),
+        skeleton_path=str(skeleton_path), amc_path=str(amc_path), reward_kind=reward_kind,
+        report=dict(report or {}),
+    )

@@ -55,7 +55,7 @@ __all__ = [
 ]
 
 #: The RFC env ids this trainer knows.
-ENV_IDS: tuple[str, ...] = ("RFCHumanoid-Implicit-v0", "RFCHumanoid-Explicit-v0", "RFCHumanoid-NoResidual-v0")
+ENV_IDS: tuple[str, ...] = tuple(rfc_gym.ENV_IDS)
 #: Environment variable naming the YAML when it is not passed explicitly.
 CONFIG_ENV = "RFC_GYM_PPO_CONFIG"
 #: Where the YAML lives in a source checkout (repo_root/zoo_configs/ppo.yml).
@@ -390,9 +390,12 @@ def train(cfg: TrainConfig) -> TrainResult:
     if cfg.env_id.endswith("NoResidual-v0") and any(n == REGULARIZER_WRAPPER for n, _ in hp.wrappers):
         raise ValueError(f"the YAML applies {REGULARIZER_WRAPPER} to {cfg.env_id}, which has no residual; set env_wrapper: null.")
     env_kwargs = {**hp.env_kwargs, **env_kwargs}
-    set_random_seed(seed)
+    # A resumed run reseeds with seed + samples done, so it does not replay the random start
+    # frames (and sampling noise) of the run's beginning; a fresh run uses the seed itself.
+    run_seed = seed + (ckpt.num_timesteps if ckpt is not None else 0)
+    set_random_seed(run_seed)
 
-    base = make_train_env(cfg.env_id, hp.n_envs, seed, env_kwargs, kind=cfg.vec_env)
+    base = make_train_env(cfg.env_id, hp.n_envs, run_seed, env_kwargs, kind=cfg.vec_env)
     obs_shape = list(base.observation_space.shape or ())
     action_shape = list(base.action_space.shape or ())
     if ckpt is not None:
@@ -408,6 +411,7 @@ def train(cfg: TrainConfig) -> TrainResult:
     tb_dir = str(run_dir / "tensorboard") if cfg.tensorboard else None
     if ckpt is not None:
         model = PPO.load(ckpt.model_path, env=venv, device=cfg.device)
+        model.set_random_seed(run_seed)
         model.tensorboard_log = tb_dir
         model.verbose = cfg.verbose
     else:

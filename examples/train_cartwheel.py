@@ -1,0 +1,97 @@
+"""Train RFC-Implicit to imitate the CMU cartwheel (90_02) with PPO, top to bottom in one file.
+
+This is what ``rfc-gym train --env RFCHumanoid-Implicit-v0 --clip cartwheel`` does, minus the
+checkpoint / resume machinery, written out so every piece is visible:
+
+    python examples/train_cartwheel.py                 # small budget (~minutes on a laptop)
+    python examples/train_cartwheel.py --paper         # the paper's 1e8 samples (days)
+
+The hyper-parameters are read from zoo_configs/ppo.yml (the RL Zoo file, the project's single
+source of them) and used by name below; only the budget and sizes change with the flags.
+Needs the CMU files: set RFC_GYM_DATA_DIR (see ``rfc-gym data list``).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import torch as th
+import yaml
+from rich.console import Console
+from stable_baselines3 import PPO
+from stable_baselines3.common.utils import set_random_seed
+from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+
+from rfc_gym._atomic import atomic_path
+from rfc_gym.cli.train_cmd import eval_table
+from rfc_gym.sb3.callbacks import IterationTimer, RFCTensorboardCallback
+from rfc_gym.sb3.evaluate import LoadedPolicy, evaluate_policy_on
+from rfc_gym.sb3.policy import RFCPolicy
+from rfc_gym.sb3.train import find_config, make_train_env
+from rfc_gym.sb3.vec_regularizer import VecResidualRegularizer
+
+ENV_ID = "RFCHumanoid-Implicit-v0"
+CLIP = "cartwheel"
+# Small default budget: 20 iterations of 16 envs × 250 steps = 80 000 samples.
+SMALL = {"timesteps": 80_000, "n_envs": 16, "n_steps": 250}
+
+# ---------------------------------------------------------------- arguments
+parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+parser.add_argument("--paper", action="store_true", help="the paper's budget: 2000 iterations × 50 000 samples")
+parser.add_argument("--timesteps", type=int, default=None, help="override the total samples")
+parser.add_argument("--seed", type=int, default=0)
+parser.add_argument("--out", type=Path, default=Path("runs/example_cartwheel"))
+parser.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+args = parser.parse_args()
+
+# ---------------------------------------------------------------- hyper-parameters (from the YAML)
+hp = yaml.safe_load(find_config().read_text())[ENV_ID]
+n_envs = hp["n_envs"] if args.paper else SMALL["n_envs"]
+n_steps = hp["n_steps"] if args.paper else SMALL["n_steps"]
+timesteps = args.timesteps or (int(float(hp["n_timesteps"])) if args.paper else SMALL["timesteps"])
+if args.threads:
+    th.set_num_threads(args.threads)
+set_random_seed(args.seed)
+
+# ---------------------------------------------------------------- environment stack
+env = make_train_env(ENV_ID, n_envs=n_envs, seed=args.seed, env_kwargs={"clip": CLIP})  # fast vector env
+env = VecResidualRegularizer(env)  # reward += w_reg · exp(−k_r ‖η_r‖²)   (RFC-Implicit)
+env = VecMonitor(env)  # episode return / length for the logs
+env = VecNormalize(env, norm_obs=True, norm_reward=False, gamma=hp["gamma"])  # running obs statistics
+
+# ---------------------------------------------------------------- PPO with the paper's policy
+model = PPO(
+    RFCPolicy,  # separate (512, 256) ReLU actor / critic, fixed std 0.1
+    env,
+    learning_rate=hp["learning_rate"],  # actor lr 5e-5
+    policy_kwargs={"value_lr_ratio": 6.0},  # critic lr = 6 × 5e-5 = 3e-4
+    n_steps=n_steps,
+    batch_size=hp["batch_size"],
+    n_epochs=hp["n_epochs"],
+    gamma=hp["gamma"],
+    gae_lambda=hp["gae_lambda"],
+    clip_range=hp["clip_range"],
+    ent_coef=hp["ent_coef"],
+    seed=args.seed,
+    device="cpu",
+    tensorboard_log=str(args.out / "tensorboard"),
+    verbose=1,
+)
+print(f"{ENV_ID} on {CLIP}: {timesteps} samples, {n_envs} envs × {n_steps} steps per iteration")
+
+# ---------------------------------------------------------------- train
+timer = IterationTimer()
+model.learn(total_timesteps=timesteps, callback=[timer, RFCTensorboardCallback(timer)], progress_bar=True)
+
+# ---------------------------------------------------------------- save (atomically) and evaluate
+args.out.mkdir(parents=True, exist_ok=True)
+with atomic_path(args.out / "model.zip") as tmp:
+    model.save(tmp)
+with atomic_path(args.out / "vec_normalize.pkl") as tmp:
+    env.save(str(tmp))
+env.training = False  # freeze the statistics for evaluation
+policy = LoadedPolicy(model=model, env_id=ENV_ID, obs_rms=env, source=str(args.out / "model.zip"))
+report = evaluate_policy_on(policy, CLIP, episodes=3, seed=args.seed)
+Console().print(eval_table(report))
+env.close()

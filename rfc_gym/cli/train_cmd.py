@@ -1,0 +1,159 @@
+"""``rfc-gym train`` and ``rfc-gym eval``.
+
+* ``rfc-gym train --env ID --clip NAME [--timesteps N] [--n-envs N] [--n-steps N] [--batch-size N]
+  [--out DIR] [--resume] [--seed S] [--checkpoint-every K] [--threads T] [--config YAML]``
+* ``rfc-gym eval RUN_DIR_OR_MODEL [--clip NAME] [--episodes N] [--json]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+from rich.console import Console
+from rich.table import Table
+
+import rfc_gym
+
+#: Default run folder: runs/<env id>-<clip>-s<seed>.
+_RUNS_ROOT = Path("runs")
+_ENV_IDS: tuple[str, ...] = tuple(rfc_gym.ENV_IDS)
+_VEC_ENV_KINDS = ("auto", "fast", "dummy", "subproc")
+#: Metrics shown by the eval table, with the label they get (the JSON has every key).
+TABLE_METRICS: tuple[tuple[str, str], ...] = (
+    ("mpjpe_global_mm", "MPJPE global (mm)"),
+    ("mpjpe_root_relative_mm", "MPJPE root-relative (mm)"),
+    ("rotation_error_rad", "rotation error (rad)"),
+    ("velocity_error_mm_per_frame", "velocity error (mm/frame)"),
+    ("acceleration_error_mm_per_frame2", "acceleration error (mm/frame²)"),
+    ("max_body_error_m", "max body error (m)"),
+    ("success_rate", "success rate"),
+    ("completed_rate", "completed rate"),
+    ("completion", "completion"),
+    ("num_frames", "frames per episode"),
+    ("residual_force_mean_n", "residual force (N)"),
+    ("residual_torque_mean_nm", "residual torque (N·m)"),
+    ("return", "return"),
+    ("num_episodes", "episodes"),
+)
+
+
+def _positive(text: str) -> int:
+    value = int(float(text))  # accepts 1e6
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {text}")
+    return value
+
+
+def _env_kwarg(text: str) -> tuple[str, Any]:
+    key, sep, value = text.partition("=")
+    if not sep or not key:
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
+    try:
+        return key, ast.literal_eval(value)
+    except (ValueError, SyntaxError):
+        return key, value  # a bare word is a string
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``train`` and ``eval`` commands to the ``rfc-gym`` parser."""
+    p = subparsers.add_parser(
+        "train",
+        help="train an RFC humanoid with PPO (the paper's hyper-parameters)",
+        description="Train with SB3 PPO. Hyper-parameters come from zoo_configs/ppo.yml (the RL Zoo file); "
+        "the flags below only change sizes. A checkpoint (model + observation statistics + manifest) is "
+        "written atomically every --checkpoint-every iterations; --resume continues a run exactly.",
+    )
+    p.add_argument("--env", required=True, choices=_ENV_IDS, help="env id")
+    p.add_argument("--clip", required=True, help="clip name (rfc-gym data list), CMU id or .amc path")
+    p.add_argument("--timesteps", type=_positive, default=None, help="total samples (default: the YAML's n_timesteps)")
+    p.add_argument("--n-envs", type=_positive, default=None, help="sub-envs (default: YAML)")
+    p.add_argument("--n-steps", type=_positive, default=None, help="steps per sub-env per iteration (default: YAML)")
+    p.add_argument("--batch-size", type=_positive, default=None, help="PPO mini-batch size (default: YAML)")
+    p.add_argument("--out", type=Path, default=None, help="run folder (default: runs/<env>-<clip>-s<seed>)")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
+    p.add_argument("--seed", type=int, default=0, help="random seed (on --resume: the run's own)")
+    p.add_argument("--checkpoint-every", type=_positive, default=10, metavar="K", help="iterations between checkpoints")
+    p.add_argument("--threads", type=_positive, default=None, help="torch CPU threads (default: torch's)")
+    p.add_argument("--config", type=Path, default=None, help="hyper-parameter YAML (default: zoo_configs/ppo.yml)")
+    p.add_argument("--env-kwarg", type=_env_kwarg, action="append", default=[], metavar="KEY=VALUE",
+                   help="extra env constructor argument (repeatable), e.g. init_noise=0.01")
+    p.add_argument("--vec-env", choices=_VEC_ENV_KINDS, default="auto", help="rollout vector env (default: fast if available)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--quiet", action="store_true", help="no per-iteration log table")
+    p.set_defaults(func=cmd_train)
+
+    e = subparsers.add_parser(
+        "eval",
+        help="evaluate a trained policy (MPJPE, rotation error, success, residual forces)",
+        description="Deterministic rollouts from reference frame 0 and from random frames, with the "
+        "standard motion-imitation metrics.",
+    )
+    e.add_argument("model", type=Path, metavar="RUN_DIR_OR_MODEL", help="rfc-gym train run folder, RL Zoo run folder or model .zip")
+    e.add_argument("--clip", default=None, help="clip to imitate (default: the run's training clip)")
+    e.add_argument("--episodes", type=_positive, default=5, help="episodes per start mode")
+    e.add_argument("--seed", type=int, default=0, help="seed of the random start frames")
+    e.add_argument("--env", choices=_ENV_IDS, default=None, help="env id (only for a bare model .zip)")
+    e.add_argument("--vec-normalize", type=Path, default=None, help="observation statistics .pkl (bare model only)")
+    e.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    e.set_defaults(func=cmd_eval)
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from rfc_gym.sb3.train import TrainConfig, train  # noqa: PLC0415 - torch/SB3 only when needed
+
+    out = args.out or _RUNS_ROOT / f"{args.env}-{Path(str(args.clip)).stem}-s{args.seed}"
+    cfg = TrainConfig(
+        env_id=args.env, clip=args.clip, out_dir=out, timesteps=args.timesteps, n_envs=args.n_envs,
+        n_steps=args.n_steps, batch_size=args.batch_size, seed=args.seed, checkpoint_every=args.checkpoint_every,
+        resume=args.resume, threads=args.threads, config=args.config, env_kwargs=dict(args.env_kwarg),
+        vec_env=args.vec_env, progress_bar=not args.no_progress, verbose=0 if args.quiet else 1,
+    )
+    result = train(cfg)
+    m = result.checkpoint.manifest
+    print(
+        f"run {result.run_dir}: {m['num_timesteps']} samples, iteration {m['iteration']}, "
+        f"checkpoint {result.run_dir / 'checkpoint.json'}"
+    )
+    return 0
+
+
+def format_value(value: Any) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "–"
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return str(value)
+
+
+def eval_table(report: dict[str, Any], title: str | None = None) -> Table:
+    """A rich table: one row per metric, one column per start mode."""
+    modes = list(report["results"])
+    table = Table(title=title or f"{report['env_id']} on {report['clip']} ({report['model']})")
+    table.add_column("metric")
+    for mode in modes:
+        table.add_column(mode, justify="right")
+    for key, label in TABLE_METRICS:
+        values = [report["results"][mode]["aggregate"].get(key) for mode in modes]
+        if all(v is None for v in values):
+            continue
+        table.add_row(label, *(format_value(v) for v in values))
+    return table
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from rfc_gym.sb3.evaluate import evaluate, finite_or_none  # noqa: PLC0415
+
+    report = evaluate(
+        args.model, clip=args.clip, episodes=args.episodes, seed=args.seed, env_id=args.env,
+        vec_normalize=args.vec_normalize,
+    )
+    if args.json:
+        print(json.dumps(finite_or_none(report), indent=2))
+    else:
+        Console().print(eval_table(report))
+    return 0

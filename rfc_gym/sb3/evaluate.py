@@ -1,0 +1,289 @@
+"""Evaluate a trained RFC policy: deterministic rollouts and motion-imitation metrics.
+
+For each start mode (reference frame 0, and random reference frames) ``episodes`` episodes are
+rolled out with the policy's mean action; every recorded state (the reset state included) is
+compared with the reference frame it is aligned with (``env.unwrapped.ref_index``) by
+:func:`rfc_gym.metrics.episode_metrics`, then averaged by :func:`rfc_gym.metrics.aggregate`.
+
+Accepted inputs: an ``rfc-gym train`` run folder (``checkpoint.json``, verified), an RL Zoo run
+folder (``<ENV_ID>.zip`` + ``<ENV_ID>/vecnormalize.pkl``), or a model ``.zip`` (env id from
+``env_id=`` or from a file name that is an env id; statistics from ``vec_normalize=`` or a
+``vecnormalize.pkl`` / ``vec_normalize*.pkl`` next to it).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import pickle
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3 import PPO
+from stable_baselines3.common.vec_env import VecNormalize
+
+import rfc_gym
+from rfc_gym.metrics import aggregate, episode_metrics
+from rfc_gym.sb3.checkpoint import CheckpointError, check_model_zip, find_checkpoint, read_checkpoint
+
+__all__ = [
+    "START_MODES",
+    "LoadedPolicy",
+    "EpisodeRecord",
+    "load_policy",
+    "rollout_episode",
+    "evaluate",
+    "evaluate_policy_on",
+]
+
+#: Start modes: reference frame 0, and a random reference frame per episode.
+START_MODES: dict[str, int | str] = {"frame0": 0, "random": "random"}
+#: Extra steps allowed beyond the clip length before an episode is cut (a safety cap: the env
+#: truncates at the clip's last frame by itself).
+_STEP_CAP_MARGIN = 10
+_ENV_IDS: tuple[str, ...] = tuple(rfc_gym.ENV_IDS)
+#: Env kwargs of the training run that an evaluation does not reuse (it sets its own).
+_EVAL_OVERRIDDEN_KWARGS = ("clip", "start_frame")
+
+
+@dataclass
+class LoadedPolicy:
+    """A model with what it needs to act: observation statistics and its training env setup."""
+
+    model: PPO
+    env_id: str
+    obs_rms: VecNormalize | None
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    clip: str | None = None
+    source: str = ""
+
+    def normalize(self, obs: np.ndarray) -> np.ndarray:
+        """Raw env observation → what the policy was trained on."""
+        return obs if self.obs_rms is None else self.obs_rms.normalize_obs(obs)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """Deterministic (mean) action, clipped to the action space."""
+        action, _ = self.model.predict(self.normalize(obs), deterministic=True)
+        return action
+
+
+def _load_vec_normalize(path: Path) -> VecNormalize:
+    # VecNormalize.load() also wants a venv; only the statistics are needed to normalise.
+    try:
+        with open(path, "rb") as fh:
+            stats = pickle.load(fh)
+    except Exception as exc:  # noqa: BLE001 - any unpickling failure means a damaged file
+        raise CheckpointError(f"cannot read VecNormalize statistics {path} ({exc}); the file is damaged.") from exc
+    if not isinstance(stats, VecNormalize):
+        raise CheckpointError(f"{path} holds a {type(stats).__name__}, not VecNormalize statistics.")
+    stats.training = False
+    stats.norm_reward = False
+    return stats
+
+
+def _env_id_from_name(name: str) -> str | None:
+    return name if name in _ENV_IDS else None
+
+
+def load_policy(
+    path: str | os.PathLike, env_id: str | None = None, vec_normalize: str | os.PathLike | None = None
+) -> LoadedPolicy:
+    """Load a model and its observation statistics (see the module docstring for ``path``)."""
+    path = Path(path)
+    if path.is_dir() and find_checkpoint(path) is not None:
+        ckpt = read_checkpoint(path)
+        stored = ckpt.manifest["env_id"]
+        if env_id is not None and env_id != stored:
+            raise ValueError(f"{path} was trained on {stored}, not {env_id}; drop --env or pass the right run.")
+        model = PPO.load(ckpt.model_path, device="cpu")
+        stats = _load_vec_normalize(ckpt.vec_normalize_path) if ckpt.vec_normalize_path else None
+        kwargs = {k: v for k, v in ckpt.manifest.get("env_kwargs", {}).items() if k not in _EVAL_OVERRIDDEN_KWARGS}
+        return LoadedPolicy(model, stored, stats, kwargs, ckpt.manifest.get("clip"), str(path))
+    if path.is_dir():
+        zips = sorted(p for p in path.glob("*.zip") if _env_id_from_name(p.stem))
+        if len(zips) != 1:
+            raise FileNotFoundError(
+                f"{path} has no checkpoint.json (rfc-gym train run) and {len(zips)} '<ENV_ID>.zip' models "
+                "(RL Zoo run); pass the model .zip itself."
+            )
+        path = zips[0]
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} does not exist; pass an rfc-gym train run folder or a model .zip.")
+    check_model_zip(path)
+    env_id = env_id or _env_id_from_name(path.stem) or _env_id_from_name(path.parent.name.rsplit("_", 1)[0])
+    if env_id is None:
+        raise ValueError(f"cannot tell which env {path} was trained on; pass --env ({', '.join(_ENV_IDS)}).")
+    if vec_normalize is None:
+        candidates = [path.parent / path.stem / "vecnormalize.pkl", *sorted(path.parent.glob("vec_normalize*.pkl"))]
+        found = [c for c in candidates if c.is_file()]
+        vec_normalize = found[0] if found else None
+    stats = _load_vec_normalize(Path(vec_normalize)) if vec_normalize is not None else None
+    return LoadedPolicy(PPO.load(path, device="cpu"), env_id, stats, {}, None, str(path))
+
+
+@dataclass
+class EpisodeRecord:
+    """One rollout, frame-aligned with the reference.
+
+    Arrays over the T recorded states (the reset state, then one per step):
+    ``sim_pos``/``ref_pos`` (T, nb, 3) world m, ``sim_quat``/``ref_quat`` (T, nb, 4) wxyz,
+    ``ref_index`` (T,) reference frames; per step (T−1): ``residual_force`` (T−1, nr, 3) world N,
+    ``residual_torque`` (T−1, nr, 3) world N·m, ``rewards`` (T−1,).
+    """
+
+    sim_pos: np.ndarray
+    ref_pos: np.ndarray
+    sim_quat: np.ndarray
+    ref_quat: np.ndarray
+    ref_index: np.ndarray
+    residual_force: np.ndarray
+    residual_torque: np.ndarray
+    rewards: np.ndarray
+    terminated: bool
+    truncated: bool
+    start_frame: int
+    clip_frames: int
+
+    @property
+    def completed(self) -> bool:
+        """Reached the clip's last frame without early termination."""
+        return self.truncated and not self.terminated and int(self.ref_index[-1]) == self.clip_frames - 1
+
+
+def _record(base: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+    i = int(base.ref_index)
+    ref = base.reference
+    # xpos[0] is MuJoCo's world body; the reference arrays already exclude it.
+    return base.data.xpos[1:].copy(), ref.body_pos[i].copy(), base.data.xquat[1:].copy(), ref.body_quat[i].copy(), i
+
+
+def rollout_episode(
+    env: gym.Env,
+    act: Callable[[np.ndarray], np.ndarray],
+    start_frame: int | str = 0,
+    seed: int | None = None,
+    max_steps: int | None = None,
+) -> EpisodeRecord:
+    """Roll one episode out with ``act`` (obs → action) from ``start_frame`` (int or "random")."""
+    base = env.unwrapped
+    obs, _ = env.reset(seed=seed, options={"start_frame": start_frame})
+    clip_frames = int(base.reference.num_frames)
+    cap = max_steps if max_steps is not None else clip_frames + _STEP_CAP_MARGIN
+    sim_pos, ref_pos, sim_quat, ref_quat, idx = ([] for _ in range(5))
+    forces, torques, rewards = [], [], []
+    start = int(base.ref_index)
+    terminated = truncated = False
+
+    def keep() -> None:
+        for out, value in zip((sim_pos, ref_pos, sim_quat, ref_quat, idx), _record(base)):
+            out.append(value)
+
+    keep()
+    for _ in range(cap):
+        obs, reward, terminated, truncated, info = env.step(act(obs))
+        keep()
+        forces.append(np.reshape(info.get("residual_force", np.zeros((0, 3))), (-1, 3)))
+        torques.append(np.reshape(info.get("residual_torque", np.zeros((0, 3))), (-1, 3)))
+        rewards.append(float(reward))
+        if terminated or truncated:
+            break
+    nr = forces[0].shape[0] if forces else 0
+    return EpisodeRecord(
+        sim_pos=np.asarray(sim_pos), ref_pos=np.asarray(ref_pos),
+        sim_quat=np.asarray(sim_quat), ref_quat=np.asarray(ref_quat),
+        ref_index=np.asarray(idx, dtype=np.int64),
+        residual_force=np.asarray(forces).reshape(len(forces), nr, 3),
+        residual_torque=np.asarray(torques).reshape(len(torques), nr, 3),
+        rewards=np.asarray(rewards), terminated=bool(terminated), truncated=bool(truncated),
+        start_frame=start, clip_frames=clip_frames,
+    )
+
+
+def record_metrics(record: EpisodeRecord) -> dict[str, Any]:
+    """:func:`rfc_gym.metrics.episode_metrics` of one rollout (+ ``start_frame``, ``return``).
+
+    ``clip_length`` is the number of reference frames from the start frame to the clip's end.
+    NoResidual episodes report residual means of 0 (no residual force is applied).
+    """
+    def residual(values: np.ndarray) -> np.ndarray:
+        return values if values.shape[1] > 0 else np.zeros((max(len(values), 1), 1, 3))
+
+    m: dict[str, Any] = episode_metrics(
+        record.sim_pos, record.ref_pos, record.sim_quat, record.ref_quat,
+        completed=record.completed, clip_length=record.clip_frames - record.start_frame,
+        residual_force=residual(record.residual_force), residual_torque=residual(record.residual_torque),
+    )
+    m["start_frame"] = record.start_frame
+    m["return"] = float(record.rewards.sum())
+    return m
+
+
+def evaluate_policy_on(
+    policy: LoadedPolicy,
+    clip: str,
+    episodes: int = 5,
+    seed: int = 0,
+    start_modes: Sequence[str] = tuple(START_MODES),
+    env_kwargs: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Run ``episodes`` episodes per start mode; returns per-episode metrics and their aggregate."""
+    import rfc_gym.envs  # noqa: F401, PLC0415 - registers the env ids
+
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}.")
+    unknown = [m for m in start_modes if m not in START_MODES]
+    if unknown:
+        raise ValueError(f"unknown start mode(s) {unknown}; valid: {', '.join(START_MODES)}.")
+    kwargs = {**policy.env_kwargs, **(env_kwargs or {}), "clip": clip}
+    env = gym.make(policy.env_id, **kwargs)
+    try:
+        want = policy.model.observation_space.shape
+        if env.observation_space.shape != want:
+            raise ValueError(
+                f"{policy.source} expects observations of shape {want}, but {policy.env_id} on clip {clip!r} "
+                f"gives {env.observation_space.shape}; evaluate with the env settings it was trained with."
+            )
+        results: dict[str, Any] = {}
+        for mode in start_modes:
+            per_episode = []
+            for k in range(episodes):
+                record = rollout_episode(env, policy.act, START_MODES[mode], seed=seed + k)
+                per_episode.append(record_metrics(record))
+            results[mode] = {"aggregate": aggregate(per_episode), "episodes": per_episode}
+    finally:
+        env.close()
+    return {"model": policy.source, "env_id": policy.env_id, "clip": clip, "episodes_per_mode": episodes, "results": results}
+
+
+def evaluate(
+    path: str | os.PathLike,
+    clip: str | None = None,
+    episodes: int = 5,
+    seed: int = 0,
+    env_id: str | None = None,
+    vec_normalize: str | os.PathLike | None = None,
+    start_modes: Sequence[str] = tuple(START_MODES),
+) -> dict[str, Any]:
+    """Load ``path`` (run folder or model) and evaluate it on ``clip`` (default: its training clip)."""
+    policy = load_policy(path, env_id=env_id, vec_normalize=vec_normalize)
+    clip = clip or policy.clip
+    if clip is None:
+        raise ValueError(f"{path} does not record its training clip; pass --clip NAME.")
+    return evaluate_policy_on(policy, clip, episodes=episodes, seed=seed, start_modes=start_modes)
+
+
+def finite_or_none(value: Any) -> Any:
+    """NaN / inf → None (JSON has no NaN)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: finite_or_none(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [finite_or_none(v) for v in value]
+    if isinstance(value, (np.floating, np.integer, np.bool_)):
+        return finite_or_none(value.item())
+    return value

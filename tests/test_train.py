@@ -1,0 +1,252 @@
+"""``rfc-gym train``: tiny real PPO runs on the cartwheel clip, a simulated kill, exact resume,
+refused corrupt / mismatched checkpoints, and the vector-env regulariser against hand values.
+
+Sizes are tiny (2 envs × 16 steps = 32 samples per iteration) so each run takes a few seconds;
+the numbers checked (sample counts, VecNormalize counts, learning-rate schedule position) are
+derived by hand in the comments, never read back from the code under test.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import pickle
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+pytest.importorskip("stable_baselines3")
+
+from stable_baselines3.common.callbacks import BaseCallback  # noqa: E402
+from stable_baselines3.common.vec_env import DummyVecEnv  # noqa: E402
+
+from rfc_gym.sb3.checkpoint import MANIFEST_NAME, CheckpointError, check_model_zip, read_checkpoint  # noqa: E402
+from rfc_gym.sb3.train import TrainConfig, find_config, train  # noqa: E402
+
+ENV_ID = "RFCHumanoid-Implicit-v0"
+CLIP = "cartwheel"
+N_ENVS, N_STEPS, BATCH = 2, 16, 32
+PER_ITER = N_ENVS * N_STEPS  # 32 samples per iteration
+# VecNormalize's RunningMeanStd starts at count = epsilon = 1e-4; each reset adds one obs per
+# sub-env, each step one obs per sub-env (an auto-reset returns the new episode's first obs
+# in place of the last one, so still one per step).
+RMS_EPS = 1e-4
+
+
+def tiny(out: Path, **kw) -> TrainConfig:
+    base = dict(
+        env_id=ENV_ID, clip=CLIP, out_dir=out, n_envs=N_ENVS, n_steps=N_STEPS, batch_size=BATCH,
+        checkpoint_every=1, progress_bar=False, tensorboard=False, verbose=0, threads=1, vec_env="dummy",
+    )
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def obs_count(path: Path) -> float:
+    with open(path, "rb") as fh:
+        return float(pickle.load(fh).obs_rms.count)
+
+
+@pytest.fixture(scope="module")
+def one_iteration_run(tmp_path_factory, cmu_env) -> Path:
+    """A finished 1-iteration run (32 samples), reused read-only (tests copy it to modify it)."""
+    out = tmp_path_factory.mktemp("run") / "run"
+    train(tiny(out, timesteps=PER_ITER))
+    return out
+
+
+def copy_run(run: Path, tmp_path: Path) -> Path:
+    dst = tmp_path / "run"
+    shutil.copytree(run, dst)
+    return dst
+
+
+def cli(argv: list[str]) -> int:
+    from rfc_gym.cli import train_cmd
+
+    parser = argparse.ArgumentParser(prog="rfc-gym")
+    train_cmd.register(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(argv)
+    return int(args.func(args))
+
+
+class KillAfterFirstCheckpoint(BaseCallback):
+    """Raises at the first rollout start after the update of iteration 1, after the checkpoint
+    callback (earlier in the list) has saved: the process "dies" with iteration 2 not started."""
+
+    def _on_rollout_start(self) -> None:
+        if self.model.num_timesteps >= PER_ITER:
+            raise KeyboardInterrupt("simulated kill")
+
+    def _on_step(self) -> bool:
+        return True
+
+
+class RecordLR(BaseCallback):
+    """At each rollout start (after the previous update), record progress_remaining and the lr
+    SB3 set on the optimizer for that update."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.seen: list[tuple[int, float, float]] = []
+
+    def _on_rollout_start(self) -> None:
+        if self.model.num_timesteps > 0:
+            lr = self.model.policy.optimizer.param_groups[0]["lr"]
+            self.seen.append((self.model.num_timesteps, self.model._current_progress_remaining, lr))
+
+    def _on_step(self) -> bool:
+        return True
+
+
+def test_first_run_manifest_and_normalisation(one_iteration_run: Path):
+    ckpt = read_checkpoint(one_iteration_run)
+    m = ckpt.manifest
+    assert (m["env_id"], m["clip"], m["num_timesteps"], m["iteration"]) == (ENV_ID, CLIP, PER_ITER, 1)
+    assert (m["n_envs"], m["n_steps"], m["batch_size"], m["samples_per_iteration"]) == (N_ENVS, N_STEPS, BATCH, PER_ITER)
+    # 2 reset observations + 16 steps × 2 envs.
+    assert obs_count(ckpt.vec_normalize_path) == pytest.approx(RMS_EPS + N_ENVS + PER_ITER)
+    # The paper's hyper-parameters came from the YAML: gamma 0.95, lambda 0.95, 10 epochs, clip 0.2.
+    hp = m["hyperparams"]
+    assert (hp["gamma"], hp["gae_lambda"], hp["n_epochs"], hp["clip_range"]) == (0.95, 0.95, 10, 0.2)
+    from stable_baselines3 import PPO
+
+    model = PPO.load(ckpt.model_path, device="cpu")
+    assert type(model.policy).__name__ == "RFCPolicy"
+    assert model.policy.value_lr_ratio == pytest.approx(6.0)
+    assert model.policy.action_std == pytest.approx(0.1)
+    assert model.num_timesteps == PER_ITER
+
+
+def test_kill_then_resume_continues_exactly(tmp_path: Path, cmu_env):
+    # A YAML with a linear lr schedule, so the schedule position after resume is observable:
+    # lin_1e-4 → lr = 1e-4 · progress_remaining, progress_remaining = 1 − num_timesteps / 96.
+    table = yaml.safe_load(find_config().read_text())
+    table[ENV_ID]["learning_rate"] = "lin_1e-4"
+    config = tmp_path / "ppo.yml"
+    config.write_text(yaml.safe_dump(table))
+    out = tmp_path / "run"
+    total = 3 * PER_ITER  # 96
+
+    with pytest.raises(KeyboardInterrupt):
+        train(tiny(out, timesteps=total, config=config, extra_callbacks=[KillAfterFirstCheckpoint()]))
+    killed = read_checkpoint(out)
+    assert (killed.num_timesteps, killed.iteration, killed.manifest["total_timesteps"]) == (PER_ITER, 1, total)
+    count_after_kill = obs_count(killed.vec_normalize_path)
+    assert count_after_kill == pytest.approx(RMS_EPS + N_ENVS + PER_ITER)
+
+    recorder = RecordLR()
+    result = train(tiny(out, timesteps=None, resume=True, config=config, n_envs=None, n_steps=None,
+                        batch_size=None, extra_callbacks=[recorder]))
+    done = result.checkpoint
+    assert (done.num_timesteps, done.iteration) == (total, 3)
+    # Statistics continued: + 2 reset obs (the envs restart) + 2 iterations × 32 steps.
+    assert obs_count(done.vec_normalize_path) == pytest.approx(count_after_kill + N_ENVS + 2 * PER_ITER)
+    # Before the update of iteration 2, num_timesteps = 64: progress 1 − 64/96 = 1/3, lr = 1e-4/3.
+    # (A restarted schedule would give progress 1 − 32/64 = 0.5 there.)
+    at = {steps: (progress, lr) for steps, progress, lr in recorder.seen}
+    assert at[2 * PER_ITER] == pytest.approx((1.0 / 3.0, 1e-4 / 3.0))
+    assert result.model.num_timesteps == total and result.model._total_timesteps == total
+    # The older checkpoints are pruned to the newest two.
+    names = sorted(p.name for p in (out / "checkpoints").iterdir())
+    assert names == ["model_it000002.zip", "model_it000003.zip", "vec_normalize_it000002.pkl", "vec_normalize_it000003.pkl"]
+
+
+def test_cli_train_and_resume(tmp_path: Path, cmu_env, capsys):
+    out = tmp_path / "cli_run"
+    common = ["train", "--env", ENV_ID, "--clip", CLIP, "--out", str(out), "--n-envs", "2", "--n-steps", "16",
+              "--batch-size", "32", "--checkpoint-every", "1", "--threads", "1", "--vec-env", "dummy",
+              "--no-progress", "--quiet"]
+    assert cli([*common, "--timesteps", "32"]) == 0
+    assert json.loads((out / MANIFEST_NAME).read_text())["num_timesteps"] == 32
+    # Starting over in the same folder without --resume is refused.
+    with pytest.raises(CheckpointError, match="--resume"):
+        cli([*common, "--timesteps", "32"])
+    assert cli([*common, "--timesteps", "64", "--resume"]) == 0
+    m = json.loads((out / MANIFEST_NAME).read_text())
+    assert (m["num_timesteps"], m["iteration"]) == (64, 2)
+    assert "64 samples" in capsys.readouterr().out
+
+
+def test_truncated_model_refused(one_iteration_run: Path, tmp_path: Path):
+    run = copy_run(one_iteration_run, tmp_path)
+    model = run / read_checkpoint(run).manifest["files"]["model"]["path"]
+    data = model.read_bytes()
+    model.write_bytes(data[: len(data) // 2])
+    with pytest.raises(CheckpointError) as err:
+        train(tiny(run, timesteps=2 * PER_ITER, resume=True))
+    assert str(model) in str(err.value) and "corrupt" in str(err.value)
+    # Without a manifest to compare with, the zip itself is recognised as truncated.
+    with pytest.raises(CheckpointError, match="truncated"):
+        check_model_zip(model)
+
+
+def test_edited_statistics_refused(one_iteration_run: Path, tmp_path: Path):
+    run = copy_run(one_iteration_run, tmp_path)
+    stats = run / read_checkpoint(run).manifest["files"]["vec_normalize"]["path"]
+    stats.write_bytes(stats.read_bytes() + b"\0")
+    with pytest.raises(CheckpointError, match="VecNormalize statistics file .* is corrupt"):
+        read_checkpoint(run)
+
+
+def test_damaged_manifest_refused(one_iteration_run: Path, tmp_path: Path):
+    run = copy_run(one_iteration_run, tmp_path)
+    text = (run / MANIFEST_NAME).read_text()
+    (run / MANIFEST_NAME).write_text(text[: len(text) // 2])
+    with pytest.raises(CheckpointError, match="not valid JSON"):
+        read_checkpoint(run)
+
+
+@pytest.mark.parametrize(
+    ("change", "field"),
+    [({"clip": "backflip"}, "clip"), ({"env_id": "RFCHumanoid-Explicit-v0"}, "env_id"), ({"n_steps": 8}, "n_steps")],
+)
+def test_mismatched_resume_refused(one_iteration_run: Path, tmp_path: Path, change: dict, field: str):
+    run = copy_run(one_iteration_run, tmp_path)
+    with pytest.raises(CheckpointError, match=field) as err:
+        train(tiny(run, timesteps=2 * PER_ITER, resume=True, **change))
+    assert "--out" in str(err.value)  # the message names the fix
+
+
+def test_changed_observation_shape_refused(one_iteration_run: Path, tmp_path: Path):
+    run = copy_run(one_iteration_run, tmp_path)
+    manifest = json.loads((run / MANIFEST_NAME).read_text())
+    manifest["obs_shape"] = [manifest["obs_shape"][0] + 1]  # as if the env's observation had changed
+    (run / MANIFEST_NAME).write_text(json.dumps(manifest))
+    with pytest.raises(CheckpointError, match="obs_shape"):
+        train(tiny(run, timesteps=2 * PER_ITER, resume=True))
+
+
+def test_resume_without_checkpoint_refused(tmp_path: Path):
+    with pytest.raises(CheckpointError, match="no checkpoint"):
+        train(tiny(tmp_path / "empty", timesteps=PER_ITER, resume=True))
+
+
+def test_vec_regularizer_reward_by_hand(cmu_env):
+    import gymnasium as gym
+
+    import rfc_gym  # noqa: F401 - registers the ids
+    from rfc_gym.sb3.vec_regularizer import VecResidualRegularizer
+
+    def make():
+        return gym.make(ENV_ID, clip=CLIP, start_frame=0)
+
+    plain, wrapped = DummyVecEnv([make, make]), VecResidualRegularizer(DummyVecEnv([make, make]))
+    plain.reset(), wrapped.reset()
+    n = plain.action_space.shape[0]
+    actions = np.zeros((2, n))
+    # env 0: η = (0.1, −0.2, 0.3, 0, 0.5, −0.1), ‖η‖² = 0.40 → r_reg = e^−0.40
+    actions[0, -6:] = [0.1, -0.2, 0.3, 0.0, 0.5, -0.1]
+    # env 1: η = (2, 0, 0, 0, 0, 0) is clipped to (1, 0, …) by the env: ‖η‖² = 1 → r_reg = e^−1
+    actions[1, -6] = 2.0
+    _, r_plain, _, _ = plain.step(actions)
+    _, r_wrapped, _, infos = wrapped.step(actions)
+    expected = np.array([math.exp(-0.40), math.exp(-1.0)])
+    assert [info["reward_residual"] for info in infos] == pytest.approx(expected)
+    # Same deterministic start state, so the imitation rewards agree; w_reg = 0.1.
+    assert r_wrapped - r_plain == pytest.approx(0.1 * expected, abs=1e-6)
+    plain.close(), wrapped.close()

@@ -1,0 +1,82 @@
+"""``zoo_configs/ppo.yml``: the paper's Table 2 values, and a real 256-step run through RL Zoo's CLI.
+
+The expected numbers are the paper's (supplement Table 2), written out here by hand.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from rfc_gym.sb3.train import find_config, load_hyperparams
+
+ENV_IDS = ("RFCHumanoid-Implicit-v0", "RFCHumanoid-Explicit-v0", "RFCHumanoid-NoResidual-v0")
+REGULARIZER = "rfc_gym.wrappers.residual_regularizer.ResidualRegularizer"
+REPO = Path(__file__).resolve().parent.parent
+CONFIG = REPO / "zoo_configs" / "ppo.yml"
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_yaml_has_the_paper_hyperparameters(env_id: str):
+    entry = yaml.safe_load(CONFIG.read_text())[env_id]
+    assert entry["gamma"] == 0.95 and entry["gae_lambda"] == 0.95
+    assert entry["n_envs"] * entry["n_steps"] == 50_000  # samples per iteration
+    assert entry["batch_size"] == 2048 and entry["n_epochs"] == 10 and entry["clip_range"] == 0.2
+    assert float(entry["n_timesteps"]) == 2000 * 50_000  # 2000 iterations
+    assert isinstance(entry["learning_rate"], float) and entry["learning_rate"] == 5e-5
+    assert entry["policy"] == "rfc_gym.sb3.policy.RFCPolicy"
+    assert eval(entry["policy_kwargs"]) == {"value_lr_ratio": 6.0}  # 3e-4 / 5e-5
+    assert eval(entry["normalize"]) == {"norm_obs": True, "norm_reward": False}
+    assert entry["env_wrapper"] == (None if env_id.endswith("NoResidual-v0") else REGULARIZER)
+
+
+def test_rfc_gym_train_reads_the_same_file():
+    assert find_config().resolve() == CONFIG.resolve()
+    hp = load_hyperparams("RFCHumanoid-Explicit-v0", overrides={"n_envs": 4, "n_steps": 100})
+    assert (hp.n_envs, hp.ppo_kwargs["n_steps"], hp.samples_per_iteration) == (4, 100, 400)
+    assert hp.ppo_kwargs["learning_rate"] == 5e-5 and hp.ppo_kwargs["gamma"] == 0.95
+    assert hp.ppo_kwargs["policy_kwargs"] == {"value_lr_ratio": 6.0}
+    assert hp.normalize_kwargs == {"norm_obs": True, "norm_reward": False, "gamma": 0.95}
+    assert hp.wrappers == [(REGULARIZER, {})]
+    assert load_hyperparams("RFCHumanoid-NoResidual-v0").wrappers == []
+    with pytest.raises(ValueError, match="only sizes"):
+        load_hyperparams("RFCHumanoid-Explicit-v0", overrides={"gamma": 1})
+    with pytest.raises(ValueError, match="no entry"):
+        load_hyperparams("Humanoid-v5")
+
+
+def test_rl_zoo_cli_trains_with_our_yaml(tmp_path: Path, cmu_env):
+    pytest.importorskip("rl_zoo3")
+    env_id = "RFCHumanoid-Implicit-v0"
+    cmd = [
+        sys.executable, "-m", "rl_zoo3.train", "--algo", "ppo", "--env", env_id, "--gym-packages", "rfc_gym",
+        "-conf", str(CONFIG), "--env-kwargs", "clip:'cartwheel'", "-n", "256",
+        "--hyperparams", "n_steps:128", "batch_size:64", "n_envs:1",
+        "-f", str(tmp_path), "--eval-freq", "-1", "--seed", "0", "--n-eval-envs", "1",
+    ]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    run = tmp_path / "ppo" / f"{env_id}_1"
+    model_path = run / f"{env_id}.zip"
+    assert model_path.is_file()
+
+    from stable_baselines3 import PPO
+
+    model = PPO.load(model_path, device="cpu")
+    assert model.num_timesteps == 256  # 2 iterations of 128
+    assert type(model.policy).__name__ == "RFCPolicy"
+    assert model.policy.value_lr_ratio == pytest.approx(6.0) and model.policy.action_std == pytest.approx(0.1)
+    assert (model.gamma, model.gae_lambda, model.n_epochs, model.batch_size) == (0.95, 0.95, 10, 64)
+    assert model.lr_schedule(1.0) == pytest.approx(5e-5) and model.lr_schedule(0.5) == pytest.approx(5e-5)
+    with open(run / env_id / "vecnormalize.pkl", "rb") as fh:
+        stats = pickle.load(fh)
+    assert stats.norm_obs and not stats.norm_reward
+    saved = yaml.load((run / env_id / "config.yml").read_text(), Loader=yaml.UnsafeLoader)
+    assert dict(saved)["env_wrapper"] == REGULARIZER
