@@ -28,7 +28,7 @@ from rich.table import Table
 from stable_baselines3 import PPO
 
 from rfc_gym.sb3.callbacks import IterationTimer
-from rfc_gym.sb3.train import load_hyperparams, make_train_env, wrap_train_env
+from rfc_gym.sb3.train import DEFAULT_TORCH_THREADS, load_hyperparams, make_train_env, wrap_train_env
 
 ENV_ID = "RFCHumanoid-Implicit-v0"
 CLIP = "cartwheel"
@@ -91,7 +91,8 @@ def main() -> None:
     parser.add_argument("--n-steps-total", type=int, default=50_000, help="samples per iteration (paper: 50 000)")
     parser.add_argument("--backends", default="fast,subproc", help="comma-separated: fast, subproc, dummy")
     parser.add_argument("--fast-envs", type=int, default=None, help="sub-envs of the fast env (default: YAML n_envs)")
-    parser.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    parser.add_argument("--threads", type=int, default=DEFAULT_TORCH_THREADS,
+                        help=f"torch CPU threads (default {DEFAULT_TORCH_THREADS}, as rfc-gym train; 0: torch's default)")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     if args.threads:
@@ -102,14 +103,14 @@ def main() -> None:
         n_envs = {"fast": args.fast_envs or yaml_envs, "subproc": SUBPROC_ENVS, "dummy": args.fast_envs or yaml_envs}[kind]
         rows.append(run_backend(kind, n_envs, args.iterations, args.n_steps_total, args.seed))
     table = Table(title=f"PPO on {ENV_ID} / {CLIP}: {args.iterations} iteration(s), torch threads {th.get_num_threads()}")
-    for col in ("backend", "n_envs", "samples/iter", "rollout s", "forward s", "env s", "update s", "samples/s"):
+    for col in ("backend", "n_envs", "samples/iter", "rollout s", "forward s", "env s", "update s", "samples/s"):  # noqa: E501
         table.add_column(col, justify="left" if col == "backend" else "right")
     for r in rows:
         table.add_row(
             r["backend"], str(r["n_envs"]), str(r["samples_per_iter"]), f"{r['rollout_s']:.2f}",
             f"{r['forward_s']:.2f}", f"{r['env_s']:.2f}", f"{r['update_s']:.2f}", f"{r['samples_per_s']:.0f}",
         )
-    Console().print(table)
+    Console(width=140).print(table)
 
 
 if __name__ == "__main__":

@@ -42,7 +42,7 @@ parser.add_argument("--paper", action="store_true", help="the paper's budget: 20
 parser.add_argument("--timesteps", type=int, default=None, help="override the total samples")
 parser.add_argument("--seed", type=int, default=0)
 parser.add_argument("--out", type=Path, default=Path("runs/example_cartwheel"))
-parser.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (1: more contend with the physics threads)")
 args = parser.parse_args()
 
 # ---------------------------------------------------------------- hyper-parameters (from the YAML)

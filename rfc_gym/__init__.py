@@ -16,12 +16,27 @@ ENV_IDS = {
     "RFCHumanoid-NoResidual-v0": "none",
 }
 
+# Extended motion synthesis: the same envs wrapped in the CVAE kinematic policy's targets
+# (rfc_gym.wrappers.KinematicPolicyTargets); they need ``cvae_model=<dir or checkpoint>``.
+SYNTHESIS_ENV_IDS = {
+    "RFCHumanoidSynthesis-Implicit-v0": "implicit",
+    "RFCHumanoidSynthesis-Explicit-v0": "explicit",
+    "RFCHumanoidSynthesis-NoResidual-v0": "none",
+}
+
 for _id, _mode in ENV_IDS.items():
     if _id not in gym.registry:
         gym.register(
             id=_id,
             entry_point="rfc_gym.envs.humanoid_env:RFCHumanoidEnv",
             vector_entry_point="rfc_gym.envs.vector:RFCHumanoidVectorEnv",
+            kwargs={"residual": _mode},
+        )
+for _id, _mode in SYNTHESIS_ENV_IDS.items():
+    if _id not in gym.registry:
+        gym.register(
+            id=_id,
+            entry_point="rfc_gym.wrappers.kinematic_targets:make_synthesis_env",
             kwargs={"residual": _mode},
         )
 

@@ -27,16 +27,23 @@ def quat_normalize(q: np.ndarray) -> np.ndarray:
 
 # Speed (these run a few dozen times per env step on tiny arrays, where each NumPy call costs
 # ~0.3 µs and np.cross / np.moveaxis / np.stack cost 4–20 µs): the products below are written
-# with precomputed index and sign tables. They perform exactly the same floating-point operations
-# in the same order as the textbook component formulas (x − y is computed as x + (−y), which IEEE
-# rounds identically), so results are bitwise unchanged.
-# Hamilton product, column i: a_i · (b permuted by _MUL_PERM[i]) · _MUL_SIGN[i] (i = x, y, z).
-_MUL_PERM = np.array([[1, 0, 3, 2], [2, 3, 0, 1], [3, 2, 1, 0]])
-_MUL_SIGN = np.array([[-1.0, 1.0, -1.0, 1.0], [-1.0, 1.0, 1.0, -1.0], [-1.0, -1.0, 1.0, 1.0]])
+# with precomputed index and sign tables so that each is a handful of NumPy calls. They perform
+# exactly the same floating-point operations in the same order as the textbook component
+# formulas (x − y computed as x + (−y), which IEEE rounds identically; a sum over a length-4
+# axis that is not the last one accumulates in index order), so results are bitwise unchanged.
+# Hamilton product: (a ⊗ b)_k = Σ_i a_i · _MUL_SIGN[i, k] · b[_MUL_PERM[i, k]], summed over i = w, x, y, z.
+_MUL_PERM = np.array([[0, 1, 2, 3], [1, 0, 3, 2], [2, 3, 0, 1], [3, 2, 1, 0]])
+_MUL_SIGN = np.array([[1.0, 1.0, 1.0, 1.0], [-1.0, 1.0, -1.0, 1.0], [-1.0, 1.0, 1.0, -1.0], [-1.0, -1.0, 1.0, 1.0]])
 _CONJ_SIGN = np.array([1.0, -1.0, -1.0, -1.0])
-# Cross product u × v = u[_C1]·v[_C2] − u[_C2]·v[_C1] (component order of np.cross).
+# Cross product u × v = u[_C1]·v[_C2] − u[_C2]·v[_C1] (component order of np.cross); _Q1 / _Q2
+# pick u[_C1] / u[_C2] straight from a quaternion (w, u).
 _C1 = np.array([1, 2, 0])
 _C2 = np.array([2, 0, 1])
+_Q1 = _C1 + 1
+_Q2 = _C2 + 1
+# Heading: (y·y, z·z, x·y, w·z) = q[_HEAD_A] · q[_HEAD_B].
+_HEAD_A = np.array([2, 3, 1, 0])
+_HEAD_B = np.array([2, 3, 2, 3])
 
 
 def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -47,9 +54,8 @@ def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product a ⊗ b (apply b first, then a)."""
     a = np.asarray(a)
     b = np.asarray(b)
-    # (…, 3, 4): row i is a_i times b permuted and signed for column i (i = x, y, z).
-    t = a[..., 1:, None] * (b.take(_MUL_PERM, axis=-1) * _MUL_SIGN)
-    return a[..., 0:1] * b + t[..., 0, :] + t[..., 1, :] + t[..., 2, :]
+    # (…, 4, 4): row i is a_i times b permuted and signed for each output component.
+    return np.add.reduce(a[..., :, None] * (b.take(_MUL_PERM, axis=-1) * _MUL_SIGN), axis=-2)
 
 
 def quat_conj(q: np.ndarray) -> np.ndarray:
@@ -60,10 +66,11 @@ def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Rotate vectors v by unit quaternions q."""
     q = np.asarray(q)
     v = np.asarray(v)
-    w = q[..., :1]
-    u = q[..., 1:]
-    t = 2.0 * _cross(u, v)
-    return v + w * t + _cross(u, t)
+    # v + w·t + u × t with t = 2 u × v (u = q's vector part).
+    u1 = q.take(_Q1, axis=-1)
+    u2 = q.take(_Q2, axis=-1)
+    t = 2.0 * (u1 * v.take(_C2, axis=-1) - u2 * v.take(_C1, axis=-1))
+    return v + q[..., :1] * t + (u1 * t.take(_C2, axis=-1) - u2 * t.take(_C1, axis=-1))
 
 
 def quat_rotate_inv(q: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -137,11 +144,11 @@ def yaw_quat(yaw: np.ndarray) -> np.ndarray:
 def heading_yaw(q: np.ndarray) -> np.ndarray:
     """Yaw (radians, about world +z) of the body +x axis of orientation q."""
     q = np.asarray(q)
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    # First column of the rotation matrix = body x axis in world coordinates.
-    fx = 1 - 2 * (y * y + z * z)
-    fy = 2 * (x * y + w * z)
-    return np.arctan2(fy, fx)
+    # First column of the rotation matrix = body x axis in world coordinates:
+    # fx = 1 − 2(y² + z²), fy = 2(xy + wz).
+    p = q.take(_HEAD_A, axis=-1) * q.take(_HEAD_B, axis=-1)
+    g = 2 * np.add.reduce(p.reshape(p.shape[:-1] + (2, 2)), axis=-1)
+    return np.arctan2(g[..., 1], 1 - g[..., 0])
 
 
 def heading_quat(q: np.ndarray) -> np.ndarray:

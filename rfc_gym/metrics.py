@@ -4,7 +4,7 @@ Inputs are per-frame arrays of the humanoid's bodies, in the world frame:
 
 * positions ``(T, nb, 3)`` in metres, orientations ``(T, nb, 4)`` as unit quaternions (w, x, y, z);
 * body 0 is the **root** (pelvis). The arrays must hold the humanoid's bodies only: drop MuJoCo's
-  world body (``data.xpos[1:]``, ``reference.body_pos[:, 1:]``) first, or it adds zero errors
+  world body (``data.xpos[1:]``; ``ReferenceMotion.body_pos`` already excludes it) first, or it adds zero errors
   and becomes the "root".
 
 Frame ``t`` of the simulation is compared with frame ``t`` of the reference (the caller aligns

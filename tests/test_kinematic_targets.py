@@ -15,7 +15,7 @@ import torch
 torch.set_num_threads(1)  # the test machine is shared
 
 P, F, Z = 4, 5, 8
-NQ, NV = 59, 58  # skeleton 08: free root + 52 hinges
+NQ = 59  # skeleton 08: free root (7) + 52 hinges
 NH = NQ - 7
 
 

@@ -147,10 +147,14 @@ def by_step(rows: dict[str, list[dict[str, Any]]], entity: str, component: str) 
     return out
 
 
-def static_value(rows: dict[str, list[dict[str, Any]]], entity: str, component: str) -> np.ndarray:
+def static_value_list(rows: dict[str, list[dict[str, Any]]], entity: str, component: str) -> list[Any]:
     values = [r[component] for r in rows["/" + entity] if "step" not in r and component in r]
     assert len(values) == 1, f"{entity}:{component}: {len(values)} static values"
-    return np.asarray(values[0], dtype=float)
+    return values[0]
+
+
+def static_value(rows: dict[str, list[dict[str, Any]]], entity: str, component: str) -> np.ndarray:
+    return np.asarray(static_value_list(rows, entity, component), dtype=float)
 
 
 def has_footer(path: Path) -> bool:
@@ -251,6 +255,123 @@ def test_capsules_in_world_match_mujoco(tmp_path: Path, toy) -> None:
         axis = data.geom_xmat[g].reshape(3, 3)[:, 2] * model.geom_size[g][1]
         expected = sorted([tuple(data.geom_xpos[g] - axis), tuple(data.geom_xpos[g] + axis)])
         np.testing.assert_allclose(sorted([tuple(p0), tuple(p1)]), expected, atol=1e-5)
+
+
+def posed_toy(model: mujoco.MjModel, data: mujoco.MjData) -> None:
+    """A tilted root, bent hinges and moved free bodies: no geom axis-aligned by accident."""
+    data.qpos[3:7] = [np.cos(0.3), 0.2 * np.sin(0.3), np.sin(0.3) * 0.6, np.sin(0.3) * 0.77]
+    data.qpos[3:7] /= np.linalg.norm(data.qpos[3:7])
+    data.qpos[7:11] = [0.4, -0.8, -0.3, 1.1]
+    crate, ball = model.body("crate").jntadr[0], model.body("ball").jntadr[0]
+    for jnt, quat in ((crate, [0.9, 0.1, -0.3, 0.2]), (ball, [0.6, -0.5, 0.4, 0.3])):
+        adr = model.jnt_qposadr[jnt]
+        data.qpos[adr + 3:adr + 7] = np.array(quat) / np.linalg.norm(quat)
+    mujoco.mj_kinematics(model, data)
+
+
+def test_batched_geoms_in_world_match_mujoco(tmp_path: Path, toy) -> None:
+    """One entity per shape type, world frame, checked against MuJoCo's geom_xpos / geom_xmat."""
+    model, data = toy
+    posed_toy(model, data)
+    path = tmp_path / "batched.rrd"
+    rec = rl.new_recording()
+    rec.save(path)
+    layout = rl.log_humanoid_static(rec, model, body_frames=True)
+    rl.set_time(rec, 0, 0.0)
+    rl.log_humanoid_pose(rec, layout, model, data)
+    rec.disconnect()
+    rows = read_rrd(path)
+
+    def world_axes(q_xyzw: np.ndarray) -> np.ndarray:
+        """Columns: the instance's x, y, z axes in the world."""
+        return np.stack([xyzw_rotate(q_xyzw, e) for e in np.eye(3)], axis=1)
+
+    # Capsules: rerun's capsule runs from `translation` along its +z for `length`; MuJoCo's spans
+    # geom_xpos ± half-length along geom z (column 2 of geom_xmat).
+    ent = "world/sim/geoms/capsules"
+    names = list(static_value_list(rows, ent, "geom_names"))
+    assert sorted(names) == sorted(["torso_geom", "left_thigh_geom", "left_shin_geom",
+                                    "right_thigh_geom", "arm_geom"])
+    start = by_step(rows, ent, "Capsules3D:translations")[0]
+    quat = by_step(rows, ent, "Capsules3D:quaternions")[0]
+    lengths = static_value(rows, ent, "Capsules3D:lengths")
+    radii = static_value(rows, ent, "Capsules3D:radii")
+    for i, name in enumerate(names):
+        g = model.geom(name).id
+        axis = data.geom_xmat[g].reshape(3, 3)[:, 2] * model.geom_size[g][1]
+        end = start[i] + xyzw_rotate(quat[i], [0.0, 0.0, lengths[i]])
+        np.testing.assert_allclose(start[i], data.geom_xpos[g] - axis, atol=1e-5)
+        np.testing.assert_allclose(end, data.geom_xpos[g] + axis, atol=1e-5)
+        assert radii[i] == pytest.approx(model.geom_size[g][0])
+    assert radii[names.index("left_shin_geom")] == pytest.approx(0.04)  # from the MJCF
+    # Boxes (the foot, the crate) and ellipsoids (the unnamed head sphere, the hand, the ball):
+    # centre = geom_xpos, axes = geom_xmat, half sizes from the MJCF.
+    expected_half = {"left_foot": [0.1, 0.04, 0.02], "crate_geom": [0.1, 0.15, 0.2],
+                     "geom_2": [0.09, 0.09, 0.09], "hand": [0.03, 0.05, 0.02], "ball_geom": [0.1, 0.1, 0.1]}
+    for ent, kind in (("world/sim/geoms/boxes", "Boxes3D"), ("world/sim/geoms/ellipsoids", "Ellipsoids3D")):
+        names = list(static_value_list(rows, ent, "geom_names"))
+        centers = by_step(rows, ent, f"{kind}:centers")[0]
+        quats = by_step(rows, ent, f"{kind}:quaternions")[0]
+        half = static_value(rows, ent, f"{kind}:half_sizes")
+        for i, name in enumerate(names):
+            g = model.geom(name).id if not name.startswith("geom_") else int(name[5:])
+            np.testing.assert_allclose(centers[i], data.geom_xpos[g], atol=1e-5)
+            np.testing.assert_allclose(world_axes(quats[i]), data.geom_xmat[g].reshape(3, 3), atol=1e-5)
+            np.testing.assert_allclose(half[i], expected_half[name], atol=1e-6)
+    assert sorted(static_value_list(rows, "world/sim/geoms/ellipsoids", "geom_names")) == sorted(
+        ["geom_2", "hand", "ball_geom"])
+    # The cylinder: centred, axis = geom z, length = 2 × half-length 0.1.
+    g = model.geom("ball_can").id
+    np.testing.assert_allclose(by_step(rows, "world/sim/geoms/cylinders", "Cylinders3D:centers")[0][0],
+                               data.geom_xpos[g], atol=1e-5)
+    q = by_step(rows, "world/sim/geoms/cylinders", "Cylinders3D:quaternions")[0][0]
+    np.testing.assert_allclose(xyzw_rotate(q, [0, 0, 1]), data.geom_xmat[g].reshape(3, 3)[:, 2], atol=1e-5)
+    assert static_value(rows, "world/sim/geoms/cylinders", "Cylinders3D:lengths")[0] == pytest.approx(0.2)
+    # The mesh: static vertices in the geom frame, placed by a per-step transform = geom pose.
+    g = model.geom("ball_tet").id
+    ent = "world/sim/geoms/mesh/ball_tet"
+    verts = static_value(rows, ent, "Mesh3D:vertex_positions")
+    t = by_step(rows, ent, "Transform3D:translation")[0][0]
+    q = by_step(rows, ent, "Transform3D:quaternion")[0][0]
+    world = np.array([t + xyzw_rotate(q, v) for v in verts])
+    # The tetrahedron's corners in the ball body frame (geom pos (0, 0, -0.2), no rotation).
+    ball = model.body("ball").id
+    tet = np.array([[0, 0, 0], [0.1, 0, 0], [0, 0.1, 0], [0, 0, 0.1]]) + [0, 0, -0.2]
+    expected = data.xpos[ball] + tet @ data.xmat[ball].reshape(3, 3).T
+    np.testing.assert_allclose(np.sort(world, axis=0), np.sort(expected, axis=0), atol=1e-5)
+    # The floor is welded to the world: static only, a slab whose top face is z = 0.
+    floor = "/world/sim/fixed/floor"
+    assert all("step" not in r for r in rows[floor])
+    centre = static_value(rows, floor[1:], "Boxes3D:centers")[0]
+    half = static_value(rows, floor[1:], "Boxes3D:half_sizes")[0]
+    assert centre[2] + half[2] == pytest.approx(0.0, abs=1e-6)
+    # Body origins (every moving body) and the optional per-body frames.
+    labels = list(static_value_list(rows, "world/sim/bodies", "Points3D:labels"))
+    assert labels == ["torso", "left_thigh", "left_shin", "right_thigh", "arm", "crate", "ball"]
+    points = by_step(rows, "world/sim/bodies", "Points3D:positions")[0]
+    np.testing.assert_allclose(points, [data.xpos[model.body(n).id] for n in labels], atol=1e-6)
+    shin = model.body("left_shin").id
+    np.testing.assert_allclose(by_step(rows, "world/sim/frames/left_shin", "Transform3D:translation")[0][0],
+                               data.xpos[shin], atol=1e-6)
+    q = by_step(rows, "world/sim/frames/left_shin", "Transform3D:quaternion")[0][0]
+    np.testing.assert_allclose(world_axes(q), data.xmat[shin].reshape(3, 3), atol=1e-5)
+    # The invisible geom is not drawn anywhere.
+    assert not any("invisible" in e for e in rows)
+    for ent in ("world/sim/geoms/capsules", "world/sim/geoms/boxes"):
+        assert "invisible" not in static_value_list(rows, ent, "geom_names")
+
+
+def test_batched_ghost_has_no_floor(tmp_path: Path, toy) -> None:
+    model, data = toy
+    path = tmp_path / "ghost.rrd"
+    rec = rl.new_recording()
+    rec.save(path)
+    rl.log_humanoid_static(rec, model, rl.REF_ROOT, rgba=rl.GHOST_RGBA, include_fixed=False)
+    rec.disconnect()
+    rows = read_rrd(path)
+    assert not any(e.startswith("/world/ref/fixed") for e in rows)
+    colors = static_value(rows, "world/ref/geoms/capsules", "Capsules3D:colors")
+    assert {int(c) & 0xFF for c in colors} == {round(rl.GHOST_RGBA[3] * 255)}  # RGBA packed
 
 
 def simulate_and_log(model: mujoco.MjModel, data: mujoco.MjData, path: Path, steps: int = 40):
@@ -477,13 +598,21 @@ def test_recorder_logs_info_values(tmp_path: Path) -> None:
     forig = by_step(rows, "world/residual/force", "Arrows3D:origins")
     npts = by_step(rows, "world/contacts/points", "Points3D:positions")
     nfric = by_step(rows, "world/contacts/friction_force", "Arrows3D:vectors")
-    ghost = by_step(rows, "world/ref/torso", "Transform3D:translation")
+    # Body origins in model order: the torso is the first moving body.
+    ghost = by_step(rows, "world/ref/bodies", "Points3D:positions")
+    ghost_caps = by_step(rows, "world/ref/geoms/capsules", "Capsules3D:translations")
     total = by_step(rows, "scalars/reward/total", "Scalars:scalars")
-    shoulder = by_step(rows, "scalars/torque/shoulder", "Scalars:scalars")
+    torques = by_step(rows, "scalars/torque", "Scalars:scalars")
     residual_term = by_step(rows, "scalars/reward/residual", "Scalars:scalars")
+    fmag = by_step(rows, "scalars/residual/force", "Scalars:scalars")
+    tmag = by_step(rows, "scalars/residual/torque", "Scalars:scalars")
+    assert static_value_list(rows, "scalars/torque", "SeriesLines:names") == [
+        "left_hip", "left_knee", "right_hip", "shoulder"]
+    assert static_value_list(rows, "scalars/residual/force", "SeriesLines:names") == ["torso"]
     # Step 0 is the reset state (no residual: an empty arrow set), then one state per env step.
     assert len(fvec.get(0, [])) == 0
-    assert sorted(ghost) == list(range(len(infos) + 1))
+    assert sorted(ghost) == sorted(ghost_caps) == list(range(len(infos) + 1))
+    assert sorted(torques) == list(range(1, len(infos) + 1))  # no torque at the reset state
     for k, (info, r) in enumerate(zip(infos, rewards), start=1):
         np.testing.assert_allclose(fvec[k] / rl.DEFAULT_FORCE_SCALE, info["residual_force"], rtol=1e-5, atol=1e-3)
         np.testing.assert_allclose(forig[k], info["residual_point"], atol=1e-6)
@@ -494,7 +623,9 @@ def test_recorder_logs_info_values(tmp_path: Path) -> None:
         assert ghost[k][0][2] == pytest.approx(1.0 + 0.01 * k)  # reference qpos[ref_index = k]
         assert total[k][0] == pytest.approx(r)
         assert residual_term[k][0] == pytest.approx(info["reward_residual"])
-        assert shoulder[k][0] == pytest.approx(info["joint_torque"][3])  # 4th actuated joint
+        np.testing.assert_allclose(torques[k], info["joint_torque"], rtol=1e-12)
+        assert fmag[k][0] == pytest.approx(np.sqrt(np.sum(info["residual_force"] ** 2)))
+        assert tmag[k][0] == pytest.approx(np.sqrt(np.sum(info["residual_torque"] ** 2)))
     assert any(len(i["contact_pos"]) for i in infos)
 
 
@@ -505,7 +636,7 @@ def test_recorder_timelines_continue_across_episodes(tmp_path: Path) -> None:
     run_episode(env, 10)
     env.close()
     rows = read_rrd(path)
-    t = sorted((r["step"], r["sim_time"]) for r in rows["/world/sim/torso"] if "step" in r)
+    t = sorted((r["step"], r["sim_time"]) for r in rows["/world/sim/bodies"] if "step" in r)
     # every=2 over 3-step episodes: reset, step 2, step 3 (the episode end) per episode.
     assert [s for s, _ in t] == list(range(6))
     dt = 6 * 0.005
@@ -525,7 +656,7 @@ def test_two_recorders_write_two_recordings(tmp_path: Path) -> None:
         assert len(recs) == 1
         assert recs[0].recording_id == env.recording_id and recs[0].application_id == "rfc_gym"
         ids.append(recs[0].recording_id)
-        steps = by_step(read_rrd(p), "world/sim/torso", "Transform3D:translation")
+        steps = by_step(read_rrd(p), "world/sim/bodies", "Points3D:positions")
         assert sorted(steps) == list(range(n + 1))  # each file holds only its own env's states
     assert ids[0] != ids[1]
 
@@ -536,10 +667,28 @@ def test_recorder_flushes_at_episode_end(tmp_path: Path) -> None:
     run_episode(env, 10)
     # Still open (no footer), but the finished episode is on disk.
     assert not has_footer(path)
-    steps = by_step(read_rrd(path), "world/sim/torso", "Transform3D:translation")
-    assert sorted(steps) == list(range(5))
+    rows = read_rrd(path)
+    assert sorted(by_step(rows, "world/sim/bodies", "Points3D:positions")) == list(range(5))
+    assert sorted(by_step(rows, "scalars/reward/total", "Scalars:scalars")) == list(range(1, 5))
     env.close()
     assert has_footer(path)
+
+
+def test_recorder_body_transforms_option(tmp_path: Path) -> None:
+    on, off = tmp_path / "frames.rrd", tmp_path / "plain.rrd"
+    env = RerunRecorder(ToyRFCEnv(max_steps=3), on, log_body_transforms=True)
+    run_episode(env, 3)
+    shin = env.unwrapped.data.xpos[env.unwrapped.model.body("left_shin").id].copy()
+    env.close()
+    env = RerunRecorder(ToyRFCEnv(max_steps=3), off)
+    run_episode(env, 3)
+    env.close()
+    rows = read_rrd(on)
+    frames = by_step(rows, "world/sim/frames/left_shin", "Transform3D:translation")
+    assert sorted(frames) == list(range(4))
+    np.testing.assert_allclose(frames[3][0], shin, atol=1e-6)
+    assert sorted(by_step(rows, "world/ref/frames/torso", "Transform3D:translation")) == list(range(4))
+    assert not any("/frames/" in e for e in read_rrd(off))
 
 
 def test_recorder_file_complete_after_exception(tmp_path: Path) -> None:
@@ -550,8 +699,11 @@ def test_recorder_file_complete_after_exception(tmp_path: Path) -> None:
     del env  # never closed: the finalizer closes the file when the wrapper is collected
     gc.collect()
     assert has_footer(path)
-    steps = by_step(read_rrd(path), "world/residual/force", "Arrows3D:vectors")
+    rows = read_rrd(path)
+    steps = by_step(rows, "world/residual/force", "Arrows3D:vectors")
     assert sorted(steps) == list(range(7))  # reset + 6 steps before the exception
+    # The buffered scalars of the unfinished episode were sent before the file was closed.
+    assert sorted(by_step(rows, "scalars/reward/total", "Scalars:scalars")) == list(range(1, 7))
 
 
 def test_recorder_file_complete_after_uncaught_exception(tmp_path: Path) -> None:
@@ -569,8 +721,10 @@ def test_recorder_file_complete_after_uncaught_exception(tmp_path: Path) -> None
                           timeout=120, cwd=REPO_ROOT)
     assert proc.returncode != 0 and "boom inside the loop" in proc.stderr
     assert has_footer(path)
-    steps = by_step(read_rrd(path), "world/residual/force", "Arrows3D:vectors")
+    rows = read_rrd(path)
+    steps = by_step(rows, "world/residual/force", "Arrows3D:vectors")
     assert sorted(steps) == list(range(6))
+    assert sorted(by_step(rows, "scalars/torque", "Scalars:scalars")) == list(range(1, 6))
 
 
 @pytest.mark.parametrize("kwargs", [{"path": None}, {"enabled": False}])
@@ -662,9 +816,10 @@ def test_recorder_on_real_env(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -
     forig = by_step(rows, "world/residual/force", "Arrows3D:origins")
     tvec = by_step(rows, "world/residual/torque", "Arrows3D:vectors")
     npts = by_step(rows, "world/contacts/points", "Points3D:positions")
-    ghost = by_step(rows, f"world/ref/{root}", "Transform3D:translation")
+    ghost = by_step(rows, "world/ref/bodies", "Points3D:positions")  # [0]: the root body
     total = by_step(rows, "scalars/reward/total", "Scalars:scalars")
-    assert f"/world/sim/{root}" in rows
+    assert static_value_list(rows, "world/sim/bodies", "Points3D:labels")[0] == root
+    assert "/world/sim/geoms/capsules" in rows
     for k, (info, reward) in enumerate(zip(infos, rewards), start=1):
         assert np.shape(info["residual_force"]) == (nb, 3)
         np.testing.assert_allclose(fvec[k] / rl.DEFAULT_FORCE_SCALE, info["residual_force"], rtol=1e-5, atol=1e-3)

@@ -250,3 +250,32 @@ def test_vec_regularizer_reward_by_hand(cmu_env):
     # Same deterministic start state, so the imitation rewards agree; w_reg = 0.1.
     assert r_wrapped - r_plain == pytest.approx(0.1 * expected, abs=1e-6)
     plain.close(), wrapped.close()
+
+
+@pytest.mark.parametrize("env_id", ["RFCHumanoid-Implicit-v0", "RFCHumanoid-Explicit-v0"])
+def test_residual_norms_from_actions_match_the_env_info(env_id: str, cmu_env):
+    """The TensorBoard residual magnitudes of the fast env (computed from the actions) equal the
+    norms of the world-frame wrenches the single env reports in its info."""
+    import gymnasium as gym
+
+    from rfc_gym.sb3.train import make_train_env, residual_action_layout
+
+    venv = make_train_env(env_id, 1, seed=0, env_kwargs={"clip": CLIP}, kind="dummy")
+    layout = residual_action_layout(venv)
+    venv.close()
+    env = gym.make(env_id, clip=CLIP, start_frame=5)
+    env.reset(seed=0)
+    action = np.random.default_rng(1).uniform(-1, 1, size=env.action_space.shape)
+    _, _, _, _, info = env.step(action)
+    force, torque = layout.norms(action[None])
+    assert force[0] == pytest.approx(np.linalg.norm(info["residual_force"], axis=-1).mean(), rel=1e-9)
+    assert torque[0] == pytest.approx(np.linalg.norm(info["residual_torque"], axis=-1).mean(), rel=1e-9)
+    assert force[0] > 1.0  # a real wrench (scale 100 N per unit), not a trivial 0 = 0
+    env.close()
+
+
+def test_default_path_uses_the_fast_vector_env(tmp_path: Path, cmu_env):
+    result = train(tiny(tmp_path / "fast", timesteps=PER_ITER, vec_env="auto"))
+    assert result.checkpoint.manifest["vec_env"] == "RFCSB3VecEnv"
+    assert result.checkpoint.num_timesteps == PER_ITER
+    assert obs_count(result.checkpoint.vec_normalize_path) == pytest.approx(RMS_EPS + N_ENVS + PER_ITER)

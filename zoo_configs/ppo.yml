@@ -38,3 +38,14 @@ RFCHumanoid-NoResidual-v0:
   <<: *rfc_ppo
   # No residual force, so nothing to regularise.
   env_wrapper: null
+
+# Extended motion synthesis (RFC supplement): the humanoid tracks motion that the CVAE kinematic
+# policy proposes from the humanoid's own past (rfc_gym.wrappers.kinematic_targets; 30 s episodes).
+# Same PPO hyper-parameters as the Implicit entry; 3000 iterations x 50 000 samples. Needs a CVAE
+# trained with `rfc-gym cvae train --out DIR`:
+#   python -m rl_zoo3.train --algo ppo --env RFCHumanoidSynthesis-Implicit-v0 \
+#       --gym-packages rfc_gym -conf zoo_configs/ppo.yml \
+#       --env-kwargs cvae_model:"'DIR'" clip:"'cartwheel'"
+RFCHumanoidSynthesis-Implicit-v0:
+  <<: *rfc_ppo
+  n_timesteps: !!float 1.5e8

@@ -93,8 +93,13 @@ def write_samples_npz(path: Path, samples: SampleSet) -> None:
         )
 
 
+from rfc_gym.cli.view_cmd import write_samples_rrd  # noqa: E402 - light module (lazy heavy imports)
+
 #: Output suffix → writer. Add e.g. ``".rrd"`` here to write another format.
-SAMPLE_WRITERS: dict[str, Callable[[Path, SampleSet], None]] = {".npz": write_samples_npz}
+SAMPLE_WRITERS: dict[str, Callable[[Path, SampleSet], None]] = {
+    ".npz": write_samples_npz,
+    ".rrd": write_samples_rrd,
+}
 
 
 def write_samples(path: str | Path, samples: SampleSet) -> None:

@@ -84,6 +84,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p_fetch.add_argument("--data-dir", default=None, help="download here instead of the cache")
     p_fetch.set_defaults(func=cmd_fetch)
 
+    from rfc_gym.cli.view_cmd import add_data_view  # `data view` lives with the other viewers
+
+    add_data_view(sub)
+
 
 # ----------------------------------------------------------------------------------- data list
 

@@ -78,7 +78,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
     p.add_argument("--seed", type=int, default=0, help="random seed (on --resume: the run's own)")
     p.add_argument("--checkpoint-every", type=_positive, default=10, metavar="K", help="iterations between checkpoints")
-    p.add_argument("--threads", type=_positive, default=None, help="torch CPU threads (default: torch's)")
+    p.add_argument("--threads", type=_positive, default=1,
+                   help="torch CPU threads (default 1: more contend with the physics threads)")
     p.add_argument("--config", type=Path, default=None, help="hyper-parameter YAML (default: zoo_configs/ppo.yml)")
     p.add_argument("--env-kwarg", type=_env_kwarg, action="append", default=[], metavar="KEY=VALUE",
                    help="extra env constructor argument (repeatable), e.g. init_noise=0.01")

@@ -55,9 +55,30 @@ import numpy as np
 
 from rfc_gym.config import DEFAULT_HUMANOID, REWARDS, HumanoidConfig
 from rfc_gym.envs.observations import OBS_FRAMES, build_observation, observation_structure
-from rfc_gym.envs.rewards import imitation_reward
+from rfc_gym.envs.rewards import reward_features, reward_from_features
 from rfc_gym.envs.simulation import HumanoidSim, SimOptions
 from rfc_gym.mocap.reference import ReferenceMotion, load_reference
+
+
+def initial_state(
+    reference: ReferenceMotion, start: str | int, init_noise: float, rng: np.random.Generator
+) -> tuple[int, np.ndarray, np.ndarray]:
+    """Reference-state initialisation: (frame index, qpos (nq,), qvel (nv,)) for a reset.
+
+    ``start`` is "random" (a frame drawn uniformly from [0, T − 2] with ``rng``) or a frame
+    index; with ``init_noise`` > 0 Gaussian noise of that std is added to the hinge angles (rad)
+    and all velocities (rad/s, m/s), drawn from ``rng`` after the frame. Shared by the single and
+    the vector env so that both consume their generators identically.
+    """
+    if start == "random":
+        start = int(rng.integers(0, reference.num_frames - 1))
+    index = int(start)
+    qpos = reference.qpos[index].copy()
+    qvel = reference.qvel[index].copy()
+    if init_noise > 0:
+        qpos[7:] += rng.normal(0.0, init_noise, size=qpos.shape[0] - 7)
+        qvel += rng.normal(0.0, init_noise, size=qvel.shape)
+    return index, qpos, qvel
 
 
 class RFCHumanoidEnv(gym.Env):
@@ -153,15 +174,7 @@ class RFCHumanoidEnv(gym.Env):
         super().reset(seed=seed)
         options = options or {}
         start = options.get("start_frame", self.start_frame)
-        ref = self.reference
-        if start == "random":
-            start = int(self.np_random.integers(0, ref.num_frames - 1))
-        self.ref_index = int(start)
-        qpos = ref.qpos[self.ref_index].copy()
-        qvel = ref.qvel[self.ref_index].copy()
-        if self.init_noise > 0:
-            qpos[7:] += self.np_random.normal(0.0, self.init_noise, size=qpos.shape[0] - 7)
-            qvel += self.np_random.normal(0.0, self.init_noise, size=qvel.shape)
+        self.ref_index, qpos, qvel = initial_state(self.reference, start, self.init_noise, self.np_random)
         self.sim.set_state(qpos, qvel)
         obs = self._observation()
         self._last_obs = obs
@@ -242,11 +255,20 @@ class RFCHumanoidEnv(gym.Env):
         # Actions live in [-1, 1]; anything outside is clipped, as SB3 does for Box spaces.
         return np.clip(a, -1.0, 1.0)
 
+    def _ref_reward_features(self) -> dict[str, np.ndarray]:
+        """The reference's reward features for all T frames (rewards.reward_features), computed
+        once per reference: recomputed whenever ``_ref_feats`` is replaced (set_reference)."""
+        if getattr(self, "_ref_reward_src", None) is not self._ref_feats:
+            self._ref_reward = reward_features(self.reward_kind, self._ref_feats, self.sim.parent_index)
+            self._ref_reward_src = self._ref_feats
+        return self._ref_reward
+
     def _reward(self):
         i = self.ref_index
         sim_feats = {k: v[None] for k, v in self.sim.features().items()}
-        ref_feats = {k: v[i : i + 1] for k, v in self._ref_feats.items()}
-        return imitation_reward(self.reward_kind, self.reward_spec, sim_feats, ref_feats, self.sim.parent_index)
+        ref = {k: v[i : i + 1] for k, v in self._ref_reward_features().items()}
+        sim = reward_features(self.reward_kind, sim_feats, self.sim.parent_index)
+        return reward_from_features(self.reward_kind, self.reward_spec, sim, ref)
 
     def _observation(self) -> np.ndarray:
         d = self.sim.data

@@ -40,17 +40,27 @@ def observation_structure(num_hinges: int, include_phase: bool = True) -> dict[s
 
 def build_observation(qpos: np.ndarray, qvel: np.ndarray, phase: np.ndarray | None, frame: str = "heading") -> np.ndarray:
     """Batched observation (B, obs_dim) float32 from qpos (B, nq), qvel (B, nv), phase (B,)."""
+    # Written for speed on small batches (the single env calls it with B = 1, where every NumPy
+    # call costs ~0.5 µs): both velocities go through one rotation and the parts are written
+    # into a preallocated array. Same operations per element as the part-wise formulas.
+    b, nj = qpos.shape[0], qpos.shape[1] - 7
     root_quat = qpos[:, 3:7]
+    h = heading_quat(root_quat)
+    local_quat = quat_mul(quat_conj(h), root_quat)
+    out = np.empty((b, 12 + 2 * nj if phase is not None else 11 + 2 * nj), dtype=np.float32)
     if frame == "heading":
-        h = heading_quat(root_quat)
-        local_quat = quat_mul(quat_conj(h), root_quat)
-        lin = quat_rotate_inv(h, qvel[:, 0:3])
-        ang = quat_rotate_inv(h, quat_rotate(root_quat, qvel[:, 3:6]))
+        # Linear (world) and angular (root local → world) velocity, both rotated into the heading frame.
+        vel = np.empty((b, 2, 3))
+        vel[:, 0] = qvel[:, 0:3]
+        vel[:, 1] = quat_rotate(root_quat, qvel[:, 3:6])
+        out[:, 5 + nj : 11 + nj] = quat_rotate_inv(h[:, None, :], vel).reshape(b, 6)
     else:  # root frame: velocities as the root body sees them
-        local_quat = quat_mul(quat_conj(heading_quat(root_quat)), root_quat)
-        lin = quat_rotate_inv(root_quat, qvel[:, 0:3])
-        ang = qvel[:, 3:6]
-    parts = [qpos[:, 2:3], local_quat, qpos[:, 7:], lin, ang, qvel[:, 6:]]
+        out[:, 5 + nj : 8 + nj] = quat_rotate_inv(root_quat, qvel[:, 0:3])
+        out[:, 8 + nj : 11 + nj] = qvel[:, 3:6]
+    out[:, 0] = qpos[:, 2]
+    out[:, 1:5] = local_quat
+    out[:, 5 : 5 + nj] = qpos[:, 7:]
+    out[:, 11 + nj : 11 + 2 * nj] = qvel[:, 6:]
     if phase is not None:
-        parts.append(phase[:, None])
-    return np.concatenate(parts, axis=1).astype(np.float32)
+        out[:, 11 + 2 * nj] = phase
+    return out

@@ -22,12 +22,16 @@ def local_rotations(body_quat: np.ndarray, parent: np.ndarray) -> np.ndarray:
     """
     par = body_quat[:, np.maximum(parent, 0)]
     local = quat_mul(quat_conj(par), body_quat)
-    local[:, parent < 0] = body_quat[:, parent < 0]
+    roots = parent < 0
+    local[:, roots] = body_quat[:, roots]
     return local
 
 
-def pose_error(sim_local: np.ndarray, ref_local: np.ndarray, joints: np.ndarray) -> np.ndarray:
-    """Σ_j θ_j² with θ_j the geodesic angle between simulated and reference local rotations (rad²)."""
+def pose_error(sim_local: np.ndarray, ref_local: np.ndarray, joints: np.ndarray | slice) -> np.ndarray:
+    """Σ_j θ_j² with θ_j the geodesic angle between simulated and reference local rotations (rad²).
+
+    :param joints: body indices (an index array or a slice) of the bodies compared.
+    """
     d = quat_mul(quat_conj(sim_local[:, joints]), ref_local[:, joints])
     return (quat_angle(d) ** 2).sum(axis=-1)
 
@@ -55,8 +59,15 @@ def root_velocity_heading(qvel: np.ndarray, root_quat: np.ndarray) -> tuple[np.n
 def combine(spec: RewardSpec, errors: dict[str, np.ndarray]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """Weighted sum of exponentials. Returns (reward (B,), {term: exp(−α e) (B,)})."""
     terms = {k: np.exp(-spec.alphas[k] * errors[k]) for k in spec.weights}
-    total = sum(spec.weights[k] * terms[k] for k in spec.weights)
-    return total, terms
+    return weighted_total(spec, terms), terms
+
+
+def weighted_total(spec: RewardSpec, terms: dict[str, np.ndarray]) -> np.ndarray:
+    """Σ_k w_k · term_k (B,), summed in ``spec.weights`` order."""
+    total = None
+    for k, w in spec.weights.items():
+        total = w * terms[k] if total is None else total + w * terms[k]
+    return total
 
 
 def world_errors(sim: dict, ref: dict, parent: np.ndarray, joints: np.ndarray) -> dict[str, np.ndarray]:
@@ -98,24 +109,75 @@ def local_errors(sim: dict, ref: dict, parent: np.ndarray, joints: np.ndarray) -
     }
 
 
+def reward_features(kind: str, feats: dict, parent: np.ndarray) -> dict[str, np.ndarray]:
+    """The per-row quantities the errors of ``kind`` compare, each (B, …), from one side only.
+
+    Because they depend on one side only, the reference's are computed once per clip (all T
+    frames) and indexed per step; :func:`reward_from_features` then compares them with the
+    simulation's. ``feats`` holds the same arrays as :func:`world_errors` / :func:`local_errors`
+    take. World: ``local_rot`` (B, nb, 4), ``hinge_vel`` (B, J) rad/s, ``ee_pos`` (B, ne, 3) m and
+    ``com`` (B, 3) m, world frame. Local: ``local_rot``, ``ee_heading`` (B, ne, 3) m (heading frame
+    at the root), ``root_z`` (B,) m, ``root_quat`` (B, 4), ``root_lin`` / ``root_ang`` (B, 3) m/s,
+    rad/s (heading frame). Same values as the helpers above (heading_frame_points,
+    root_velocity_heading), with the heading rotation done once for all of them (speed).
+    """
+    local = local_rotations(feats["body_quat"], parent)
+    if kind == "world":
+        return {"local_rot": local, "hinge_vel": feats["qvel"][:, 6:], "ee_pos": feats["ee_pos"], "com": feats["com"]}
+    if kind == "local":
+        ee, qvel, root_pos, root_quat = feats["ee_pos"], feats["qvel"], feats["root_pos"], feats["root_quat"]
+        b, k = ee.shape[0], ee.shape[1]
+        # Rows 0…k−1: end effectors relative to the root (world); k: root linear velocity (world);
+        # k+1: root angular velocity (root local → world). All rotated into the heading frame at once.
+        pts = np.empty((b, k + 2, 3))
+        pts[:, :k] = ee - root_pos[:, None, :]
+        pts[:, k] = qvel[:, 0:3]
+        pts[:, k + 1] = quat_rotate(root_quat, qvel[:, 3:6])
+        rot = quat_rotate_inv(heading_quat(root_quat)[:, None, :], pts)
+        return {
+            "local_rot": local,
+            "ee_heading": rot[:, :k],
+            "root_z": root_pos[:, 2],
+            "root_quat": root_quat,
+            "root_lin": rot[:, k],
+            "root_ang": rot[:, k + 1],
+        }
+    raise ValueError(f"reward kind must be 'world' or 'local', got {kind!r}")
+
+
+def reward_from_features(kind: str, spec: RewardSpec, sim: dict, ref: dict):
+    """r_im from :func:`reward_features` of the simulation and the reference (same B rows):
+    (reward (B,), {term: value (B,)}). Identical to :func:`imitation_reward` on the raw arrays."""
+    if kind == "world":
+        return combine(spec, {
+            "pose": pose_error(sim["local_rot"], ref["local_rot"], slice(None)),
+            "vel": squared_distance_sum(sim["hinge_vel"], ref["hinge_vel"]),
+            "ee": squared_distance_sum(sim["ee_pos"], ref["ee_pos"]),
+            "com": squared_distance_sum(sim["com"], ref["com"]),
+        })
+    if kind == "local":
+        dq = quat_mul(quat_conj(sim["root_quat"]), ref["root_quat"])
+        e_root_pose = (sim["root_z"] - ref["root_z"]) ** 2 + quat_angle(dq) ** 2
+        e_lin = squared_distance_sum(sim["root_lin"], ref["root_lin"])
+        e_ang = squared_distance_sum(sim["root_ang"], ref["root_ang"])
+        terms = {
+            # The root's world rotation is compared in root_pose, not in pose (bodies 1… only).
+            "pose": np.exp(-spec.alphas["pose"] * pose_error(sim["local_rot"], ref["local_rot"], slice(1, None))),
+            "ee": np.exp(-spec.alphas["ee"] * squared_distance_sum(sim["ee_heading"], ref["ee_heading"])),
+            "root_pose": np.exp(-spec.alphas["root_pose"] * e_root_pose),
+            "root_vel": np.exp(-(e_lin + spec.alphas["root_vel"] * e_ang)),
+        }
+        return weighted_total(spec, terms), terms
+    raise ValueError(f"reward kind must be 'world' or 'local', got {kind!r}")
+
+
 def imitation_reward(kind: str, spec: RewardSpec, sim: dict, ref: dict, parent: np.ndarray):
     """r_im for ``kind`` in {"world", "local"}: (reward (B,), {term: value (B,)}).
 
     The local root-velocity term is EgoPose's exp(−(‖Δv‖² + α_rv‖Δω‖²)) with α_rv = 0.1: the
     linear part has unit sharpness, so ``spec.alphas["root_vel"]`` scales the angular part only.
+    The local pose term leaves out the root (body 0), whose rotation is in root_pose.
     """
-    nb = parent.shape[0]
-    joints = np.arange(nb)
-    if kind == "world":
-        return combine(spec, world_errors(sim, ref, parent, joints))
-    if kind == "local":
-        e = local_errors(sim, ref, parent, joints)
-        terms = {
-            "pose": np.exp(-spec.alphas["pose"] * e["pose"]),
-            "ee": np.exp(-spec.alphas["ee"] * e["ee"]),
-            "root_pose": np.exp(-spec.alphas["root_pose"] * e["root_pose"]),
-            "root_vel": np.exp(-(e["root_vel_lin"] + spec.alphas["root_vel"] * e["root_vel_ang"])),
-        }
-        total = sum(spec.weights[k] * terms[k] for k in spec.weights)
-        return total, terms
-    raise ValueError(f"reward kind must be 'world' or 'local', got {kind!r}")
+    if kind not in ("world", "local"):
+        raise ValueError(f"reward kind must be 'world' or 'local', got {kind!r}")
+    return reward_from_features(kind, spec, reward_features(kind, sim, parent), reward_features(kind, ref, parent))

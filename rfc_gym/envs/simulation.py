@@ -37,7 +37,7 @@ _FATAL_WARNINGS = (
 )
 _FATAL_WARNING_IDS = np.array([int(w) for w in _FATAL_WARNINGS])
 # Pyramidal friction cone with condim 3: 2·(3 − 1) = 4 constraint rows per contact.
-_PYRAMID_ROWS_DIM3 = 4
+_PYRAMID_ROWS = np.arange(4)
 
 
 @dataclass(frozen=True)
@@ -156,6 +156,11 @@ class HumanoidSim:
         self._qvel = self.data.qvel
         self._ctrl = self.data.ctrl
         self._qfrc_applied = self.data.qfrc_applied
+        # Every contact has condim 3 when every geom does and no explicit pair overrides it; with
+        # the pyramidal cone, contacts() then decodes all contact forces at once.
+        self._pyramid3 = bool(
+            m.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL and (m.geom_condim == 3).all() and m.npair == 0
+        )
 
     # ------------------------------------------------------------------ state
     def set_state(self, qpos: np.ndarray, qvel: np.ndarray) -> None:
@@ -197,8 +202,8 @@ class HumanoidSim:
         m, d = self.model, self.data
         warn0 = self._warning_count()
         if self.stable_pd is None:
-            for _ in range(self.options.frame_skip):
-                mujoco.mj_step(m, d)
+            # nstep: the frame_skip steps in one C call (the GIL released once, not per step).
+            mujoco.mj_step(m, d, self.options.frame_skip)
         else:
             spd = self.stable_pd
             for _ in range(self.options.frame_skip):
@@ -255,19 +260,16 @@ class HumanoidSim:
         if n == 0:
             return np.empty((0, 3)), np.empty((0, 3)), np.empty((0, 3))
         con = d.contact
-        dim, adr = con.dim, con.efc_address
+        adr = con.efc_address
         frame = con.frame.reshape(n, 3, 3)  # rows: normal, tangent 1, tangent 2 (world)
-        if m.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL and (dim == 3).all() and (adr >= 0).all():
-            # Vectorised mj_contactForce (mju_decodePyramid): normal = Σ of the 4 pyramid edge
-            # forces, friction_k = (p_2k − p_2k+1) · μ_k, in the contact frame.
-            p = d.efc_force[adr[:, None] + np.arange(_PYRAMID_ROWS_DIM3)]
-            mu = con.friction
-            local = np.empty((n, 3))
-            local[:, 0] = p[:, 0] + p[:, 1] + p[:, 2] + p[:, 3]
-            local[:, 1] = (p[:, 0] - p[:, 1]) * mu[:, 0]
-            local[:, 2] = (p[:, 2] - p[:, 3]) * mu[:, 1]
+        local = np.empty((n, 3))  # normal, tangent-1, tangent-2 force in the contact frame
+        if self._pyramid3 and adr.min() >= 0:
+            # mj_contactForce (mju_decodePyramid) for all contacts at once: normal = Σ of the 4
+            # pyramid-edge forces (in order), friction_k = (p_2k − p_2k+1) · μ_k.
+            p = d.efc_force[adr[:, None] + _PYRAMID_ROWS]
+            local[:, 0] = np.add.reduce(p, axis=1)
+            local[:, 1:] = (p[:, 0::2] - p[:, 1::2]) * con.friction[:, 0:2]
         else:
-            local = np.empty((n, 3))
             buf = np.zeros(6)
             for i in range(n):
                 mujoco.mj_contactForce(m, d, i, buf)

@@ -12,13 +12,14 @@ import math
 import time
 from collections import defaultdict
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 
-__all__ = ["IterationTimer", "RFCTensorboardCallback", "PeriodicCheckpointCallback", "REWARD_PREFIX"]
+__all__ = ["ResidualActionLayout", "IterationTimer", "RFCTensorboardCallback", "PeriodicCheckpointCallback", "REWARD_PREFIX"]
 
 #: Every ``info`` key starting with this is a reward term (see the env's ``info`` contract).
 REWARD_PREFIX = "reward_"
@@ -70,6 +71,33 @@ class IterationTimer(BaseCallback):
         self._close_iteration()
 
 
+@dataclass(frozen=True)
+class ResidualActionLayout:
+    """Where the residual wrench sits in an RFC action, and its scale (N or N·m per unit).
+
+    :ivar mode: "implicit" ([force 3, torque 3]) or "explicit" ([point 3, force 3, torque 3] per body).
+    """
+
+    mode: str
+    num_joint_actions: int
+    num_bodies: int
+    scale: float
+
+    def norms(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Mean over residual bodies of ‖force‖ (N) and ‖torque‖ (N·m) per env, from (N, A) actions."""
+        r = np.asarray(actions, dtype=np.float64)[:, self.num_joint_actions :]
+        if self.mode == "implicit":
+            wrench = r.reshape(len(r), 1, 6)
+        elif self.mode == "explicit":
+            wrench = r.reshape(len(r), self.num_bodies, 9)[..., 3:]
+        else:
+            zeros = np.zeros(len(r))
+            return zeros, zeros
+        force = np.linalg.norm(wrench[..., :3], axis=-1).mean(axis=-1) * self.scale
+        torque = np.linalg.norm(wrench[..., 3:6], axis=-1).mean(axis=-1) * self.scale
+        return force, torque
+
+
 class RFCTensorboardCallback(BaseCallback):
     """Logs per-iteration means of the RFC env's diagnostics to the SB3 logger (TensorBoard).
 
@@ -80,15 +108,24 @@ class RFCTensorboardCallback(BaseCallback):
     * ``rfc/episode_length``: mean length (policy steps) of the episodes that ended in the
       rollout (omitted when none ended);
     * ``rfc/residual_force_n`` / ``rfc/residual_torque_nm``: mean over steps and residual bodies
-      of ``‖info["residual_force"]‖`` (N) / ``‖info["residual_torque"]‖`` (N·m), world frame;
+      of ``‖info["residual_force"]‖`` (N) / ``‖info["residual_torque"]‖`` (N·m), world frame.
+      Vector envs that leave these arrays out of the info (the fast RFC env by default) get the
+      same numbers from the applied actions when ``residual`` is given: the env only rotates
+      ``scale × action`` wrenches, and a rotation keeps the norm;
     * ``rfc/unstable_rate``: fraction of steps flagged ``info["unstable"]``;
     * ``rfc/samples_per_s``: samples of the previous iteration / its wall time (rollout +
       update), and ``rfc/rollout_s``, ``rfc/update_s`` (seconds).
     """
 
-    def __init__(self, timer: IterationTimer | None = None, verbose: int = 0) -> None:
+    def __init__(
+        self,
+        timer: IterationTimer | None = None,
+        residual: ResidualActionLayout | None = None,
+        verbose: int = 0,
+    ) -> None:
         super().__init__(verbose)
         self.timer = timer
+        self.residual = residual
         self._sums: dict[str, float] = defaultdict(float)
         self._counts: dict[str, int] = defaultdict(int)
         self._episode_lengths: list[int] = []
@@ -109,6 +146,12 @@ class RFCTensorboardCallback(BaseCallback):
         if self._current_lengths is None or len(self._current_lengths) != len(infos):
             self._current_lengths = np.zeros(len(infos), dtype=np.int64)
         self._current_lengths += 1
+        from_actions = self.residual is not None and not any("residual_force" in info for info in infos[:1])
+        if from_actions and self.residual is not None and "clipped_actions" in self.locals:
+            forces, torques = self.residual.norms(np.asarray(self.locals["clipped_actions"]))
+            for f, t in zip(forces, torques):
+                self._add("residual_force_n", float(f))
+                self._add("residual_torque_nm", float(t))
         for info in infos:
             for key, value in info.items():
                 if key.startswith(REWARD_PREFIX) and isinstance(value, (float, int, np.floating, np.integer)):

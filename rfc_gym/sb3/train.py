@@ -35,9 +35,14 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv,
 from torch import nn
 
 import rfc_gym
-from rfc_gym.sb3.callbacks import IterationTimer, PeriodicCheckpointCallback, RFCTensorboardCallback
+from rfc_gym.sb3.callbacks import (
+    IterationTimer,
+    PeriodicCheckpointCallback,
+    ResidualActionLayout,
+    RFCTensorboardCallback,
+)
 from rfc_gym.sb3.checkpoint import Checkpoint, CheckpointError, read_checkpoint, save_checkpoint
-from rfc_gym.sb3.vec_regularizer import VecResidualRegularizer
+from rfc_gym.sb3.vec_regularizer import VecResidualRegularizer, residual_layout
 
 __all__ = [
     "ENV_IDS",
@@ -74,6 +79,11 @@ _PPO_KEYS = {
     "clip_range_vf", "normalize_advantage", "ent_coef", "vf_coef", "max_grad_norm", "use_sde",
     "sde_sample_freq", "target_kl", "stats_window_size",
 }
+#: Torch CPU threads while training. The MLPs are small (batches of n_envs in the rollout, 2048
+#: in the update) and extra intra-op threads contend with the vector env's physics threads: on 2
+#: shared cores, 1 thread gave 918 samples/s end to end against 185 with torch's default
+#: (benchmarks/train_throughput.py, 16 envs, 10 000 samples).
+DEFAULT_TORCH_THREADS = 1
 #: Keys that scale the run (and only these may be overridden from the command line).
 SIZE_KEYS = ("n_timesteps", "n_envs", "n_steps", "batch_size")
 
@@ -289,6 +299,16 @@ def make_train_env(
     return venv
 
 
+def residual_action_layout(venv: VecEnv) -> ResidualActionLayout | None:
+    """The residual layout and wrench scale of an RFC vector env (None if it cannot tell)."""
+    try:
+        mode, num_joint, num_bodies = residual_layout(venv)
+        scale = float(venv.get_attr("sim", indices=[0])[0].options.residual_scale)
+    except (ValueError, AttributeError, NotImplementedError):
+        return None
+    return ResidualActionLayout(mode, num_joint, num_bodies, scale)
+
+
 def wrap_train_env(venv: VecEnv, hp: ZooHyperparams, vec_normalize_path: str | os.PathLike | None = None) -> VecEnv:
     """Regulariser (if the YAML asks for it), VecMonitor, then VecNormalize (new or loaded)."""
     for name, kwargs in hp.wrappers:
@@ -316,7 +336,8 @@ class TrainConfig:
         target stored in the checkpoint).
     :ivar n_envs, n_steps, batch_size: size overrides of the YAML (None: YAML / checkpoint).
     :ivar checkpoint_every: K, save after every K iterations (plus at the end).
-    :ivar threads: torch CPU threads (None: torch's default).
+    :ivar threads: torch CPU threads (default :data:`DEFAULT_TORCH_THREADS`; None: torch's own
+        default, one per core).
     """
 
     env_id: str
@@ -329,7 +350,7 @@ class TrainConfig:
     seed: int = 0
     checkpoint_every: int = 10
     resume: bool = False
-    threads: int | None = None
+    threads: int | None = DEFAULT_TORCH_THREADS
     config: Path | None = None
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     vec_env: str = "auto"
@@ -439,7 +460,8 @@ def train(cfg: TrainConfig) -> TrainResult:
 
     timer = IterationTimer()
     checkpoints = PeriodicCheckpointCallback(save, cfg.checkpoint_every, hp.samples_per_iteration)
-    callbacks = CallbackList([timer, RFCTensorboardCallback(timer), checkpoints, *cfg.extra_callbacks])
+    tb = RFCTensorboardCallback(timer, residual=residual_action_layout(base))
+    callbacks = CallbackList([timer, tb, checkpoints, *cfg.extra_callbacks])
     remaining = hp.n_timesteps - model.num_timesteps
     try:
         if remaining > 0:

@@ -66,13 +66,20 @@ key            size      meaning
 =============  ========  ===================================================================
 
 ``info`` gains ``cvae_z_resampled`` (True on the reset and on every step after which a new
-``z`` was drawn and a new window set: steps f, 2f, …), ``cvae_window_step`` (steps since the
-last resample, 0 … f − 1, as seen by the next step: 0 right after a resample) and
-``synthesis_step`` (steps since reset).
+``z`` was drawn and a new window set: steps f, 2f, … since reset, also on a terminating step,
+so the last observation is well-formed; never on an unstable step, whose observation is the
+previous one), ``cvae_window_step`` (steps since the last resample, 0 … f − 1: 0 right after
+a resample) and ``synthesis_step`` (steps since reset).
+
+Attributes (reach them through outer wrappers with ``env.get_wrapper_attr(name)``):
+``observation_structure``, ``x_structure``, ``x_hat_structure``, ``z`` (current code),
+``window`` (the current reference window), ``clip_reference`` (the mocap clip),
+``past_states()`` (the CVAE's next condition), ``cvae``, ``past_frames``, ``future_frames``,
+``horizon``.
 
 Training from RL Zoo / ``rfc-gym train``: the env ids ``RFCHumanoidSynthesis-{Implicit,
-Explicit,NoResidual}-v0`` (entry point :func:`make_synthesis_env`, registered when this module
-is imported) take the CVAE as ``cvae_model`` (a ``rfc-gym cvae train`` output directory or its
+Explicit,NoResidual}-v0`` (entry point :func:`make_synthesis_env`, registered by
+``import rfc_gym``) take the CVAE as ``cvae_model`` (a ``rfc-gym cvae train`` output directory or its
 ``cvae.pt``), e.g. ``--env-kwargs cvae_model:"'runs/cvae'" clip:"'cartwheel'"``.
 """
 
@@ -86,7 +93,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from rfc_gym import math3d
+from rfc_gym import ENV_IDS, SYNTHESIS_ENV_IDS, math3d
 from rfc_gym.config import REWARDS
 from rfc_gym.kinematic.model import CVAE
 from rfc_gym.kinematic.state import (
@@ -103,7 +110,6 @@ __all__ = [
     "SYNTHESIS_ENV_IDS",
     "KinematicPolicyTargets",
     "make_synthesis_env",
-    "register_synthesis_envs",
 ]
 
 #: Default episode length in env steps: 30 s at 30 Hz (RFC's synthesis evaluations run this long).
@@ -115,13 +121,8 @@ SYNTHESIS_REWARD = "local"
 _Z_SEED_SALT = 0x5EED_CAE
 #: Allowed mismatch (s) between the env step and the CVAE's frame period.
 _DT_TOLERANCE = 1e-9
-#: Synthesis env id → residual mode of the RFC env under it.
-SYNTHESIS_ENV_IDS: dict[str, str] = {
-    "RFCHumanoidSynthesis-Implicit-v0": "implicit",
-    "RFCHumanoidSynthesis-Explicit-v0": "explicit",
-    "RFCHumanoidSynthesis-NoResidual-v0": "none",
-}
-_RFC_IDS = {"implicit": "RFCHumanoid-Implicit-v0", "explicit": "RFCHumanoid-Explicit-v0", "none": "RFCHumanoid-NoResidual-v0"}
+#: RFC env id of each residual mode (the inverse of ``rfc_gym.ENV_IDS``).
+_RFC_IDS = {mode: env_id for env_id, mode in ENV_IDS.items()}
 
 
 def _wrap_angle(a: float) -> float:
@@ -359,24 +360,8 @@ def make_synthesis_env(
     """
     if residual not in _RFC_IDS:
         raise ValueError(f"residual must be one of {sorted(_RFC_IDS)}, got {residual!r}")
-    import rfc_gym  # noqa: F401 - registers the RFC ids
-
     inner = gym.make(
         _RFC_IDS[residual], clip=clip, reward=reward, obs_include_phase=obs_include_phase,
         disable_env_checker=True, **env_kwargs,
     )
     return KinematicPolicyTargets(inner, cvae_model, horizon=horizon, seed=seed, device=device)
-
-
-def register_synthesis_envs() -> None:
-    """Register the ``RFCHumanoidSynthesis-*-v0`` ids (idempotent)."""
-    for env_id, mode in SYNTHESIS_ENV_IDS.items():
-        if env_id not in gym.registry:
-            gym.register(
-                id=env_id,
-                entry_point="rfc_gym.wrappers.kinematic_targets:make_synthesis_env",
-                kwargs={"residual": mode},
-            )
-
-
-register_synthesis_envs()

@@ -4,21 +4,32 @@ One wrapper = one :class:`rerun.RecordingStream` with its own random recording i
 own file, so several wrapped envs (e.g. the members of a vector env) never mix their data.
 
 What is logged at every reset and every ``every``-th step (entity paths in
-:mod:`rfc_gym.viz.rerun_log`): the simulated bodies, the reference pose as a translucent ghost
-(``env.unwrapped.reference.qpos[env.unwrapped.ref_index]``), the residual force / torque arrows
-(``info["residual_force"]``, ``info["residual_torque"]`` at ``info["residual_point"]``), contacts
-(``info["contact_pos"]``, ``info["contact_normal_force"]``, friction = ``info["contact_force"]`` −
-normal), every ``info["reward_*"]``, the total reward, ‖residual‖ per body and
-``info["joint_torque"]``. The info values are logged as given, never recomputed.
+:mod:`rfc_gym.viz.rerun_log`, batched layout): the simulated humanoid (all its capsules as one
+``Capsules3D`` entity, its body origins as one ``Points3D``; per-body ``Transform3D`` axes with
+``log_body_transforms=True``), the reference pose as a translucent ghost
+(``env.unwrapped.reference.qpos[env.unwrapped.ref_index]``, same layout under ``world/ref``), the
+residual force / torque arrows (``info["residual_force"]``, ``info["residual_torque"]`` at
+``info["residual_point"]``), contacts (``info["contact_pos"]``, ``info["contact_normal_force"]``,
+friction = ``info["contact_force"]`` − normal), every ``info["reward_*"]``, the total reward,
+‖residual‖ per body (one multi-series entity each for forces and torques) and
+``info["joint_torque"]`` (one multi-series entity ``scalars/torque``). The info values are logged
+as given, never recomputed.
+
+Cost: about a dozen log calls per logged state (BENCHMARKS.md, "Rerun recording cost"). The
+scalars are buffered and sent with ``rr.send_columns`` at every episode end, every
+:data:`SCALAR_SEND_ROWS` states, on :meth:`RerunRecorder.flush` and on close; the 3D entities are
+streamed as they are logged (a live viewer, ``spawn=True``, shows the scalars of an episode once
+it ends).
 
 Timelines are monotonic over the whole recording: ``step`` counts logged env states (a reset is a
 state of its own), ``sim_time`` is the simulated time with each episode starting one ``dt`` after
 the previous one ended, so successive episodes follow each other on both timelines.
 
 Durability: the file is written as the episode runs (rerun streams to disk), flushed at every
-episode end, and closed with its footer by :meth:`close`, when the wrapper is garbage-collected,
-or at interpreter exit (also after an uncaught exception). A file cut short by a hard kill is still
-readable with ``rerun.chunk.RrdReader(path).stream()``. The file is therefore written in place, not
+episode end, and closed with its footer (buffered scalars sent first) by :meth:`close`, when the
+wrapper is garbage-collected, or at interpreter exit (also after an uncaught exception). A file
+cut short by a hard kill is still readable with ``rerun.chunk.RrdReader(path).stream()``; it lacks
+the scalars of the states since the last send. The file is therefore written in place, not
 through ``rfc_gym._atomic`` (a streamed log that only appeared on success would lose exactly the
 crashes it is meant to show); :class:`rfc_gym.sb3.rerun_callback.RerunEvalCallback` records to a
 temporary name and renames on success.
@@ -39,12 +50,17 @@ import rerun as rr
 
 from rfc_gym.viz import rerun_log as rl
 
-__all__ = ["RerunRecorder"]
+__all__ = ["RerunRecorder", "SCALAR_SEND_ROWS"]
+
+#: Buffered scalar rows (logged states) after which they are sent even within an episode: bounds
+#: both the memory held and what a hard kill can lose.
+SCALAR_SEND_ROWS = 512
 
 
-def _close_stream(rec: rr.RecordingStream) -> None:
-    """Flush and close ``rec``'s file sink (writes the footer). Safe to call at interpreter exit."""
+def _close_stream(rec: rr.RecordingStream, scalars: rl.ScalarBuffer) -> None:
+    """Send buffered scalars, flush and close ``rec``'s sinks (writes the footer). Safe at exit."""
     try:
+        scalars.send(rec)
         rec.flush()
     finally:
         rec.disconnect()
@@ -64,6 +80,12 @@ class RerunRecorder(gym.Wrapper):
     ``every``                     log every ``every``-th step (resets and episode ends always)
     ``enabled``                   False: no stream is created and the wrapper only forwards
     ``recording_id``              rerun recording id (default: a fresh UUID4)
+    ``log_body_transforms``       also one ``Transform3D`` per body per state (drawn as axes
+                                  under ``<root>/frames/<body>``); off by default: it is one log
+                                  call per body, and the geoms and body origins already show
+                                  the pose
+    ``spawn``                     also stream live to a rerun viewer started with ``rr.spawn``
+                                  (needs a display and the ``rerun`` executable of rerun-sdk)
     ============================  ================================================================
 
     The wrapped env must expose, on ``env.unwrapped``: ``model``, ``data``, ``reference``
@@ -83,6 +105,8 @@ class RerunRecorder(gym.Wrapper):
         every: int = 1,
         enabled: bool = True,
         recording_id: str | None = None,
+        log_body_transforms: bool = False,
+        spawn: bool = False,
     ) -> None:
         super().__init__(env)
         if int(every) < 1:
@@ -99,6 +123,7 @@ class RerunRecorder(gym.Wrapper):
         self.torque_scale = float(torque_scale)
         self.contact_force_scale = float(contact_force_scale)
         self.every = int(every)
+        self.log_body_transforms = bool(log_body_transforms)
         self.recording_id: str | None = None
         self._rec: rr.RecordingStream | None = None
         if not self.enabled:
@@ -110,13 +135,22 @@ class RerunRecorder(gym.Wrapper):
             recording_name if recording_name is not None else self.path.stem,
             recording_id=self.recording_id,
         )
-        rec.save(str(self.path), default_blueprint=rl.default_blueprint())
+        blueprint = rl.default_blueprint()
+        if spawn:
+            # Start the viewer, then stream to it and to the file (one sink each).
+            rec.spawn(connect=False)
+            rec.set_sinks(rr.FileSink(str(self.path)), rr.GrpcSink(), default_blueprint=blueprint)
+        else:
+            rec.save(str(self.path), default_blueprint=blueprint)
         self._rec = rec
+        self._scalars = rl.ScalarBuffer()
         # Closes the file (footer included) on close(), garbage collection or interpreter exit;
-        # it holds the stream, not self, so it never keeps the wrapper alive.
-        self._finalizer = weakref.finalize(self, _close_stream, rec)
+        # it holds the stream and the buffer, not self, so it never keeps the wrapper alive.
+        self._finalizer = weakref.finalize(self, _close_stream, rec, self._scalars)
         self._static_logged = False
         self._ref_data: mujoco.MjData | None = None
+        self._sim_layout: rl.HumanoidLayout | None = None
+        self._ref_layout: rl.HumanoidLayout | None = None
         self._joint_names: list[str] | None = None
         self._step_index = -1  # value of the `step` timeline at the last logged state
         self._episode = -1
@@ -130,6 +164,7 @@ class RerunRecorder(gym.Wrapper):
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
         obs, info = self.env.reset(**kwargs)
         if self._rec is not None:
+            self._scalars.send(self._rec)  # an episode cut short by this reset
             self._episode += 1
             self._episode_steps = 0
             self._t0 = float(self.env.unwrapped.data.time)
@@ -145,6 +180,8 @@ class RerunRecorder(gym.Wrapper):
             done = bool(terminated) or bool(truncated)
             if done or self._episode_steps % self.every == 0:
                 self._log_state(info, reward=float(reward))
+            if done or len(self._scalars) >= SCALAR_SEND_ROWS:
+                self._scalars.send(self._rec)
             if done:
                 self._rec.flush()
         return obs, reward, terminated, truncated, info
@@ -156,8 +193,9 @@ class RerunRecorder(gym.Wrapper):
     # ---------------------------------------------------------------- recording
 
     def flush(self) -> None:
-        """Push everything logged so far to the file (blocking)."""
+        """Send the buffered scalars and push everything logged so far to the file (blocking)."""
         if self._rec is not None:
+            self._scalars.send(self._rec)
             self._rec.flush()
 
     def close_recording(self) -> None:
@@ -177,16 +215,30 @@ class RerunRecorder(gym.Wrapper):
         return float(dt) if dt is not None else float(base.model.opt.timestep)
 
     def _log_static(self) -> None:
-        assert self._rec is not None
+        rec = self._rec
+        assert rec is not None
         base = self.env.unwrapped
-        rl.log_model_static(self._rec, base.model, rl.SIM_ROOT)
-        if self.log_reference:
-            rl.log_model_static(self._rec, base.model, rl.REF_ROOT, rgba=rl.GHOST_RGBA)
-            self._ref_data = mujoco.MjData(base.model)
-        rl.log_arrow_scales(self._rec, self.force_scale, self.torque_scale, self.contact_force_scale)
-        self._joint_names = rl.joint_action_names(
-            base.model, int(getattr(base, "num_joint_actions", base.model.nu))
+        model = base.model
+        self._sim_layout = rl.log_humanoid_static(
+            rec, model, rl.SIM_ROOT, body_frames=self.log_body_transforms,
         )
+        if self.log_reference:
+            # One floor is enough: the ghost leaves out the geoms welded to the world.
+            self._ref_layout = rl.log_humanoid_static(
+                rec, model, rl.REF_ROOT, rgba=rl.GHOST_RGBA, include_fixed=False,
+                body_frames=self.log_body_transforms,
+            )
+            self._ref_data = mujoco.MjData(model)
+        names = [str(n) for n in getattr(base, "residual_body_names", [])]
+        rl.log_arrow_scales(rec, self.force_scale, self.torque_scale, self.contact_force_scale)
+        rl.log_force_styles(rec, names)
+        self._joint_names = rl.joint_action_names(
+            model, int(getattr(base, "num_joint_actions", model.nu))
+        )
+        if names:
+            self._scalars.name_series(rec, rl.RESIDUAL_FORCE_SCALARS, names)
+            self._scalars.name_series(rec, rl.RESIDUAL_TORQUE_SCALARS, names)
+        self._scalars.name_series(rec, rl.JOINT_TORQUE_SCALARS, self._joint_names)
         self._static_logged = True
 
     def _log_state(self, info: Mapping[str, Any], reward: float | None) -> None:
@@ -198,41 +250,54 @@ class RerunRecorder(gym.Wrapper):
         model, data = base.model, base.data
         self._step_index += 1
         self._last_time = self._time_base + (float(data.time) - self._t0)
-        rl.set_time(rec, self._step_index, self._last_time)
+        step, t = self._step_index, self._last_time
+        rl.set_time(rec, step, t)
 
-        rl.log_bodies(rec, model, data, rl.SIM_ROOT)
-        if self.log_reference and self._ref_data is not None:
+        assert self._sim_layout is not None
+        rl.log_humanoid_pose(rec, self._sim_layout, model, data)
+        if self._ref_layout is not None and self._ref_data is not None:
             ref_qpos = np.asarray(base.reference.qpos)
             frame = min(max(int(base.ref_index), 0), len(ref_qpos) - 1)
-            rl.log_reference_pose(rec, model, self._ref_data, ref_qpos[frame], rl.REF_ROOT)
+            self._ref_data.qpos[:] = ref_qpos[frame]
+            mujoco.mj_kinematics(model, self._ref_data)
+            rl.log_humanoid_pose(rec, self._ref_layout, model, self._ref_data)
 
-        names = list(getattr(base, "residual_body_names", []))
         if "residual_force" in info and "residual_point" in info:
             forces = np.asarray(info["residual_force"], dtype=float).reshape(-1, 3)
             torques = info.get("residual_torque")
             torques = None if torques is None else np.asarray(torques, dtype=float).reshape(-1, 3)
-            rl.log_residual(
-                rec, info["residual_point"], forces, torques, names=names,
+            rl.log_residual_vectors(
+                rec, info["residual_point"], forces, torques,
                 force_scale=self.force_scale, torque_scale=self.torque_scale,
             )
-            rl.log_residual_magnitudes(rec, forces, torques, names)
+            if len(forces):
+                self._scalars.add(rl.RESIDUAL_FORCE_SCALARS, step, t, np.linalg.norm(forces, axis=1))
+                if torques is not None:
+                    self._scalars.add(rl.RESIDUAL_TORQUE_SCALARS, step, t, np.linalg.norm(torques, axis=1))
         else:
             # No residual this state (e.g. a reset): clear the previous episode's arrows.
             empty = np.zeros((0, 3))
-            rl.log_residual(rec, empty, empty, empty)
+            rl.log_residual_vectors(rec, empty, empty, empty)
 
         if self.log_contacts:
             if "contact_pos" in info and "contact_force" in info and "contact_normal_force" in info:
                 normal = np.asarray(info["contact_normal_force"], dtype=float).reshape(-1, 3)
                 total = np.asarray(info["contact_force"], dtype=float).reshape(-1, 3)
-                rl.log_contacts(
+                rl.log_contact_vectors(
                     rec, info["contact_pos"], normal, total - normal,
                     force_scale=self.contact_force_scale,
                 )
             else:
                 empty = np.zeros((0, 3))
-                rl.log_contacts(rec, empty, empty, empty)
+                rl.log_contact_vectors(rec, empty, empty, empty)
 
-        rl.log_reward_terms(rec, info, reward)
+        for key, value in info.items():
+            if key.startswith("reward_") and np.ndim(value) == 0:
+                term = rr.escape_entity_path_part(key[len("reward_"):])
+                self._scalars.add(f"{rl.REWARD_SCALARS}/{term}", step, t, float(value))
+        if reward is not None:
+            self._scalars.add(f"{rl.REWARD_SCALARS}/total", step, t, float(reward))
         if "joint_torque" in info and self._joint_names is not None:
-            rl.log_joint_torques(rec, info["joint_torque"], self._joint_names)
+            torque = np.asarray(info["joint_torque"], dtype=float).ravel()
+            if len(torque) == len(self._joint_names):
+                self._scalars.add(rl.JOINT_TORQUE_SCALARS, step, t, torque)
