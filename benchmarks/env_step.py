@@ -10,13 +10,16 @@ Rows (all on the same clip and humanoid, zero actions, episodes reset as the env
   per-substep PD solve is physics cost of that controller, not env overhead);
 * ``env.step`` on ``env.unwrapped`` and through ``gym.make``'s wrappers, per id and controller;
 * the vector env (``RFCHumanoidVectorEnv``, RFCHumanoid-Implicit-v0, native) for N envs and
-  1 / 2 threads: env-steps per second;
+  1 / 2 threads, against raw physics of the same N humanoids' states and against N
+  ``gym.make`` envs stepped in a loop (seeds ``SEED + i``: the same transitions);
 * ``physics threads``: N = 8 raw-physics cores stepped serially vs by 2 threads (checks that
   MuJoCo releases the GIL, i.e. that the thread pool can give ~2× on physics).
 
-Each number is the median of ``--repeats`` repeats of ≥ ``--steps`` env steps (after a warm-up).
-Ratios are time per env step over raw physics, and vector env-steps/s over the single env's
-(``env.unwrapped``, Implicit, native). The machine's load average is printed before and after:
+``× raw CPU`` is the same ratio in process CPU time (immune to the process being descheduled by
+other load; not shown for multi-threaded rows). Each number is the median of ``--repeats`` repeats of ≥ ``--steps`` env steps (after a warm-up),
+the configurations measured round-robin so that load changes hit them alike; ratios (time per env
+step over raw physics, vector env-steps/s over the single env's, ``env.unwrapped`` Implicit
+native) are taken within each round, then medianed. The machine's load average is printed before and after:
 take numbers on a quiet machine.
 
 Example (about 2 minutes on 2 cores)::
@@ -49,21 +52,27 @@ VECTOR_THREADS = (1, 2)
 SEED = 0
 
 
-def _median_time(fn, steps: int, repeats: int) -> float:
-    """Median over repeats of (seconds of fn(steps)) / steps."""
-    fn(max(10, steps // 10))  # warm-up
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn(steps)
-        times.append((time.perf_counter() - t0) / steps)
-    return statistics.median(times)
+class Runner:
+    """One benchmarked configuration: ``run(n)`` performs n calls of ``per`` env steps each."""
+
+    def __init__(self, name: str, run, calls: int, per: int = 1, close=None, threaded: bool = False):
+        self.name, self.run, self.calls, self.per, self.close = name, run, calls, per, close
+        self.threaded = threaded
+        self.times: list[float] = []  # wall-clock seconds per env step, one per round
+        self.cpu: list[float] = []  # process CPU seconds per env step, one per round
+
+    def measure(self) -> None:
+        t0, c0 = time.perf_counter(), time.process_time()
+        self.run(self.calls)
+        steps = self.calls * self.per
+        self.times.append((time.perf_counter() - t0) / steps)
+        self.cpu.append((time.process_time() - c0) / steps)
 
 
-def raw_physics(clip: str, steps: int, repeats: int, reference) -> float:
-    """Seconds per policy step of mj_step(m, d, frame_skip) on the native model with zero-action
-    controls, resetting exactly when and as the env does (so it integrates the very same states
-    as ``env.step`` with zero actions)."""
+def raw_physics(clip: str, steps: int, reference) -> Runner:
+    """mj_step(m, d, frame_skip) on the native model with zero-action controls, resetting exactly
+    when and as the env does (so it integrates the very same states as ``env.step`` with zero
+    actions)."""
     env = gym.make("RFCHumanoid-NoResidual-v0", clip=clip, reference=reference).unwrapped
     env.reset(seed=SEED)
     sim, ref = env.sim, env.reference
@@ -81,11 +90,11 @@ def raw_physics(clip: str, steps: int, repeats: int, reference) -> float:
                 state["frame"], qpos, qvel = initial_state(ref, env.start_frame, env.init_noise, env.np_random)
                 sim.set_state(qpos, qvel)
 
-    return _median_time(run, steps, repeats)
+    return Runner("raw physics (mj_step × frame_skip, native)", run, steps)
 
 
-def raw_simulate(clip: str, controller: str, steps: int, repeats: int, reference) -> float:
-    """Seconds per policy step of HumanoidSim.apply_action + simulate only (with the env's resets)."""
+def raw_simulate(clip: str, controller: str, steps: int, reference) -> Runner:
+    """HumanoidSim.apply_action + simulate only (with the env's resets)."""
     env = gym.make("RFCHumanoid-NoResidual-v0", clip=clip, controller=controller, reference=reference).unwrapped
     env.reset(seed=SEED)
     sim = env.sim
@@ -99,10 +108,10 @@ def raw_simulate(clip: str, controller: str, steps: int, repeats: int, reference
             if env.ref_index >= env.reference.num_frames - 1 or sim.data.qpos[2] < env._min_root_z:
                 env.reset()
 
-    return _median_time(run, steps, repeats)
+    return Runner(f"raw physics, {controller} (simulate only)", run, steps)
 
 
-def env_steps(env_id: str, controller: str, wrapped: bool, clip: str, steps: int, repeats: int, reference) -> float:
+def env_steps(env_id: str, controller: str, wrapped: bool, clip: str, steps: int, reference) -> Runner:
     env = gym.make(env_id, clip=clip, controller=controller, reference=reference)
     target = env if wrapped else env.unwrapped
     target.reset(seed=SEED)
@@ -114,32 +123,84 @@ def env_steps(env_id: str, controller: str, wrapped: bool, clip: str, steps: int
             if term or trunc:
                 target.reset()
 
-    return _median_time(run, steps, repeats)
+    return Runner(f"{env_id} {controller} {'gym.make' if wrapped else 'unwrapped'}", run, steps)
 
 
-def vector_steps(num_envs: int, threads: int, clip: str, steps: int, repeats: int, reference) -> float:
-    """Seconds per env step (vector call time / N)."""
+def vector_steps(num_envs: int, threads: int, clip: str, steps: int, reference) -> Runner:
     venv = RFCHumanoidVectorEnv(num_envs, num_threads=threads, clip=clip, residual="implicit", reference=reference)
     venv.reset(seed=SEED)
     a = np.zeros(venv.action_space.shape)
-    calls = max(10, math.ceil(steps / num_envs))
 
     def run(n: int) -> None:
         for _ in range(n):
             venv.step(a)
 
-    t = _median_time(run, calls, repeats) / num_envs
-    venv.close()
-    return t
+    return Runner(f"vector env N={num_envs} threads={threads}", run, max(10, math.ceil(steps / num_envs)),
+                  per=num_envs, close=venv.close, threaded=venv.num_threads > 1)
 
 
-def physics_threads(clip: str, steps: int, repeats: int, reference, cores: int = 8) -> tuple[float, float]:
-    """(serial, 2-thread) seconds per env step of raw physics on `cores` model copies."""
+def single_loop_steps(num_envs: int, clip: str, steps: int, reference) -> Runner:
+    """N ``gym.make`` envs stepped in a Python loop with NEXT_STEP autoreset: the same transitions
+    as the vector env (Gymnasium's SyncVectorEnv cannot batch this env's ragged contact infos)."""
+    envs = [gym.make("RFCHumanoid-Implicit-v0", clip=clip, reference=reference) for _ in range(num_envs)]
+    for i, e in enumerate(envs):
+        e.reset(seed=SEED + i)
+    done = [False] * num_envs
+    a = np.zeros(envs[0].action_space.shape, dtype=np.float32)
+
+    def run(n: int) -> None:
+        for _ in range(n):
+            for i, e in enumerate(envs):
+                if done[i]:
+                    e.reset()
+                    done[i] = False
+                else:
+                    _, _, term, trunc, _ = e.step(a)
+                    done[i] = term or trunc
+
+    return Runner(f"{num_envs} gym.make envs in a loop", run, max(10, math.ceil(steps / num_envs)), per=num_envs)
+
+
+def raw_physics_n(num_envs: int, clip: str, steps: int, reference) -> Runner:
+    """Raw physics (as ``raw_physics``) of N humanoids integrating the vector env's states: env i
+    seeded SEED + i, NEXT_STEP autoreset (the step after an episode's end only resets)."""
+    envs = [gym.make("RFCHumanoid-NoResidual-v0", clip=clip, reference=reference).unwrapped for _ in range(num_envs)]
+    states = []
+    for i, env in enumerate(envs):
+        env.reset(seed=SEED + i)
+        states.append({"env": env, "frame": env.ref_index, "done": False})
+    ref = reference
+    last = ref.num_frames - 1
+
+    def run(n: int) -> None:
+        for _ in range(n):
+            for st in states:
+                env = st["env"]
+                sim = env.sim
+                if st["done"]:
+                    st["frame"], qpos, qvel = initial_state(ref, env.start_frame, env.init_noise, env.np_random)
+                    sim.set_state(qpos, qvel)
+                    st["done"] = False
+                    continue
+                sim.data.ctrl[: sim.nj] = sim.target_center
+                mujoco.mj_step(sim.model, sim.data, sim.options.frame_skip)
+                st["frame"] += 1
+                st["done"] = st["frame"] >= last or sim.data.qpos[2] < env._min_root_z
+
+    return Runner(f"raw physics, N={num_envs} humanoids (vector env's states)", run,
+                  max(10, math.ceil(steps / num_envs)), per=num_envs)
+
+
+def physics_threads(clip: str, steps: int, reference, cores: int = 8) -> tuple[Runner, Runner]:
+    """Raw physics on `cores` model copies, serial and with 2 threads (same start states each call)."""
     env = gym.make("RFCHumanoid-NoResidual-v0", clip=clip, reference=reference).unwrapped
     ref, sim = env.reference, env.sim
     models = [copy.deepcopy(sim.model) for _ in range(cores)]
     datas = [mujoco.MjData(m) for m in models]
     starts = np.linspace(0, ref.num_frames - 40, cores).astype(int)
+    pool = ThreadPoolExecutor(1)
+    halves = (range(0, cores // 2), range(cores // 2, cores))
+    calls = min(30, max(10, math.ceil(steps / cores)))  # ≤ 30 policy steps from the start states
 
     def reset_all() -> None:
         for d, m, f in zip(datas, models, starts):
@@ -152,26 +213,21 @@ def physics_threads(clip: str, steps: int, repeats: int, reference, cores: int =
         for i in ids:
             mujoco.mj_step(models[i], datas[i], sim.options.frame_skip)
 
-    pool = ThreadPoolExecutor(1)
-    halves = (range(0, cores // 2), range(cores // 2, cores))
-
     def serial(n: int) -> None:
+        reset_all()
         for _ in range(n):
             chunk(range(cores))
 
     def threaded(n: int) -> None:
+        reset_all()
         for _ in range(n):
             f = pool.submit(chunk, halves[1])
             chunk(halves[0])
             f.result()
 
-    calls = max(10, math.ceil(steps / cores))
-    out = []
-    for fn in (serial, threaded):
-        reset_all()  # both runs integrate the same 30 frames' worth of states from the same starts
-        out.append(_median_time(lambda n: (reset_all(), fn(n)), min(calls, 30), repeats) / cores)
-    pool.shutdown()
-    return out[0], out[1]
+    return (Runner(f"physics threads: {cores} cores, serial", serial, calls, per=cores),
+            Runner(f"physics threads: {cores} cores, 2 threads", threaded, calls, per=cores, close=pool.shutdown,
+                   threaded=True))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -186,36 +242,71 @@ def main(argv: list[str] | None = None) -> int:
 
     load0 = os.getloadavg()[0]
     reference = load_reference(args.clip)
-    steps, reps = args.steps, args.repeats
-    print(f"clip {args.clip} ({reference.num_frames} frames), {steps} steps × {reps} repeats, medians; "
-          f"load average before: {load0:.2f}")
-    raw = raw_physics(args.clip, steps, reps, reference)
-    rows: list[tuple[str, float, float | None]] = [("raw physics (mj_step × frame_skip, native)", raw, None)]
-    rows.append(("raw physics, stable_pd (simulate only)", raw_simulate(args.clip, "stable_pd", steps, reps, reference), None))
-    single = None
+    steps = args.steps
+    raw = raw_physics(args.clip, steps, reference)
+    runners = [raw, raw_simulate(args.clip, "stable_pd", steps, reference)]
+    single = {}
     for env_id in IDS:
         for ctrl in CONTROLLERS:
             for wrapped in (False, True):
-                t = env_steps(env_id, ctrl, wrapped, args.clip, steps, reps, reference)
-                if env_id == "RFCHumanoid-Implicit-v0" and ctrl == "native" and not wrapped:
-                    single = t
-                rows.append((f"{env_id} {ctrl} {'gym.make' if wrapped else 'unwrapped'}", t, None))
+                runners.append(env_steps(env_id, ctrl, wrapped, args.clip, steps, reference))
+                single[(env_id, ctrl, wrapped)] = runners[-1]
+    base = single[(IDS[0], "native", False)]
+    vectors, groups = [], []
     if not args.skip_vector:
-        for threads in VECTOR_THREADS:
-            for n in VECTOR_SIZES:
-                t = vector_steps(n, threads, args.clip, steps, reps, reference)
-                rows.append((f"vector Implicit native N={n} threads={threads}", t, single / t))
-        serial, threaded = physics_threads(args.clip, steps, reps, reference)
-        rows.append(("physics threads: 8 cores serial", serial, None))
-        rows.append(("physics threads: 8 cores, 2 threads", threaded, serial / threaded))
+        for n in VECTOR_SIZES:
+            raw_n, sync_n = raw_physics_n(n, args.clip, steps, reference), single_loop_steps(n, args.clip, steps, reference)
+            vecs = [vector_steps(n, t, args.clip, steps, reference) for t in VECTOR_THREADS]
+            groups.append((raw_n, sync_n, vecs))
+            runners += [raw_n, sync_n] + vecs
+            vectors += vecs
+        serial, threaded = physics_threads(args.clip, steps, reference)
+        runners += [serial, threaded]
+    print(f"clip {args.clip} ({reference.num_frames} frames), {len(runners)} configurations, {args.repeats} repeats "
+          f"of ≥ {steps} env steps each, interleaved; load average before: {load0:.2f}")
+    for r in runners:  # warm-up (first-call checks, caches)
+        r.run(max(2, r.calls // 10))
+    # Round-robin repeats: a change in machine load hits every configuration alike; ratios are
+    # taken within each round (against that round's raw physics and single env), then medianed.
+    for _ in range(args.repeats):
+        for r in runners:
+            r.measure()
 
-    print(f"\n| {'configuration':<52} | {'ms / env step':>13} | {'env steps / s':>13} | {'× raw physics':>13} | {'speed-up':>8} |")
-    print(f"|{'-' * 54}|{'-' * 15}:|{'-' * 15}:|{'-' * 15}:|{'-' * 9}:|")
-    for name, t, speedup in rows:
-        sp = f"{speedup:.2f}×" if speedup is not None else ""
-        print(f"| {name:<52} | {t * 1e3:13.3f} | {1.0 / t:13.0f} | {t / raw:13.2f} | {sp:>8} |")
-    print(f"\nspeed-up: vector rows vs {IDS[0]} native unwrapped; physics threads: 2 threads vs serial. "
-          f"load average after: {os.getloadavg()[0]:.2f}")
+    def ratio(a: Runner, b: Runner, cpu: bool = False) -> float:
+        xs, ys = (a.cpu, b.cpu) if cpu else (a.times, b.times)
+        return statistics.median(x / y for x, y in zip(xs, ys))
+
+    def row(name: str, r: Runner, over: Runner, speedups: str = "") -> None:
+        t = statistics.median(r.times)
+        cpu = "—" if r.threaded else f"{ratio(r, over, cpu=True):.2f}"
+        print(f"| {name:<56} | {t * 1e3:8.3f} | {1.0 / t:8.0f} | {ratio(r, over):8.2f} | {cpu:>8} | {speedups:>17} |")
+
+    head = (f"| {'configuration':<56} | {'ms/step':>8} | {'steps/s':>8} | {'× raw':>8} | {'× raw CPU':>8} "
+            f"| {'speed-up':>17} |")
+    rule = f"|{'-' * 58}|{'-' * 9}:|{'-' * 9}:|{'-' * 9}:|{'-' * 10}:|{'-' * 18}:|"
+    print("\nSingle env (ms per env step, wall clock; × raw = over raw physics of the same states, wall clock / "
+          "process CPU time):\n")
+    print(head)
+    print(rule)
+    for r in runners[: 2 + len(single)]:
+        row(r.name, r, raw)
+    if groups:
+        print("\nVector env, RFCHumanoid-Implicit-v0 native (per env step; × raw = over raw physics of the same N "
+              "humanoids' states; speed-up in env steps/s over the single env / over N single envs in a loop):\n")
+        print(head)
+        print(rule)
+        for raw_n, sync_n, vecs in groups:
+            row(raw_n.name, raw_n, raw_n)
+            row(sync_n.name, sync_n, raw_n, f"{ratio(base, sync_n):.2f}× / 1.00×")
+            for v in vecs:
+                row(v.name, v, raw_n, f"{ratio(base, v):.2f}× / {ratio(sync_n, v):.2f}×")
+        serial, threaded = runners[-2], runners[-1]
+        print(f"\nPhysics threads: {serial.name} {statistics.median(serial.times) * 1e3:.3f} ms/step, "
+              f"{threaded.name} {statistics.median(threaded.times) * 1e3:.3f} ms/step: {ratio(serial, threaded):.2f}×")
+    print(f"\nload average after: {os.getloadavg()[0]:.2f}")
+    for r in runners:
+        if r.close is not None:
+            r.close()
     return 0
 
 

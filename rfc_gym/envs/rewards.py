@@ -33,13 +33,14 @@ def pose_error(sim_local: np.ndarray, ref_local: np.ndarray, joints: np.ndarray 
     :param joints: body indices (an index array or a slice) of the bodies compared.
     """
     d = quat_mul(quat_conj(sim_local[:, joints]), ref_local[:, joints])
-    return (quat_angle(d) ** 2).sum(axis=-1)
+    theta = quat_angle(d)
+    return np.add.reduce(theta * theta, axis=-1)
 
 
 def squared_distance_sum(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Σ over all but the batch axis of (a − b)²."""
     d = (a - b).reshape(len(a), -1)
-    return (d * d).sum(axis=-1)
+    return np.add.reduce(d * d, axis=-1)
 
 
 def heading_frame_points(points: np.ndarray, root_pos: np.ndarray, root_quat: np.ndarray) -> np.ndarray:

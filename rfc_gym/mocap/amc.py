@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rfc_gym.mocap.asf import is_float
 from rfc_gym.mocap.errors import MocapFormatError
 
 CMU_FRAME_RATE_HZ = 120.0
@@ -127,14 +128,7 @@ def parse_amc(text: str, path: str | os.PathLike = "<string>", skeleton=None) ->
             try:
                 values[b][fi] = [float(t) for t in toks]
             except ValueError:
-                bad = next(t for t in toks if not _is_float(t))
+                bad = next(t for t in toks if not is_float(t))
                 raise MocapFormatError(path, ln, f"non-numeric value {bad!r} for bone {b!r}") from None
     return AMCMotion(path=path, values=values, degrees=degrees, frame_numbers=np.array(frames))
 
-
-def _is_float(t: str) -> bool:
-    try:
-        float(t)
-        return True
-    except ValueError:
-        return False

@@ -132,14 +132,15 @@ def _floats(lines: _Lines, lineno: int, tokens: list[str], n: int | None = None,
     try:
         vals = [float(t) for t in tokens]
     except ValueError:
-        bad = next(t for t in tokens if not _is_float(t))
+        bad = next(t for t in tokens if not is_float(t))
         raise lines.error(lineno, f"non-numeric value {bad!r} in {what or 'numeric field'}") from None
     if n is not None and len(vals) != n:
         raise lines.error(lineno, f"{what} needs {n} numbers, got {len(vals)}")
     return vals
 
 
-def _is_float(t: str) -> bool:
+def is_float(t: str) -> bool:
+    """Whether ``t`` parses as a float (for error messages that name the bad token)."""
     try:
         float(t)
         return True

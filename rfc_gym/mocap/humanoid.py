@@ -138,6 +138,9 @@ def build_humanoid(
     spec.compiler.degree = False  # every angle below is radians
     spec.option.timestep = config.timestep
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    # MuJoCo's "auto" picks dense constraint Jacobians below 60 dofs (nv = 58 here), but this
+    # tree is sparse: measured 0.55 vs 0.77 ms per 15-substep policy step (BENCHMARKS.md).
+    spec.option.jacobian = mujoco.mjtJacobian.mjJAC_SPARSE
     spec.stat.extent = 2.0
 
     ground = spec.worldbody.add_geom()
