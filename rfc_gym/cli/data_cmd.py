@@ -221,18 +221,27 @@ def cmd_list(args: argparse.Namespace) -> int:
     return status
 
 
-# --------------------------------------------------------------------- data list --check (hook)
-# The consistency checks live in rfc_gym.mocap.reference.check_clip(clip_source, skeleton_path),
-# which returns a report (a dict of named values, or anything printable). This section only runs
-# it for each present clip and prints what comes back.
+# --------------------------------------------------------------------- data list --check
+# The defects of the raw data and their repair (rfc_gym.mocap.reference.check_clip), per clip.
+
+# check_clip key → column header.
+_CHECK_COLUMNS = {
+    "frames_30hz": "frames",
+    "angles_out_of_range": "angles out\nof range",
+    "max_excess_deg": "max excess\n(deg)",
+    "fixed_by_equivalent": "fixed by\nequivalent",
+    "clipped": "clipped",
+    "max_clip_deg": "max clip\n(deg)",
+    "penetration_max_m": "deepest\nfloor pen. (m)",
+    "penetration_frame": "at\nframe",
+    "penetration_body": "body",
+    "lifted_frames": "lifted\nframes",
+    "first_frame_foot_height_m": "frame-0\nfoot (m)",
+}
 
 
 def _run_checks(sources: tuple[ClipSource, ...], data_dir: str | None) -> tuple[dict[str, Any], int]:
-    try:
-        from rfc_gym.mocap.reference import check_clip  # lazy: pulls in MuJoCo
-    except ImportError as exc:
-        msg = f"--check needs rfc_gym.mocap.reference.check_clip, which is unavailable: {exc}"
-        return {s.name: {"error": msg} for s in sources}, 1
+    from rfc_gym.mocap.reference import check_clip  # lazy: pulls in MuJoCo
 
     results: dict[str, Any] = {}
     status = 0
@@ -242,29 +251,28 @@ def _run_checks(sources: tuple[ClipSource, ...], data_dir: str | None) -> tuple[
             continue
         try:
             skeleton = resolve_skeleton(None, clip=source, data_dir=data_dir, download=False)
-            report = check_clip(source, skeleton)
+            results[source.name] = check_clip(source, skeleton)
         except Exception as exc:  # one failing clip must not hide the others' reports
             results[source.name] = {"error": f"{type(exc).__name__}: {exc}"}
-            status = 1
-            continue
-        results[source.name] = report
-        if isinstance(report, dict) and report.get("ok") is False:
             status = 1
     return results, status
 
 
 def _print_checks(console: Console, checks: dict[str, Any]) -> None:
+    table = Table(title="Raw-data defects and their repair (rfc_gym/mocap/reference.py)")
+    table.add_column("clip")
+    for header in _CHECK_COLUMNS.values():
+        table.add_column(header, justify="right")
     for name, report in checks.items():
-        if isinstance(report, dict):
-            table = Table(title=f"check: {name}")
-            table.add_column("item")
-            table.add_column("value")
-            for key, value in report.items():
-                table.add_row(escape(str(key)), escape(str(value)))
-            console.print(table)
-        else:
-            console.print(f"check: {escape(name)}")
-            console.print(escape(str(report)))
+        if "error" in report or "skipped" in report:
+            table.add_row(escape(name), escape(str(report.get("error") or report.get("skipped"))))
+            continue
+        table.add_row(escape(name), *(escape(str(report.get(k, ""))) for k in _CHECK_COLUMNS))
+    console.print(table)
+    console.print(
+        "Angles outside a joint's range are replaced by an equivalent Euler triple inside it where "
+        "one exists, else clipped; frames with a body below the floor are lifted by a smooth bump."
+    )
 
 
 # ---------------------------------------------------------------------------------- data fetch
