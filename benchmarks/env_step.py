@@ -13,16 +13,22 @@ Rows (all on the same clip and humanoid, zero actions, episodes reset as the env
   1 / 2 threads, against raw physics of the same N humanoids' states and against N
   ``gym.make`` envs stepped in a loop (seeds ``SEED + i``: the same transitions);
 * ``physics threads``: N = 8 raw-physics cores stepped serially vs by 2 threads (checks that
-  MuJoCo releases the GIL, i.e. that the thread pool can give ~2× on physics).
+  MuJoCo releases the GIL, i.e. that the thread pool can give ~2× on physics);
+* ``--breakdown``: where ``env.step``'s time goes, per id (native, unwrapped): the calls
+  ``RFCHumanoidEnv.step`` makes, in its order, each timed inside the stepping loop (so with the
+  cache misses each ``mj_step`` causes; ~0.1 µs of timer per stage).
 
 ``× raw CPU`` is the same ratio in process CPU time (immune to the process being descheduled by
-other load; not shown for multi-threaded rows). Each number is the median of ``--repeats`` repeats of ≥ ``--steps`` env steps (after a warm-up),
-the configurations measured round-robin so that load changes hit them alike; ratios (time per env
-step over raw physics, vector env-steps/s over the single env's, ``env.unwrapped`` Implicit
-native) are taken within each round, then medianed. The machine's load average is printed before and after:
+other load; not shown for multi-threaded rows). Each number is the median of ``--repeats``
+rounds of ≥ ``--steps`` env steps (after a warm-up), the configurations measured round-robin.
+Every ratio (time per env step over raw physics; vector env steps/s over the single env's,
+``env.unwrapped`` Implicit native, and over N single envs in a loop) comes from paired samples:
+the configurations a row is compared with are measured again right before it in each round
+(``Runner.anchors``), so that the load bursts of the shared machine hit both sides alike; the
+per-round ratios are then medianed. The machine's load average is printed before and after:
 take numbers on a quiet machine.
 
-Example (about 2 minutes on 2 cores)::
+Example (about 3 minutes on 2 cores with ``--repeats 15 --steps 150``)::
 
     RFC_GYM_DATA_DIR=/work/shared/cmu_mocap python benchmarks/env_step.py --clip cartwheel
 """
@@ -53,20 +59,38 @@ SEED = 0
 
 
 class Runner:
-    """One benchmarked configuration: ``run(n)`` performs n calls of ``per`` env steps each."""
+    """One benchmarked configuration: ``run(n)`` performs n calls of ``per`` env steps each.
+
+    ``anchors``: the configurations this one is compared with; each is measured again right
+    before every measurement of this one (paired samples a fraction of a second apart, so that
+    the shared machine's load bursts hit both sides of a ratio alike).
+    """
 
     def __init__(self, name: str, run, calls: int, per: int = 1, close=None, threaded: bool = False):
         self.name, self.run, self.calls, self.per, self.close = name, run, calls, per, close
         self.threaded = threaded
         self.times: list[float] = []  # wall-clock seconds per env step, one per round
         self.cpu: list[float] = []  # process CPU seconds per env step, one per round
+        self.anchors: list[Runner] = []
+        self.paired: dict[str, tuple[list[float], list[float]]] = {}  # anchor name → its paired (wall, cpu)
 
-    def measure(self) -> None:
+    def sample(self) -> tuple[float, float]:
+        """(wall, process CPU) seconds per env step of one measurement."""
         t0, c0 = time.perf_counter(), time.process_time()
         self.run(self.calls)
         steps = self.calls * self.per
-        self.times.append((time.perf_counter() - t0) / steps)
-        self.cpu.append((time.process_time() - c0) / steps)
+        return (time.perf_counter() - t0) / steps, (time.process_time() - c0) / steps
+
+    def measure(self) -> None:
+        """One round: each anchor, then this configuration."""
+        for a in self.anchors:
+            wall, cpu = a.sample()
+            pw, pc = self.paired.setdefault(a.name, ([], []))
+            pw.append(wall)
+            pc.append(cpu)
+        wall, cpu = self.sample()
+        self.times.append(wall)
+        self.cpu.append(cpu)
 
 
 def raw_physics(clip: str, steps: int, reference) -> Runner:
@@ -230,12 +254,90 @@ def physics_threads(clip: str, steps: int, reference, cores: int = 8) -> tuple[R
                    threaded=True))
 
 
+def step_breakdown(env_id: str, clip: str, steps: int, reference) -> tuple[dict[str, float], float]:
+    """µs per env step of each stage of ``RFCHumanoidEnv.step`` (the same calls in the same order,
+    zero actions, with the env's resets), and the measured ``env.step`` of the same env for
+    comparison. Keep in step with ``RFCHumanoidEnv.step``."""
+    env = gym.make(env_id, clip=clip, reference=reference).unwrapped
+    env.reset(seed=SEED)
+    sim = env.sim
+    a = np.zeros(env.action_space.shape, dtype=np.float32)
+    pc = time.perf_counter_ns
+    names = ("check action", "apply action", "simulate: checks", "simulate: mj_step", "residual info", "contacts",
+             "info dict", "refresh (mj_kinematics, mj_comPos)", "reward", "reward info", "observation", "termination, copies")
+    acc = dict.fromkeys(names, 0)
+    for it in range(steps + steps // 10):
+        if it == steps // 10:  # warm-up done
+            acc = dict.fromkeys(names, 0)
+        t0 = pc()
+        action = env._check_action(a)
+        t1 = pc()
+        nxt = env.ref_index + 1
+        sim.apply_action(action, env.reference.qpos[nxt, 7:])
+        t2 = pc()
+        w0 = sim._warning_count()
+        t3 = pc()
+        mujoco.mj_step(sim.model, sim.data, sim.options.frame_skip)
+        t4 = pc()
+        ok = sim._warning_count() == w0 and math.isfinite(np.add.reduce(sim._qpos) + np.add.reduce(sim._qvel))
+        t5 = pc()
+        residual = sim.residual_state()
+        t6 = pc()
+        contact_pos, contact_force, contact_normal = sim.contacts()
+        t7 = pc()
+        env.ref_index = nxt
+        truncated = nxt >= env.reference.num_frames - 1
+        info = {"frame": nxt, "unstable": not ok, "residual_force": residual.force, "residual_torque": residual.torque,
+                "residual_point": residual.point, "contact_pos": contact_pos, "contact_force": contact_force,
+                "contact_normal_force": contact_normal, "joint_torque": sim.joint_torque()}
+        t8 = pc()
+        sim.refresh()
+        t9 = pc()
+        total, terms = env._reward_arrays()
+        t10 = pc()
+        info.update(zip(env._reward_info_keys, terms[0].tolist()))
+        t11 = pc()
+        obs = env._observation()
+        env._last_obs = obs
+        t12 = pc()
+        terminated = bool(sim._qpos[2] < env._min_root_z)
+        obs.copy(), total.item()
+        t13 = pc()
+        for k, dt in zip(names, (t1 - t0, t2 - t1, t3 - t2 + t5 - t4, t4 - t3, t6 - t5, t7 - t6, t8 - t7, t9 - t8,
+                                 t10 - t9, t11 - t10, t12 - t11, t13 - t12)):
+            acc[k] += dt
+        if terminated or truncated or not ok:
+            env.reset()
+    per = {k: v / steps / 1e3 for k, v in acc.items()}
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        _, _, term, trunc, _ = env.step(a)
+        if term or trunc:
+            env.reset()
+    return per, (time.perf_counter() - t0) / steps * 1e6
+
+
+def print_breakdown(clip: str, steps: int, reference) -> None:
+    rows = {env_id: step_breakdown(env_id, clip, steps, reference) for env_id in IDS}
+    short = {env_id: env_id.split("-")[1] for env_id in IDS}
+    print(f"\nWhere env.step's time goes (µs per step, native, unwrapped, {steps} steps, timed inside the loop):\n")
+    print(f"| {'stage':<36} | " + " | ".join(f"{short[e]:>10}" for e in IDS) + " |")
+    print(f"|{'-' * 38}|" + "|".join(f"{'-' * 11}:" for _ in IDS) + "|")
+    names = next(iter(rows.values()))[0]
+    for k in names:
+        print(f"| {k:<36} | " + " | ".join(f"{rows[e][0][k]:10.1f}" for e in IDS) + " |")
+    over = {e: sum(v for k, v in rows[e][0].items() if k != "simulate: mj_step") for e in IDS}
+    print(f"| {'overhead (all but mj_step)':<36} | " + " | ".join(f"{over[e]:10.1f}" for e in IDS) + " |")
+    print(f"| {'env.step, measured':<36} | " + " | ".join(f"{rows[e][1]:10.1f}" for e in IDS) + " |")
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--clip", default="cartwheel")
     p.add_argument("--steps", type=int, default=300, help="env steps per repeat (default 300)")
     p.add_argument("--repeats", type=int, default=5, help="repeats per number; the median is shown (default 5)")
     p.add_argument("--skip-vector", action="store_true", help="only raw physics and the single env")
+    p.add_argument("--breakdown", action="store_true", help="also time each stage of env.step (after the tables)")
     args = p.parse_args(argv)
 
     from rfc_gym.mocap.reference import load_reference
@@ -252,28 +354,37 @@ def main(argv: list[str] | None = None) -> int:
                 runners.append(env_steps(env_id, ctrl, wrapped, args.clip, steps, reference))
                 single[(env_id, ctrl, wrapped)] = runners[-1]
     base = single[(IDS[0], "native", False)]
-    vectors, groups = [], []
+    for r in runners[1:]:
+        r.anchors = [raw]
+    groups = []
     if not args.skip_vector:
         for n in VECTOR_SIZES:
             raw_n, sync_n = raw_physics_n(n, args.clip, steps, reference), single_loop_steps(n, args.clip, steps, reference)
             vecs = [vector_steps(n, t, args.clip, steps, reference) for t in VECTOR_THREADS]
+            sync_n.anchors = [raw_n, base]
+            for v in vecs:
+                v.anchors = [raw_n, base, sync_n]
             groups.append((raw_n, sync_n, vecs))
             runners += [raw_n, sync_n] + vecs
-            vectors += vecs
         serial, threaded = physics_threads(args.clip, steps, reference)
+        threaded.anchors = [serial]
         runners += [serial, threaded]
     print(f"clip {args.clip} ({reference.num_frames} frames), {len(runners)} configurations, {args.repeats} repeats "
           f"of ≥ {steps} env steps each, interleaved; load average before: {load0:.2f}")
     for r in runners:  # warm-up (first-call checks, caches)
         r.run(max(2, r.calls // 10))
-    # Round-robin repeats: a change in machine load hits every configuration alike; ratios are
-    # taken within each round (against that round's raw physics and single env), then medianed.
+    # Round-robin repeats, every ratio from paired samples (Runner.anchors), then medianed.
     for _ in range(args.repeats):
         for r in runners:
             r.measure()
 
     def ratio(a: Runner, b: Runner, cpu: bool = False) -> float:
-        xs, ys = (a.cpu, b.cpu) if cpu else (a.times, b.times)
+        """Median over rounds of time(a) / time(b), from the samples paired with the later-measured one."""
+        k = 1 if cpu else 0
+        if b.name in a.paired:
+            xs, ys = (a.cpu, a.paired[b.name][k]) if cpu else (a.times, a.paired[b.name][k])
+        else:  # a is b's anchor
+            xs, ys = b.paired[a.name][k], (b.cpu if cpu else b.times)
         return statistics.median(x / y for x, y in zip(xs, ys))
 
     def row(name: str, r: Runner, over: Runner, speedups: str = "") -> None:
@@ -288,7 +399,9 @@ def main(argv: list[str] | None = None) -> int:
           "process CPU time):\n")
     print(head)
     print(rule)
-    for r in runners[: 2 + len(single)]:
+    print(f"| {raw.name:<56} | {statistics.median(raw.times) * 1e3:8.3f} | {1.0 / statistics.median(raw.times):8.0f} | "
+          f"{1.0:8.2f} | {1.0:8.2f} | {'':>17} |")
+    for r in runners[1 : 2 + len(single)]:
         row(r.name, r, raw)
     if groups:
         print("\nVector env, RFCHumanoid-Implicit-v0 native (per env step; × raw = over raw physics of the same N "
@@ -296,17 +409,21 @@ def main(argv: list[str] | None = None) -> int:
         print(head)
         print(rule)
         for raw_n, sync_n, vecs in groups:
-            row(raw_n.name, raw_n, raw_n)
+            print(f"| {raw_n.name:<56} | {statistics.median(raw_n.times) * 1e3:8.3f} | "
+                  f"{1.0 / statistics.median(raw_n.times):8.0f} | {1.0:8.2f} | {1.0:8.2f} | {'':>17} |")
             row(sync_n.name, sync_n, raw_n, f"{ratio(base, sync_n):.2f}× / 1.00×")
             for v in vecs:
                 row(v.name, v, raw_n, f"{ratio(base, v):.2f}× / {ratio(sync_n, v):.2f}×")
         serial, threaded = runners[-2], runners[-1]
-        print(f"\nPhysics threads: {serial.name} {statistics.median(serial.times) * 1e3:.3f} ms/step, "
-              f"{threaded.name} {statistics.median(threaded.times) * 1e3:.3f} ms/step: {ratio(serial, threaded):.2f}×")
-    print(f"\nload average after: {os.getloadavg()[0]:.2f}")
+        print(f"\nPhysics threads (raw physics of 8 humanoids per call): serial {statistics.median(serial.times) * 1e3:.3f} "
+              f"ms/step, 2 threads {statistics.median(threaded.times) * 1e3:.3f} ms/step: {ratio(serial, threaded):.2f}× "
+              "(the most 2 threads can give on this machine now)")
     for r in runners:
         if r.close is not None:
             r.close()
+    if args.breakdown:
+        print_breakdown(args.clip, 10 * steps, reference)
+    print(f"\nload average after: {os.getloadavg()[0]:.2f}")
     return 0
 
 

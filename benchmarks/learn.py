@@ -21,7 +21,7 @@ from rfc_gym._atomic import atomic_write_text
 from rfc_gym.cli.train_cmd import TABLE_METRICS, format_value
 from rfc_gym.sb3.checkpoint import find_checkpoint, read_checkpoint
 from rfc_gym.sb3.evaluate import evaluate, finite_or_none
-from rfc_gym.sb3.train import DEFAULT_TORCH_THREADS, ENV_IDS, TrainConfig, train
+from rfc_gym.sb3.train import DEFAULT_ROLLOUT_THREADS, ENV_IDS, TrainConfig, train
 
 
 def main() -> None:
@@ -33,7 +33,8 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("runs/learn"))
     parser.add_argument("--n-envs", type=int, default=None)
     parser.add_argument("--n-steps", type=int, default=None)
-    parser.add_argument("--threads", type=int, default=DEFAULT_TORCH_THREADS, help="torch CPU threads")
+    parser.add_argument("--threads", type=int, default=DEFAULT_ROLLOUT_THREADS,
+                        help="torch CPU threads in the rollout (the update uses every core)")
     parser.add_argument("--json", type=Path, default=None, help="also write the reports to this JSON file")
     args = parser.parse_args()
 

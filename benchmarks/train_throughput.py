@@ -1,116 +1,201 @@
 """End-to-end PPO throughput (rollout + update) for RFC-Implicit on the cartwheel, paper settings.
 
-Compares, in the same run, the rollout backends of :func:`rfc_gym.sb3.train.make_train_env`:
+Every row trains ``--iterations`` PPO iterations of ``--samples`` (paper: 50 000) samples through
+``rfc-gym train``'s own code (:func:`rfc_gym.sb3.train.train`: the YAML's hyper-parameters,
+regulariser, VecMonitor, VecNormalize, RFCPolicy, 10 epochs of 2048-sample mini-batches, the
+TensorBoard-scalar and checkpoint callbacks; checkpoints go to a temporary folder). A row is
+``KIND:N_ENVS[:ROLLOUT_THREADS/UPDATE_THREADS]``:
 
-* ``fast``: the RFC vector env (``rfc_gym.envs.vector``), with the YAML's ``n_envs``;
-* ``subproc``: SB3 ``SubprocVecEnv`` over 2 Gymnasium envs (the generic baseline);
-* ``dummy``: SB3 ``DummyVecEnv`` (optional, ``--backends``).
+* ``KIND``: ``fast`` (the RFC vector env, ``rfc_gym.envs.vector``), ``subproc`` (SB3
+  ``SubprocVecEnv`` over Gymnasium envs) or ``dummy`` (SB3 ``DummyVecEnv``);
+* ``N_ENVS``: sub-envs (n_steps = samples / N_ENVS);
+* torch threads during the rollout / during the update (default ``1/0``; 0 = every usable core,
+  as ``rfc-gym train``). ``1/1`` is the former default (one thread throughout).
 
-Each backend trains ``--iterations`` PPO iterations of ``--n-steps-total`` samples with the
-YAML's hyper-parameters (regulariser, VecNormalize, RFCPolicy, 10 epochs of 2048-sample batches).
-Reported per iteration (mean): rollout wall time, of which policy forward time (the policy calls
-during the rollout), env time (the rest of the rollout), update time, and samples/s over
-rollout + update.
+Reported per iteration (means over the iterations): rollout wall time, split into the policy
+forward (the policy calls of the rollout), the base vector env's ``step_wait`` (physics, rewards,
+observations; for SubprocVecEnv the wait for the workers) and the rest (SB3's buffer, VecNormalize,
+the regulariser, VecMonitor, callbacks); the update; and samples / (rollout + update) seconds.
+"other procs" is the CPU time the rest of the machine used while the row ran (all CPUs' busy
+time from /proc/stat minus this process's and its children's): near 0 means the timing is clean.
 
-    python benchmarks/train_throughput.py --iterations 3
-    python benchmarks/train_throughput.py --iterations 1 --n-steps-total 10000 --backends fast,subproc
+    flock /tmp/rfc_bench.lock python benchmarks/train_throughput.py              # the BENCHMARKS.md table
+    python benchmarks/train_throughput.py --iterations 1 --samples 10000 --rows fast:16,fast:50
 """
 
 from __future__ import annotations
 
 import argparse
 import functools
+import math
+import os
+import tempfile
 import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 import torch as th
 from rich.console import Console
 from rich.table import Table
-from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
-from rfc_gym.sb3.callbacks import IterationTimer
-from rfc_gym.sb3.train import DEFAULT_TORCH_THREADS, load_hyperparams, make_train_env, wrap_train_env
+from rfc_gym.sb3.callbacks import usable_cores
+from rfc_gym.sb3.train import DEFAULT_ROLLOUT_THREADS, TrainConfig, load_hyperparams, train
 
 ENV_ID = "RFCHumanoid-Implicit-v0"
 CLIP = "cartwheel"
-#: Sub-envs of the SubprocVecEnv baseline (one per core of a small machine).
-SUBPROC_ENVS = 2
+#: The paper's samples per iteration.
+PAPER_SAMPLES = 50_000
+#: Default rows: the former default (16 envs, 1 torch thread throughout), the current one (50
+#: envs, 1 torch thread in the rollout, every core in the update) and SB3's SubprocVecEnv over
+#: 2 Gymnasium envs (one per core here) with the same thread switch.
+DEFAULT_ROWS = "fast:16:1/1,fast:50,subproc:2"
 
 
-class ForwardTimer:
-    """Wraps ``policy.forward`` (what PPO calls once per rollout step) to sum its wall time."""
+@dataclass(frozen=True)
+class Row:
+    kind: str
+    n_envs: int
+    rollout_threads: int
+    update_threads: int  # 0: every usable core
 
-    def __init__(self, policy: th.nn.Module) -> None:
-        self.total_s = 0.0
-        self.calls = 0
-        inner = policy.forward
+    @classmethod
+    def parse(cls, text: str) -> Row:
+        parts = text.strip().split(":")
+        if len(parts) not in (2, 3) or parts[0] not in ("fast", "subproc", "dummy"):
+            raise argparse.ArgumentTypeError(f"row {text!r}: expected KIND:N_ENVS[:R/U], KIND fast|subproc|dummy")
+        rollout, update = (parts[2].split("/") if len(parts) == 3 else (str(DEFAULT_ROLLOUT_THREADS), "0"))
+        return cls(parts[0], int(parts[1]), int(rollout), int(update))
 
-        @functools.wraps(inner)
-        def timed(*args, **kwargs):
-            t0 = time.perf_counter()
-            try:
-                return inner(*args, **kwargs)
-            finally:
-                self.total_s += time.perf_counter() - t0
-                self.calls += 1
-
-        policy.forward = timed  # instance attribute: nn.Module.__call__ finds it first
+    @property
+    def label(self) -> str:
+        update = self.update_threads or usable_cores()
+        return f"{self.kind} {self.n_envs} envs, torch {self.rollout_threads}/{update}"
 
 
-def run_backend(kind: str, n_envs: int, iterations: int, n_steps_total: int, seed: int) -> dict[str, float]:
-    n_steps = max(n_steps_total // n_envs, 1)
-    hp = load_hyperparams(ENV_ID, overrides={"n_envs": n_envs, "n_steps": n_steps})
-    base = make_train_env(ENV_ID, n_envs, seed, {"clip": CLIP}, kind=kind)
-    venv = wrap_train_env(base, hp)
-    model = PPO(hp.policy, venv, seed=seed, device="cpu", verbose=0, **hp.ppo_kwargs)
-    forward = ForwardTimer(model.policy)
-    timer = IterationTimer()
-    t0 = time.perf_counter()
-    model.learn(total_timesteps=iterations * hp.samples_per_iteration, callback=timer, progress_bar=False)
-    wall = time.perf_counter() - t0
-    venv.close()
-    samples = sum(s for s, _, _ in timer.history)
-    rollout = sum(r for _, r, _ in timer.history)
-    update = sum(u for _, _, u in timer.history)
-    n = max(len(timer.history), 1)
+def machine_busy_s() -> float:
+    """CPU seconds all CPUs have been busy since boot (/proc/stat; NaN where there is none)."""
+    try:
+        with open("/proc/stat") as fh:
+            fields = [int(v) for v in fh.readline().split()[1:]]
+    except (OSError, ValueError):
+        return math.nan
+    idle = fields[3] + (fields[4] if len(fields) > 4 else 0)  # idle + iowait
+    return (sum(fields[:8]) - idle) / os.sysconf("SC_CLK_TCK")
+
+
+def own_cpu_s() -> float:
+    """CPU seconds of this process and its finished children (SubprocVecEnv workers, once joined)."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
+def _timed(owner: Any, name: str, acc: list[float]) -> None:
+    """Replace ``owner.name`` (a bound method) by a wrapper adding its wall time to ``acc[0]``."""
+    inner = getattr(owner, name)
+
+    @functools.wraps(inner)
+    def timed(*args: Any, **kwargs: Any) -> Any:
+        t0 = time.perf_counter()
+        try:
+            return inner(*args, **kwargs)
+        finally:
+            acc[0] += time.perf_counter() - t0
+
+    setattr(owner, name, timed)  # instance attribute: found before the class's method
+
+
+class PhaseTimers(BaseCallback):
+    """Installs timers on the policy's ``forward`` (what PPO calls once per rollout step; the
+    update calls ``evaluate_actions``) and on the base vector env's ``step_wait``."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.forward_s = [0.0]
+        self.env_s = [0.0]
+
+    def _on_training_start(self) -> None:
+        _timed(self.model.policy, "forward", self.forward_s)
+        venv: VecEnv = self.model.get_env()
+        while isinstance(venv, VecEnvWrapper):
+            venv = venv.venv
+        _timed(venv, "step_wait", self.env_s)
+
+    def _on_step(self) -> bool:
+        return True
+
+
+def run_row(row: Row, iterations: int, samples: int, seed: int) -> dict[str, Any]:
+    if samples % row.n_envs:
+        raise SystemExit(f"--samples {samples} is not a multiple of {row.n_envs} envs (row {row.label}).")
+    timers = PhaseTimers()
+    busy0, own0 = machine_busy_s(), own_cpu_s()
+    with tempfile.TemporaryDirectory(prefix="rfc_bench_") as tmp:
+        cfg = TrainConfig(
+            env_id=ENV_ID, clip=CLIP, out_dir=Path(tmp) / "run", timesteps=iterations * samples,
+            n_envs=row.n_envs, n_steps=samples // row.n_envs, seed=seed, checkpoint_every=10**6,
+            threads=row.rollout_threads, update_threads=row.update_threads or None, vec_env=row.kind,
+            progress_bar=False, tensorboard=False, verbose=0, extra_callbacks=[timers],
+        )
+        result = train(cfg)
+    others = (machine_busy_s() - busy0) - (own_cpu_s() - own0)
+    history = result.timer.history
+    n = max(len(history), 1)
+    done = sum(s for s, _, _ in history)
+    rollout = sum(r for _, r, _ in history)
+    update = sum(u for _, _, u in history)
+    forward, env = timers.forward_s[0], timers.env_s[0]
     return {
-        "backend": f"{kind} ({type(base).__name__})",
-        "n_envs": n_envs,
-        "samples_per_iter": hp.samples_per_iteration,
+        "label": row.label,
+        "vec_env": result.checkpoint.manifest["vec_env"],
+        "iterations": len(history),
         "rollout_s": rollout / n,
-        "forward_s": forward.total_s / n,
-        "env_s": (rollout - forward.total_s) / n,
+        "forward_s": forward / n,
+        "env_s": env / n,
+        "other_s": (rollout - forward - env) / n,
         "update_s": update / n,
-        "samples_per_s": samples / max(rollout + update, 1e-9),
-        "wall_s": wall,
+        "rollout_per_s": done / max(rollout, 1e-9),
+        "samples_per_s": done / max(rollout + update, 1e-9),
+        "others_cpu_s": others,
+        "history": history,
     }
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--iterations", type=int, default=3)
-    parser.add_argument("--n-steps-total", type=int, default=50_000, help="samples per iteration (paper: 50 000)")
-    parser.add_argument("--backends", default="fast,subproc", help="comma-separated: fast, subproc, dummy")
-    parser.add_argument("--fast-envs", type=int, default=None, help="sub-envs of the fast env (default: YAML n_envs)")
-    parser.add_argument("--threads", type=int, default=DEFAULT_TORCH_THREADS,
-                        help=f"torch CPU threads (default {DEFAULT_TORCH_THREADS}, as rfc-gym train; 0: torch's default)")
+    parser.add_argument("--iterations", type=int, default=2, help="PPO iterations per row (default 2)")
+    parser.add_argument("--samples", "--n-steps-total", type=int, default=PAPER_SAMPLES,
+                        help="samples per iteration (paper: 50 000)")
+    parser.add_argument("--rows", type=lambda s: [Row.parse(r) for r in s.split(",") if r.strip()],
+                        default=[Row.parse(r) for r in DEFAULT_ROWS.split(",")],
+                        help=f"comma-separated KIND:N_ENVS[:R/U] (default {DEFAULT_ROWS})")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
-    if args.threads:
-        th.set_num_threads(args.threads)
-    yaml_envs = load_hyperparams(ENV_ID).n_envs
-    rows = []
-    for kind in [b.strip() for b in args.backends.split(",") if b.strip()]:
-        n_envs = {"fast": args.fast_envs or yaml_envs, "subproc": SUBPROC_ENVS, "dummy": args.fast_envs or yaml_envs}[kind]
-        rows.append(run_backend(kind, n_envs, args.iterations, args.n_steps_total, args.seed))
-    table = Table(title=f"PPO on {ENV_ID} / {CLIP}: {args.iterations} iteration(s), torch threads {th.get_num_threads()}")
-    for col in ("backend", "n_envs", "samples/iter", "rollout s", "forward s", "env s", "update s", "samples/s"):  # noqa: E501
-        table.add_column(col, justify="left" if col == "backend" else "right")
-    for r in rows:
+    hp = load_hyperparams(ENV_ID)
+    load = os.getloadavg()
+    results = [run_row(row, args.iterations, args.samples, args.seed) for row in args.rows]
+    table = Table(
+        title=f"PPO {ENV_ID} / {CLIP}: {args.iterations} iteration(s) x {args.samples} samples, "
+        f"batch {hp.ppo_kwargs['batch_size']}, {hp.ppo_kwargs['n_epochs']} epochs; {usable_cores()} cores, "
+        f"load before {load[0]:.2f}"
+    )
+    columns = ("config", "vec env", "rollout s", "policy fwd s", "env step s", "other s", "update s",
+               "rollout samples/s", "samples/s", "other procs CPU s")
+    for col in columns:
+        table.add_column(col, justify="left" if col in ("config", "vec env") else "right")
+    for r in results:
         table.add_row(
-            r["backend"], str(r["n_envs"]), str(r["samples_per_iter"]), f"{r['rollout_s']:.2f}",
-            f"{r['forward_s']:.2f}", f"{r['env_s']:.2f}", f"{r['update_s']:.2f}", f"{r['samples_per_s']:.0f}",
+            r["label"], r["vec_env"], f"{r['rollout_s']:.2f}", f"{r['forward_s']:.2f}", f"{r['env_s']:.2f}",
+            f"{r['other_s']:.2f}", f"{r['update_s']:.2f}", f"{r['rollout_per_s']:.0f}", f"{r['samples_per_s']:.0f}",
+            f"{r['others_cpu_s']:.1f}",
         )
-    Console(width=140).print(table)
+    Console(width=180).print(table)
+    for r in results:
+        per_iter = ", ".join(f"{s / max(ro, 1e-9):.0f}" for s, ro, _ in r["history"])
+        print(f"{r['label']}: rollout samples/s per iteration {per_iter}")
+    print(f"load average after: {os.getloadavg()[0]:.2f}")
 
 
 if __name__ == "__main__":

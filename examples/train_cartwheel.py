@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import torch as th
 import yaml
 from rich.console import Console
 from stable_baselines3 import PPO
@@ -25,7 +24,7 @@ from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
 from rfc_gym._atomic import atomic_path
 from rfc_gym.cli.train_cmd import eval_table
-from rfc_gym.sb3.callbacks import IterationTimer, RFCTensorboardCallback
+from rfc_gym.sb3.callbacks import IterationTimer, RFCTensorboardCallback, TorchThreadsPerPhase
 from rfc_gym.sb3.evaluate import LoadedPolicy, evaluate_policy_on
 from rfc_gym.sb3.policy import RFCPolicy
 from rfc_gym.sb3.train import find_config, make_train_env
@@ -33,8 +32,8 @@ from rfc_gym.sb3.vec_regularizer import VecResidualRegularizer
 
 ENV_ID = "RFCHumanoid-Implicit-v0"
 CLIP = "cartwheel"
-# Small default budget: 20 iterations of 16 envs × 250 steps = 80 000 samples.
-SMALL = {"timesteps": 80_000, "n_envs": 16, "n_steps": 250}
+# Small default budget: 20 iterations of 50 envs × 80 steps = 80 000 samples.
+SMALL = {"timesteps": 80_000, "n_envs": 50, "n_steps": 80}
 
 # ---------------------------------------------------------------- arguments
 parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -42,7 +41,9 @@ parser.add_argument("--paper", action="store_true", help="the paper's budget: 20
 parser.add_argument("--timesteps", type=int, default=None, help="override the total samples")
 parser.add_argument("--seed", type=int, default=0)
 parser.add_argument("--out", type=Path, default=Path("runs/example_cartwheel"))
-parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (1: more contend with the physics threads)")
+parser.add_argument("--threads", type=int, default=1,
+                    help="torch CPU threads in the rollout (1: more contend with the physics threads); "
+                    "the update uses every core")
 args = parser.parse_args()
 
 # ---------------------------------------------------------------- hyper-parameters (from the YAML)
@@ -50,8 +51,6 @@ hp = yaml.safe_load(find_config().read_text())[ENV_ID]
 n_envs = hp["n_envs"] if args.paper else SMALL["n_envs"]
 n_steps = hp["n_steps"] if args.paper else SMALL["n_steps"]
 timesteps = args.timesteps or (int(float(hp["n_timesteps"])) if args.paper else SMALL["timesteps"])
-if args.threads:
-    th.set_num_threads(args.threads)
 set_random_seed(args.seed)
 
 # ---------------------------------------------------------------- environment stack
@@ -82,7 +81,10 @@ print(f"{ENV_ID} on {CLIP}: {timesteps} samples, {n_envs} envs × {n_steps} step
 
 # ---------------------------------------------------------------- train
 timer = IterationTimer()
-model.learn(total_timesteps=timesteps, callback=[timer, RFCTensorboardCallback(timer)], progress_bar=True)
+# torch: --threads threads while the envs step (more would fight the physics threads for the
+# cores), every core during the update (the envs are idle then).
+threads = TorchThreadsPerPhase(rollout_threads=args.threads)
+model.learn(total_timesteps=timesteps, callback=[threads, timer, RFCTensorboardCallback(timer)], progress_bar=True)
 
 # ---------------------------------------------------------------- save (atomically) and evaluate
 args.out.mkdir(parents=True, exist_ok=True)

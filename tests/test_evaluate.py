@@ -28,7 +28,8 @@ CLIP = "cartwheel"
 def run_dir(tmp_path_factory, cmu_env) -> Path:
     out = tmp_path_factory.mktemp("eval") / "run"
     train(TrainConfig(env_id=ENV_ID, clip=CLIP, out_dir=out, timesteps=32, n_envs=2, n_steps=16, batch_size=32,
-                      progress_bar=False, tensorboard=False, verbose=0, threads=1, vec_env="dummy"))
+                      progress_bar=False, tensorboard=False, verbose=0, threads=1, update_threads=1,
+                      vec_env="dummy"))
     return out
 
 

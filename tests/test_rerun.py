@@ -185,78 +185,6 @@ def toy() -> tuple[mujoco.MjModel, mujoco.MjData]:
     return model, mujoco.MjData(model)
 
 
-def test_static_geometry_matches_mjcf(tmp_path: Path, toy) -> None:
-    model, data = toy
-    path = tmp_path / "static.rrd"
-    rec = rl.new_recording("static")
-    rec.save(path)
-    logged = rl.log_model_static(rec, model)
-    rec.disconnect()
-    rows = read_rrd(path)
-
-    # Every named visible geom, the unnamed sphere as geom_<id>; the alpha-0 geom is skipped.
-    assert "world/sim/torso/geom_2" in logged
-    assert "world/sim/arm/invisible" not in logged
-    assert "world/sim/world/floor" in logged and "world/sim/ball/ball_tet" in logged
-
-    # Shin capsule: fromto (0,0,0)→(0.05,0,−0.4) in the shin body frame, radius 0.04. rerun's
-    # capsule runs from its translation along its rotated +z for `length`.
-    ent = "world/sim/left_shin/left_shin_geom"
-    start = static_value(rows, ent, "Capsules3D:translations")[0]
-    quat = static_value(rows, ent, "Capsules3D:quaternions")[0]
-    length = static_value(rows, ent, "Capsules3D:lengths")[0]
-    end = start + xyzw_rotate(quat, [0.0, 0.0, length])
-    ends = sorted([tuple(np.round(start, 5)), tuple(np.round(end, 5))])
-    np.testing.assert_allclose(ends, sorted([(0.0, 0.0, 0.0), (0.05, 0.0, -0.4)]), atol=1e-5)
-    assert static_value(rows, ent, "Capsules3D:radii")[0] == pytest.approx(0.04)
-
-    # Foot box: centre (0.05, 0, −0.45) in the shin frame, half sizes as in the MJCF.
-    ent = "world/sim/left_shin/left_foot"
-    np.testing.assert_allclose(static_value(rows, ent, "Boxes3D:centers")[0], [0.05, 0, -0.45], atol=1e-6)
-    np.testing.assert_allclose(static_value(rows, ent, "Boxes3D:half_sizes")[0], [0.1, 0.04, 0.02], atol=1e-6)
-    # Infinite floor: a slab whose top face is z = 0.
-    centre = static_value(rows, "world/sim/world/floor", "Boxes3D:centers")[0]
-    half = static_value(rows, "world/sim/world/floor", "Boxes3D:half_sizes")[0]
-    assert centre[2] + half[2] == pytest.approx(0.0, abs=1e-6)
-    # Mesh: the tetrahedron's 4 vertices, 4 faces, shifted by the geom offset (0, 0, −0.2).
-    verts = static_value(rows, "world/sim/ball/ball_tet", "Mesh3D:vertex_positions")
-    assert verts.shape == (4, 3)
-    tet = np.array([[0, 0, 0], [0.1, 0, 0], [0, 0.1, 0], [0, 0, 0.1]]) + [0, 0, -0.2]
-    # MuJoCo re-centres meshes on their centroid and moves geom_pos by the same amount.
-    np.testing.assert_allclose(np.sort(verts, axis=0), np.sort(tet, axis=0), atol=1e-5)
-
-
-def test_capsules_in_world_match_mujoco(tmp_path: Path, toy) -> None:
-    """Body transform ∘ static capsule = MuJoCo's geom_xpos ± half-length along geom_xmat's z."""
-    model, data = toy
-    data.qpos[3:7] = [np.cos(0.3), 0.2 * np.sin(0.3), np.sin(0.3) * 0.6, np.sin(0.3) * 0.77]
-    data.qpos[3:7] /= np.linalg.norm(data.qpos[3:7])
-    data.qpos[7:11] = [0.4, -0.8, -0.3, 1.1]
-    mujoco.mj_kinematics(model, data)
-    path = tmp_path / "world.rrd"
-    rec = rl.new_recording()
-    rec.save(path)
-    rl.log_model_static(rec, model)
-    rl.set_time(rec, 0, 0.0)
-    rl.log_bodies(rec, model, data)
-    rec.disconnect()
-    rows = read_rrd(path)
-    for geom in ("torso_geom", "left_thigh_geom", "left_shin_geom", "arm_geom"):
-        g = model.geom(geom).id
-        body = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, model.geom_bodyid[g])
-        ent = f"world/sim/{body}/{geom}"
-        t = by_step(rows, f"world/sim/{body}", "Transform3D:translation")[0][0]
-        q = by_step(rows, f"world/sim/{body}", "Transform3D:quaternion")[0][0]
-        start = static_value(rows, ent, "Capsules3D:translations")[0]
-        cq = static_value(rows, ent, "Capsules3D:quaternions")[0]
-        length = static_value(rows, ent, "Capsules3D:lengths")[0]
-        p0 = t + xyzw_rotate(q, start)
-        p1 = t + xyzw_rotate(q, start + xyzw_rotate(cq, [0, 0, length]))
-        axis = data.geom_xmat[g].reshape(3, 3)[:, 2] * model.geom_size[g][1]
-        expected = sorted([tuple(data.geom_xpos[g] - axis), tuple(data.geom_xpos[g] + axis)])
-        np.testing.assert_allclose(sorted([tuple(p0), tuple(p1)]), expected, atol=1e-5)
-
-
 def posed_toy(model: mujoco.MjModel, data: mujoco.MjData) -> None:
     """A tilted root, bent hinges and moved free bodies: no geom axis-aligned by accident."""
     data.qpos[3:7] = [np.cos(0.3), 0.2 * np.sin(0.3), np.sin(0.3) * 0.6, np.sin(0.3) * 0.77]
@@ -269,6 +197,76 @@ def posed_toy(model: mujoco.MjModel, data: mujoco.MjData) -> None:
     mujoco.mj_kinematics(model, data)
 
 
+# MJCF ``fromto`` / radius of every capsule, in its body's frame.
+TOY_CAPSULES = {
+    "torso_geom": ([0.0, 0.0, -0.2], [0.0, 0.0, 0.2], 0.1),
+    "left_thigh_geom": ([0.0, 0.0, 0.0], [0.0, 0.0, -0.4], 0.05),
+    "left_shin_geom": ([0.0, 0.0, 0.0], [0.05, 0.0, -0.4], 0.04),
+    "right_thigh_geom": ([0.0, 0.0, 0.0], [0.0, 0.0, -0.4], 0.05),
+    "arm_geom": ([0.0, 0.0, 0.0], [0.0, 0.3, 0.0], 0.04),
+}
+
+
+def test_geometry_matches_mjcf(tmp_path: Path, toy) -> None:
+    """Logged shapes against the MJCF's own numbers, carried to the world by the body's pose.
+
+    (Independent of MuJoCo's geom_xpos / geom_xmat, which the next test compares against.)
+    """
+    model, data = toy
+    posed_toy(model, data)
+    path = tmp_path / "static.rrd"
+    rec = rl.new_recording("static")
+    rec.save(path)
+    layout = rl.log_humanoid_static(rec, model)
+    rl.set_time(rec, 0, 0.0)
+    rl.log_humanoid_pose(rec, layout, model, data)
+    rec.disconnect()
+    rows = read_rrd(path)
+
+    def to_world(body: str, p_body: Any) -> np.ndarray:
+        b = model.body(body).id
+        return data.xpos[b] + data.xmat[b].reshape(3, 3) @ np.asarray(p_body, dtype=float)
+
+    # Every named visible geom is drawn, the unnamed head sphere as geom_<id>, the floor (welded to
+    # the world) under fixed/, the mesh under geoms/mesh/; the alpha-0 geom is skipped.
+    drawn = set()
+    for group in ("capsules", "boxes", "ellipsoids", "cylinders"):
+        drawn |= set(static_value_list(rows, f"world/sim/geoms/{group}", "geom_names"))
+    drawn |= {e.rsplit("/", 1)[1] for e in rows if e.startswith(("/world/sim/geoms/mesh/", "/world/sim/fixed/"))}
+    every = {mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or f"geom_{g}" for g in range(model.ngeom)}
+    assert drawn == every - {"invisible"}
+    assert {"geom_2", "floor", "ball_tet"} <= drawn and "/world/sim/fixed/floor" in rows
+
+    # Capsules: rerun's runs from its translation along its rotated +z for `length`; its two cap
+    # centres are the MJCF fromto points (in the body frame) and its radius the MJCF size.
+    ent = "world/sim/geoms/capsules"
+    names = list(static_value_list(rows, ent, "geom_names"))
+    bodies = list(static_value_list(rows, ent, "body_names"))
+    assert sorted(names) == sorted(TOY_CAPSULES)
+    start = by_step(rows, ent, "Capsules3D:translations")[0]
+    quat = by_step(rows, ent, "Capsules3D:quaternions")[0]
+    lengths = static_value(rows, ent, "Capsules3D:lengths")
+    radii = static_value(rows, ent, "Capsules3D:radii")
+    for i, name in enumerate(names):
+        p0, p1, radius = TOY_CAPSULES[name]
+        end = start[i] + xyzw_rotate(quat[i], [0.0, 0.0, lengths[i]])
+        expected = sorted([tuple(to_world(bodies[i], p0)), tuple(to_world(bodies[i], p1))])
+        np.testing.assert_allclose(sorted([tuple(start[i]), tuple(end)]), expected, atol=1e-5)
+        assert radii[i] == pytest.approx(radius)
+    assert bodies[names.index("left_shin_geom")] == "left_shin"
+
+    # Foot box: centre (0.05, 0, −0.45) in the shin frame, axes the shin's (no geom rotation),
+    # half sizes as in the MJCF.
+    ent = "world/sim/geoms/boxes"
+    i = list(static_value_list(rows, ent, "geom_names")).index("left_foot")
+    np.testing.assert_allclose(by_step(rows, ent, "Boxes3D:centers")[0][i],
+                               to_world("left_shin", [0.05, 0.0, -0.45]), atol=1e-5)
+    q = by_step(rows, ent, "Boxes3D:quaternions")[0][i]
+    axes = np.stack([xyzw_rotate(q, e) for e in np.eye(3)], axis=1)
+    np.testing.assert_allclose(axes, data.xmat[model.body("left_shin").id].reshape(3, 3), atol=1e-5)
+    np.testing.assert_allclose(static_value(rows, ent, "Boxes3D:half_sizes")[i], [0.1, 0.04, 0.02], atol=1e-6)
+    # The floor slab (top face z = 0) and the mesh's vertices against the MJCF tetrahedron are
+    # checked in test_batched_geoms_in_world_match_mujoco.
 def test_batched_geoms_in_world_match_mujoco(tmp_path: Path, toy) -> None:
     """One entity per shape type, world frame, checked against MuJoCo's geom_xpos / geom_xmat."""
     model, data = toy
@@ -377,6 +375,8 @@ def test_batched_ghost_has_no_floor(tmp_path: Path, toy) -> None:
 def simulate_and_log(model: mujoco.MjModel, data: mujoco.MjData, path: Path, steps: int = 40):
     """Drop the toy, push the torso with a known residual wrench, log each step via the primitives.
 
+    The recorder's calls, without the recorder: the batched humanoid, residual / contact vectors,
+    and the scalars buffered in a :class:`~rfc_gym.viz.rerun_log.ScalarBuffer` and sent at the end.
     Returns per-step ground truth: the wrench applied, its point, ncon, contacts, sim time.
     """
     rng = np.random.default_rng(0)
@@ -384,8 +384,13 @@ def simulate_and_log(model: mujoco.MjModel, data: mujoco.MjData, path: Path, ste
     names = rl.joint_action_names(model, model.nu)
     rec = rl.new_recording("primitives")
     rec.save(path, default_blueprint=rl.default_blueprint())
-    rl.log_model_static(rec, model)
+    layout = rl.log_humanoid_static(rec, model)
     rl.log_arrow_scales(rec)
+    rl.log_force_styles(rec, ["torso"])
+    scalars = rl.ScalarBuffer()
+    scalars.name_series(rec, rl.RESIDUAL_FORCE_SCALARS, ["torso"])
+    scalars.name_series(rec, rl.RESIDUAL_TORQUE_SCALARS, ["torso"])
+    scalars.name_series(rec, rl.JOINT_TORQUE_SCALARS, names)
     truth: list[dict[str, Any]] = []
     for k in range(steps):
         force = rng.normal(scale=200.0, size=3)
@@ -402,16 +407,22 @@ def simulate_and_log(model: mujoco.MjModel, data: mujoco.MjData, path: Path, ste
             "residual_force": force[None], "residual_torque": torque[None],
             "residual_point": point[None], "joint_torque": data.ctrl.copy(),
         }
-        rl.set_time(rec, k, data.time)
-        rl.log_bodies(rec, model, data)
-        rl.log_residual(rec, info["residual_point"], info["residual_force"], info["residual_torque"],
-                        names=["torso"])
-        rl.log_residual_magnitudes(rec, info["residual_force"], info["residual_torque"], ["torso"])
-        rl.log_contacts(rec, pos, normal, friction)
-        rl.log_reward_terms(rec, info, reward=info["reward_pose"] + info["reward_vel"])
-        rl.log_joint_torques(rec, info["joint_torque"], names)
+        t = float(data.time)
+        rl.set_time(rec, k, t)
+        rl.log_humanoid_pose(rec, layout, model, data)
+        rl.log_residual_vectors(rec, info["residual_point"], info["residual_force"], info["residual_torque"])
+        rl.log_contact_vectors(rec, pos, normal, friction)
+        for term in ("pose", "vel"):
+            scalars.add(f"{rl.REWARD_SCALARS}/{term}", k, t, info[f"reward_{term}"])
+        scalars.add(f"{rl.REWARD_SCALARS}/total", k, t, info["reward_pose"] + info["reward_vel"])
+        scalars.add(rl.RESIDUAL_FORCE_SCALARS, k, t, np.linalg.norm(info["residual_force"], axis=1))
+        scalars.add(rl.RESIDUAL_TORQUE_SCALARS, k, t, np.linalg.norm(info["residual_torque"], axis=1))
+        scalars.add(rl.JOINT_TORQUE_SCALARS, k, t, info["joint_torque"])
         truth.append(dict(info, ncon=int(data.ncon), contact_pos=pos, normal=normal,
-                          friction=friction, time=float(data.time), xpos=data.xpos.copy()))
+                          friction=friction, time=t, xpos=data.xpos.copy()))
+    assert len(scalars) == steps
+    scalars.send(rec)
+    assert len(scalars) == 0
     rec.disconnect()
     return truth
 
@@ -421,23 +432,36 @@ def test_logged_values_match_inputs(tmp_path: Path, toy) -> None:
     path = tmp_path / "prim.rrd"
     truth = simulate_and_log(model, data, path)
     rows = read_rrd(path)
-    for ent in ("world/sim/torso", "world/sim/left_shin", "world/residual/force",
+    for ent in ("world/sim/bodies", "world/sim/geoms/capsules", "world/residual/force",
                 "world/residual/torque", "world/contacts/points", "world/contacts/normal_force",
-                "world/contacts/friction_force", "scalars/reward/pose", "scalars/reward/total",
-                "scalars/residual/force/torso", "scalars/torque/left_knee"):
+                "world/contacts/friction_force", "scalars/reward/pose", "scalars/reward/vel",
+                "scalars/reward/total", "scalars/residual/force", "scalars/residual/torque",
+                "scalars/torque"):
         assert "/" + ent in rows, f"{ent} missing; have {sorted(rows)}"
+    assert "left_shin_geom" in static_value_list(rows, "world/sim/geoms/capsules", "geom_names")
+    # Series names: one per residual body / actuated joint, in the order of the logged values.
+    assert static_value_list(rows, "scalars/residual/force", "SeriesLines:names") == ["torso"]
+    joints = list(static_value_list(rows, "scalars/torque", "SeriesLines:names"))
+    assert joints == ["left_hip", "left_knee", "right_hip", "shoulder"]
+    assert static_value_list(rows, "world/residual/force", "Arrows3D:labels") == ["torso"]
+    bodies = list(static_value_list(rows, "world/sim/bodies", "Points3D:labels"))
+    torso = model.body("torso").id
 
     fvec = by_step(rows, "world/residual/force", "Arrows3D:vectors")
     forig = by_step(rows, "world/residual/force", "Arrows3D:origins")
     tvec = by_step(rows, "world/residual/torque", "Arrows3D:vectors")
     npts = by_step(rows, "world/contacts/points", "Points3D:positions")
     nvec = by_step(rows, "world/contacts/normal_force", "Arrows3D:vectors")
-    torso_t = by_step(rows, "world/sim/torso", "Transform3D:translation")
+    fric = by_step(rows, "world/contacts/friction_force", "Arrows3D:vectors")
+    body_pts = by_step(rows, "world/sim/bodies", "Points3D:positions")
+    pose = by_step(rows, "scalars/reward/pose", "Scalars:scalars")
     total = by_step(rows, "scalars/reward/total", "Scalars:scalars")
-    knee = by_step(rows, "scalars/torque/left_knee", "Scalars:scalars")
-    fmag = by_step(rows, "scalars/residual/force/torso", "Scalars:scalars")
-    assert sorted(fvec) == list(range(len(truth)))
+    torques = by_step(rows, "scalars/torque", "Scalars:scalars")
+    fmag = by_step(rows, "scalars/residual/force", "Scalars:scalars")
+    tmag = by_step(rows, "scalars/residual/torque", "Scalars:scalars")
+    assert sorted(fvec) == sorted(total) == sorted(torques) == list(range(len(truth)))
     sim_times = {r["step"]: r["sim_time"] for r in rows["/world/residual/force"] if "step" in r}
+    scalar_times = {r["step"]: r["sim_time"] for r in rows["/scalars/reward/total"] if "step" in r}
     for k, t in enumerate(truth):
         # Arrows are float32 on disk.
         np.testing.assert_allclose(fvec[k][0] / rl.DEFAULT_FORCE_SCALE, t["residual_force"][0], rtol=1e-5, atol=1e-3)
@@ -447,40 +471,21 @@ def test_logged_values_match_inputs(tmp_path: Path, toy) -> None:
         if t["ncon"]:
             np.testing.assert_allclose(npts[k], t["contact_pos"], atol=1e-6)
             np.testing.assert_allclose(nvec[k] / rl.DEFAULT_CONTACT_FORCE_SCALE, t["normal"], rtol=1e-5, atol=1e-3)
-        np.testing.assert_allclose(torso_t[k][0], t["xpos"][model.body("torso").id], atol=1e-6)
+            np.testing.assert_allclose(fric[k] / rl.DEFAULT_CONTACT_FORCE_SCALE, t["friction"], rtol=1e-5, atol=1e-3)
+        np.testing.assert_allclose(body_pts[k][bodies.index("torso")], t["xpos"][torso], atol=1e-6)
+        assert pose[k][0] == pytest.approx(t["reward_pose"])
         assert total[k][0] == pytest.approx(t["reward_pose"] + t["reward_vel"])
-        assert knee[k][0] == pytest.approx(t["joint_torque"][1])
+        assert torques[k][joints.index("left_knee")] == pytest.approx(t["joint_torque"][1])
+        np.testing.assert_allclose(torques[k], t["joint_torque"], rtol=1e-12)
         assert fmag[k][0] == pytest.approx(np.linalg.norm(t["residual_force"][0]))
+        assert tmag[k][0] == pytest.approx(np.linalg.norm(t["residual_torque"][0]))
         assert sim_times[k] == pytest.approx(t["time"], abs=1e-9)
+        assert scalar_times[k] == pytest.approx(t["time"], abs=1e-9)
     # The drop produced contacts and their number changed over time.
     counts = {t["ncon"] for t in truth}
     assert max(counts) > 0 and len(counts) > 1
     # The scale is written next to the arrows.
     assert static_value(rows, "world/residual/force", "scale_m_per_unit")[0] == pytest.approx(rl.DEFAULT_FORCE_SCALE)
-
-
-def test_reference_ghost_pose(tmp_path: Path, toy) -> None:
-    model, data = toy
-    qpos_before = data.qpos.copy()
-    ref_qpos = model.qpos0.copy()
-    ref_qpos[:3] = [0.3, -0.2, 1.5]  # root position; identity rotation, hinges at 0
-    path = tmp_path / "ref.rrd"
-    rec = rl.new_recording()
-    rec.save(path)
-    rl.log_model_static(rec, model, rl.REF_ROOT, rgba=rl.GHOST_RGBA)
-    rl.set_time(rec, 0, 0.0)
-    rl.log_reference_pose(rec, model, mujoco.MjData(model), ref_qpos)
-    rec.disconnect()
-    rows = read_rrd(path)
-    torso = by_step(rows, "world/ref/torso", "Transform3D:translation")[0][0]
-    thigh = by_step(rows, "world/ref/left_thigh", "Transform3D:translation")[0][0]
-    shin = by_step(rows, "world/ref/left_shin", "Transform3D:translation")[0][0]
-    np.testing.assert_allclose(torso, [0.3, -0.2, 1.5], atol=1e-6)
-    np.testing.assert_allclose(thigh, [0.3, -0.1, 1.25], atol=1e-6)  # + (0, 0.1, −0.25)
-    np.testing.assert_allclose(shin, [0.3, -0.1, 0.80], atol=1e-6)  # + (0, 0, −0.45)
-    colors = static_value(rows, "world/ref/torso/torso_geom", "Capsules3D:colors")
-    assert int(colors[0]) & 0xFF == round(rl.GHOST_RGBA[3] * 255)  # RGBA packed, alpha low byte
-    np.testing.assert_array_equal(data.qpos, qpos_before)  # the simulated state is untouched
 
 
 @pytest.mark.parametrize("tilt_deg", [0.0, 15.0])
@@ -627,6 +632,40 @@ def test_recorder_logs_info_values(tmp_path: Path) -> None:
         assert fmag[k][0] == pytest.approx(np.sqrt(np.sum(info["residual_force"] ** 2)))
         assert tmag[k][0] == pytest.approx(np.sqrt(np.sum(info["residual_torque"] ** 2)))
     assert any(len(i["contact_pos"]) for i in infos)
+
+
+def test_reference_ghost_pose(tmp_path: Path) -> None:
+    """The ghost is the reference qpos posed by kinematics in a data of its own: the sim is untouched."""
+    def make() -> ToyRFCEnv:
+        env = ToyRFCEnv(max_steps=4)
+        # Root x, y (z rises 1 cm per frame); identity rotation, hinges at 0.
+        env.reference.qpos[:, :2] = [0.3, -0.2]
+        return env
+
+    path = tmp_path / "ref.rrd"
+    env = RerunRecorder(make(), path)
+    _, rewards = run_episode(env, 4)
+    qpos, qvel = env.unwrapped.data.qpos.copy(), env.unwrapped.data.qvel.copy()
+    env.close()
+    plain = make()
+    _, plain_rewards = run_episode(plain, 4)
+    # Recording (ghost included) left the simulation bit-for-bit where it is without a recorder.
+    assert rewards == plain_rewards
+    np.testing.assert_array_equal(qpos, plain.data.qpos)
+    np.testing.assert_array_equal(qvel, plain.data.qvel)
+    rows = read_rrd(path)
+    labels = list(static_value_list(rows, "world/ref/bodies", "Points3D:labels"))
+    ghost = by_step(rows, "world/ref/bodies", "Points3D:positions")
+    assert sorted(ghost) == list(range(5))  # reset + 4 steps; reference frame = step
+    for k, points in ghost.items():
+        torso, thigh, shin = (points[labels.index(b)] for b in ("torso", "left_thigh", "left_shin"))
+        np.testing.assert_allclose(torso, [0.3, -0.2, 1.0 + 0.01 * k], atol=1e-6)
+        np.testing.assert_allclose(thigh, torso + [0.0, 0.1, -0.25], atol=1e-6)  # MJCF body offsets
+        np.testing.assert_allclose(shin, thigh + [0.0, 0.0, -0.45], atol=1e-6)
+    names = list(static_value_list(rows, "world/ref/geoms/capsules", "geom_names"))
+    colors = static_value(rows, "world/ref/geoms/capsules", "Capsules3D:colors")
+    alpha = round(rl.GHOST_RGBA[3] * 255)
+    assert int(colors[names.index("torso_geom")]) & 0xFF == alpha  # RGBA packed, alpha low byte
 
 
 def test_recorder_timelines_continue_across_episodes(tmp_path: Path) -> None:

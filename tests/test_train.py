@@ -40,7 +40,8 @@ RMS_EPS = 1e-4
 def tiny(out: Path, **kw) -> TrainConfig:
     base = dict(
         env_id=ENV_ID, clip=CLIP, out_dir=out, n_envs=N_ENVS, n_steps=N_STEPS, batch_size=BATCH,
-        checkpoint_every=1, progress_bar=False, tensorboard=False, verbose=0, threads=1, vec_env="dummy",
+        checkpoint_every=1, progress_bar=False, tensorboard=False, verbose=0, threads=1, update_threads=1,
+        vec_env="dummy",
     )
     base.update(kw)
     return TrainConfig(**base)
@@ -159,7 +160,7 @@ def test_kill_then_resume_continues_exactly(tmp_path: Path, cmu_env):
 def test_cli_train_and_resume(tmp_path: Path, cmu_env, capsys):
     out = tmp_path / "cli_run"
     common = ["train", "--env", ENV_ID, "--clip", CLIP, "--out", str(out), "--n-envs", "2", "--n-steps", "16",
-              "--batch-size", "32", "--checkpoint-every", "1", "--threads", "1", "--vec-env", "dummy",
+              "--batch-size", "32", "--checkpoint-every", "1", "--threads", "1", "--update-threads", "1", "--vec-env", "dummy",
               "--no-progress", "--quiet"]
     assert cli([*common, "--timesteps", "32"]) == 0
     assert json.loads((out / MANIFEST_NAME).read_text())["num_timesteps"] == 32
@@ -279,3 +280,129 @@ def test_default_path_uses_the_fast_vector_env(tmp_path: Path, cmu_env):
     assert result.checkpoint.manifest["vec_env"] == "RFCSB3VecEnv"
     assert result.checkpoint.num_timesteps == PER_ITER
     assert obs_count(result.checkpoint.vec_normalize_path) == pytest.approx(RMS_EPS + N_ENVS + PER_ITER)
+
+
+# ------------------------------------------------------------------ torch threads per phase
+class RecordThreads(BaseCallback):
+    """Torch's thread count seen in the rollout (every env step) and inside PPO.train itself."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.rollout: set[int] = set()
+        self.update: set[int] = set()
+
+    def _on_training_start(self) -> None:
+        import torch as th
+
+        inner = self.model.train
+
+        def train_and_record() -> None:
+            self.update.add(th.get_num_threads())
+            inner()
+
+        self.model.train = train_and_record
+
+    def _on_step(self) -> bool:
+        import torch as th
+
+        self.rollout.add(th.get_num_threads())
+        return True
+
+
+def test_torch_threads_switch_between_rollout_and_update(tmp_path: Path, cmu_env):
+    recorder = RecordThreads()
+    # One iteration: one rollout, then one update (2 threads on a busy shared machine are slow).
+    train(tiny(tmp_path / "run", timesteps=PER_ITER, threads=1, update_threads=2, extra_callbacks=[recorder]))
+    assert recorder.rollout == {1} and recorder.update == {2}
+
+
+# ------------------------------------------------------------------ --cvae: motion synthesis
+# Tiny CVAE (as tests/test_kinematic_targets.py): p = 4 past, f = 5 future frames, z_dim = 8.
+CVAE_P, CVAE_F, CVAE_Z = 4, 5, 8
+NH = 52  # skeleton 08 hinges
+SYNTH_ID = "RFCHumanoidSynthesis-Implicit-v0"
+
+
+@pytest.fixture(scope="module")
+def cvae_dir(tmp_path_factory, cmu_env) -> Path:
+    import torch
+
+    from rfc_gym.kinematic.train import train_cvae
+
+    torch.set_num_threads(1)
+    out = tmp_path_factory.mktemp("tiny_cvae")
+    train_cvae(
+        ["cartwheel"], out, epochs=2, windows_per_epoch=64, batch_size=32, p=CVAE_P, f=CVAE_F, z_dim=CVAE_Z,
+        hidden_size=16, mlp_sizes=(16,), progress=False, checkpoint_every=2, heldout_fraction=0.0,
+    )
+    return out
+
+
+def test_cli_cvae_trains_the_synthesis_id_and_resumes(tmp_path: Path, cvae_dir: Path, cmu_env, monkeypatch, capsys):
+    # Give --cvae as a relative path: the manifest must hold the absolute one.
+    monkeypatch.chdir(cvae_dir.parent)
+    out = tmp_path / "synth"
+    common = ["train", "--env", ENV_ID, "--clip", CLIP, "--out", str(out), "--n-envs", "2", "--n-steps", "16",
+              "--batch-size", "32", "--threads", "1", "--update-threads", "1", "--no-progress", "--quiet"]
+    assert cli([*common, "--cvae", cvae_dir.name, "--timesteps", "32"]) == 0
+    m = json.loads((out / MANIFEST_NAME).read_text())
+    assert m["env_id"] == SYNTH_ID and m["hyperparams_entry"] == SYNTH_ID
+    assert m["cvae"] == str(cvae_dir.resolve()) and m["env_kwargs"]["cvae_model"] == str(cvae_dir.resolve())
+    assert m["vec_env"] == "DummyVecEnv"  # the fast vector env does not batch the CVAE wrapper
+    # Observation (x, x̂, x̂_root, z): the env's own without phase (1 + 4 + 52 + 3 + 3 + 52 = 115),
+    # the next target state (13 + 2·52 = 117), the target root offset (3) and z (8).
+    assert m["obs_shape"] == [(1 + 4 + NH + 3 + 3 + NH) + (13 + 2 * NH) + 3 + CVAE_Z]
+    assert m["num_timesteps"] == 32 and m["hyperparams"]["gamma"] == 0.95
+    # --resume without --cvae uses the run's own CVAE (from another working directory).
+    monkeypatch.chdir(tmp_path)
+    assert cli([*common, "--timesteps", "64", "--resume"]) == 0
+    m = json.loads((out / MANIFEST_NAME).read_text())
+    assert (m["env_id"], m["num_timesteps"], m["iteration"]) == (SYNTH_ID, 64, 2)
+    assert f"({SYNTH_ID})" in capsys.readouterr().out
+    # Another CVAE is another run.
+    other = tmp_path / "other_cvae"
+    shutil.copytree(cvae_dir, other)
+    with pytest.raises(CheckpointError, match="cvae") as err:
+        cli([*common, "--timesteps", "96", "--resume", "--cvae", str(other)])
+    assert "--out" in str(err.value)
+
+
+def test_synthesis_ids_need_a_cvae_and_no_fast_env(tmp_path: Path):
+    from rfc_gym.sb3.train import make_train_env
+
+    with pytest.raises(ValueError, match="--cvae"):
+        train(tiny(tmp_path / "run", env_id=SYNTH_ID, timesteps=PER_ITER))
+    with pytest.raises(ValueError, match="--vec-env"):
+        make_train_env(SYNTH_ID, 2, seed=0, env_kwargs={"clip": CLIP, "cvae_model": "x"}, kind="fast")
+
+
+def test_subproc_residual_layout_without_pickling_the_simulation(cmu_env):
+    """SubprocVecEnv cannot send MuJoCo objects back; the layout's scale comes from the kwargs."""
+    from rfc_gym.sb3.train import make_train_env, residual_action_layout
+
+    venv = make_train_env(ENV_ID, 1, seed=0, env_kwargs={"clip": CLIP, "residual_scale": 50.0}, kind="subproc")
+    try:
+        layout = residual_action_layout(venv, {"clip": CLIP, "residual_scale": 50.0})
+        # Implicit: one residual body (the root), 52 hinge actions before the 6 residual ones.
+        assert (layout.mode, layout.num_joint_actions, layout.num_bodies, layout.scale) == ("implicit", NH, 1, 50.0)
+        assert residual_action_layout(venv).scale == 100.0  # the env's default (paper: 100)
+    finally:
+        venv.close()
+
+
+def test_resolve_env_routes_every_residual_mode(tmp_path: Path, monkeypatch):
+    from rfc_gym.sb3.train import resolve_env
+
+    monkeypatch.chdir(tmp_path)
+    absolute = str(tmp_path / "cvae")
+    for base, synth in (("RFCHumanoid-Implicit-v0", "RFCHumanoidSynthesis-Implicit-v0"),
+                        ("RFCHumanoid-Explicit-v0", "RFCHumanoidSynthesis-Explicit-v0"),
+                        ("RFCHumanoid-NoResidual-v0", "RFCHumanoidSynthesis-NoResidual-v0")):
+        assert resolve_env(base, "cvae", {"clip": CLIP}) == (synth, {"clip": CLIP, "cvae_model": absolute})
+        assert resolve_env(synth, "cvae", {}) == (synth, {"cvae_model": absolute})
+        assert resolve_env(base, None, {"clip": CLIP}) == (base, {"clip": CLIP})
+    # The env kwarg form is the same CVAE, made absolute; two different CVAEs are refused.
+    assert resolve_env(ENV_ID, None, {"cvae_model": "cvae"}) == (SYNTH_ID, {"cvae_model": absolute})
+    assert resolve_env(ENV_ID, absolute, {"cvae_model": "cvae"}) == (SYNTH_ID, {"cvae_model": absolute})
+    with pytest.raises(ValueError, match="two CVAEs"):
+        resolve_env(ENV_ID, "cvae", {"cvae_model": "other"})

@@ -80,3 +80,39 @@ def test_rl_zoo_cli_trains_with_our_yaml(tmp_path: Path, cmu_env):
     assert stats.norm_obs and not stats.norm_reward
     saved = yaml.load((run / env_id / "config.yml").read_text(), Loader=yaml.UnsafeLoader)
     assert dict(saved)["env_wrapper"] == REGULARIZER
+
+
+def test_synthesis_ids_fall_back_to_the_entry_of_their_rfc_id():
+    # Implicit synthesis has its own entry (3000 iterations); Explicit / NoResidual synthesis use
+    # the RFC id with the same residual mode, so NoResidual keeps "no regulariser".
+    own = load_hyperparams("RFCHumanoidSynthesis-Implicit-v0")
+    assert own.entry == "RFCHumanoidSynthesis-Implicit-v0" and own.n_timesteps == 3000 * 50_000
+    explicit = load_hyperparams("RFCHumanoidSynthesis-Explicit-v0")
+    assert explicit.entry == "RFCHumanoid-Explicit-v0" and explicit.wrappers == [(REGULARIZER, {})]
+    none = load_hyperparams("RFCHumanoidSynthesis-NoResidual-v0")
+    assert none.entry == "RFCHumanoid-NoResidual-v0" and none.wrappers == []
+    assert none.n_timesteps == 2000 * 50_000 and none.ppo_kwargs["batch_size"] == 2048
+
+
+def test_find_config_falls_back_to_the_installed_copy(tmp_path: Path, monkeypatch):
+    import rfc_gym.sb3.train as train_mod
+
+    monkeypatch.delenv(train_mod.CONFIG_ENV, raising=False)
+    monkeypatch.setattr(train_mod, "_REPO_CONFIG", tmp_path / "no_checkout" / "zoo_configs" / "ppo.yml")
+    monkeypatch.setattr(sys, "prefix", str(tmp_path / "prefix"))
+    with pytest.raises(FileNotFoundError, match="--config"):
+        find_config()
+    installed = tmp_path / "prefix" / "share" / "rfc_gym" / "ppo.yml"
+    installed.parent.mkdir(parents=True)
+    installed.write_text(CONFIG.read_text())
+    assert find_config() == installed
+    assert load_hyperparams("RFCHumanoid-Implicit-v0").ppo_kwargs["gamma"] == 0.95
+
+
+def test_setup_cfg_installs_the_yaml_where_find_config_looks():
+    import configparser
+
+    cfg = configparser.ConfigParser()
+    cfg.read(REPO / "setup.cfg")
+    files = cfg["options.data_files"]["share/rfc_gym"].split()
+    assert files == ["zoo_configs/ppo.yml"]

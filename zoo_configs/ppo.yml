@@ -5,14 +5,18 @@
 #       -conf zoo_configs/ppo.yml --env-kwargs clip:"'cartwheel'"
 #   rfc-gym train --env RFCHumanoid-Implicit-v0 --clip cartwheel      (reads this file; its CLI
 #       flags only override sizes: --timesteps, --n-envs, --n-steps, --batch-size)
+# (a pip install without the source tree puts a copy in <prefix>/share/rfc_gym/ppo.yml).
 #
 # Paper values: gamma 0.95, GAE lambda 0.95, 50 000 samples per iteration (n_envs x n_steps =
-# 16 x 3125), mini-batch 2048, 10 epochs, clip 0.2, 2000 iterations (n_timesteps = 2000 x 50 000
+# 50 x 1000), mini-batch 2048, 10 epochs, clip 0.2, 2000 iterations (n_timesteps = 2000 x 50 000
 # = 1e8), actor lr 5e-5 and critic lr 3e-4 (RFCPolicy: critic lr = value_lr_ratio x learning_rate),
 # fixed action std 0.1 (RFCPolicy default), actor/critic MLPs (512, 256) ReLU (RFCPolicy default).
 # Observations are normalised with running statistics, rewards are not.
-# n_envs = 16: the rollout is stepped 16 envs at a time (one per core on a 16-core machine for
-# the vector env; RL Zoo steps them in one process with DummyVecEnv).
+# n_envs = 50 (the paper does not fix the split of its 50 000 samples): the fast vector env
+# (rfc-gym train) steps 50 humanoids per policy call on its physics threads, which gave 1 700
+# rollout samples/s against 1 420 with 16 envs on 2 cores (larger policy batches, 3x fewer SB3
+# steps; BENCHMARKS.md "Train throughput"); 1000 steps per env still cover 5 cartwheels (196
+# frames). RL Zoo steps the 50 envs in one process with DummyVecEnv.
 # NB: floats in exponent notation need !!float (PyYAML reads a bare 5e-5 as a string).
 
 RFCHumanoid-Implicit-v0: &rfc_ppo
@@ -20,8 +24,8 @@ RFCHumanoid-Implicit-v0: &rfc_ppo
   policy: 'rfc_gym.sb3.policy.RFCPolicy'
   policy_kwargs: "dict(value_lr_ratio=6.0)"
   learning_rate: !!float 5e-5
-  n_envs: 16
-  n_steps: 3125
+  n_envs: 50
+  n_steps: 1000
   batch_size: 2048
   n_epochs: 10
   gamma: 0.95
@@ -42,7 +46,12 @@ RFCHumanoid-NoResidual-v0:
 # Extended motion synthesis (RFC supplement): the humanoid tracks motion that the CVAE kinematic
 # policy proposes from the humanoid's own past (rfc_gym.wrappers.kinematic_targets; 30 s episodes).
 # Same PPO hyper-parameters as the Implicit entry; 3000 iterations x 50 000 samples. Needs a CVAE
-# trained with `rfc-gym cvae train --out DIR`:
+# trained with `rfc-gym cvae train --out DIR`; `rfc-gym train --env RFCHumanoid-Implicit-v0
+# --clip cartwheel --cvae DIR` trains this id (in a DummyVecEnv: the fast vector env does not
+# batch the CVAE wrapper). RFCHumanoidSynthesis-Explicit-v0 / -NoResidual-v0 have no entry here:
+# rfc-gym train then uses the entry of the RFC id with the same residual mode (Explicit /
+# NoResidual above: the same PPO, the right regulariser or none, 2000 iterations); add an entry
+# to change that (RL Zoo needs one to train those ids).
 #   python -m rl_zoo3.train --algo ppo --env RFCHumanoidSynthesis-Implicit-v0 \
 #       --gym-packages rfc_gym -conf zoo_configs/ppo.yml \
 #       --env-kwargs cvae_model:"'DIR'" clip:"'cartwheel'"

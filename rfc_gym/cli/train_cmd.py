@@ -1,7 +1,13 @@
 """``rfc-gym train`` and ``rfc-gym eval``.
 
-* ``rfc-gym train --env ID --clip NAME [--timesteps N] [--n-envs N] [--n-steps N] [--batch-size N]
-  [--out DIR] [--resume] [--seed S] [--checkpoint-every K] [--threads T] [--config YAML]``
+* ``rfc-gym train --env ID --clip NAME [--cvae DIR] [--timesteps N] [--n-envs N] [--n-steps N]
+  [--batch-size N] [--out DIR] [--resume] [--seed S] [--checkpoint-every K] [--threads T]
+  [--update-threads T] [--config YAML]``
+
+``--cvae DIR`` trains the extended motion synthesis: ``--env RFCHumanoid-Implicit-v0 --cvae DIR``
+trains ``RFCHumanoidSynthesis-Implicit-v0`` with ``cvae_model=<DIR, absolute>`` (likewise
+Explicit / NoResidual); the YAML entry of the synthesis id gives the hyper-parameters, and an id
+without an entry uses the entry of its RFC id (same residual mode, so the same regulariser).
 * ``rfc-gym eval RUN_DIR_OR_MODEL [--clip NAME] [--episodes N] [--json]``
 """
 
@@ -22,6 +28,8 @@ import rfc_gym
 #: Default run folder: runs/<env id>-<clip>-s<seed>.
 _RUNS_ROOT = Path("runs")
 _ENV_IDS: tuple[str, ...] = tuple(rfc_gym.ENV_IDS)
+#: ``rfc-gym train`` also accepts the synthesis ids (with --cvae).
+_TRAIN_ENV_IDS: tuple[str, ...] = _ENV_IDS + tuple(rfc_gym.SYNTHESIS_ENV_IDS)
 _VEC_ENV_KINDS = ("auto", "fast", "dummy", "subproc")
 #: Metrics shown by the eval table, with the label they get (the JSON has every key).
 TABLE_METRICS: tuple[tuple[str, str], ...] = (
@@ -68,8 +76,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "the flags below only change sizes. A checkpoint (model + observation statistics + manifest) is "
         "written atomically every --checkpoint-every iterations; --resume continues a run exactly.",
     )
-    p.add_argument("--env", required=True, choices=_ENV_IDS, help="env id")
-    p.add_argument("--clip", required=True, help="clip name (rfc-gym data list), CMU id or .amc path")
+    p.add_argument("--env", required=True, choices=_TRAIN_ENV_IDS, help="env id")
+    p.add_argument("--clip", required=True,
+                   help="clip name (rfc-gym data list), CMU id or .amc path (with --cvae: the start poses)")
+    p.add_argument("--cvae", type=Path, default=None, metavar="DIR",
+                   help="train the motion synthesis with this CVAE (rfc-gym cvae train output): --env's "
+                   "RFCHumanoidSynthesis-* id; on --resume default: the run's own CVAE")
     p.add_argument("--timesteps", type=_positive, default=None, help="total samples (default: the YAML's n_timesteps)")
     p.add_argument("--n-envs", type=_positive, default=None, help="sub-envs (default: YAML)")
     p.add_argument("--n-steps", type=_positive, default=None, help="steps per sub-env per iteration (default: YAML)")
@@ -79,8 +91,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, help="random seed (on --resume: the run's own)")
     p.add_argument("--checkpoint-every", type=_positive, default=10, metavar="K", help="iterations between checkpoints")
     p.add_argument("--threads", type=_positive, default=1,
-                   help="torch CPU threads (default 1: more contend with the physics threads)")
-    p.add_argument("--config", type=Path, default=None, help="hyper-parameter YAML (default: zoo_configs/ppo.yml)")
+                   help="torch CPU threads during the rollout (default 1: more contend with the physics threads)")
+    p.add_argument("--update-threads", type=_positive, default=None,
+                   help="torch CPU threads during the PPO update (default: every usable core; 1 is faster "
+                   "when other jobs keep the cores busy)")
+    p.add_argument("--config", type=Path, default=None, help="hyper-parameter YAML (default: $RFC_GYM_PPO_CONFIG, else the source tree's "
+                   "zoo_configs/ppo.yml, else the installed <prefix>/share/rfc_gym/ppo.yml)")
     p.add_argument("--env-kwarg", type=_env_kwarg, action="append", default=[], metavar="KEY=VALUE",
                    help="extra env constructor argument (repeatable), e.g. init_noise=0.01")
     p.add_argument("--vec-env", choices=_VEC_ENV_KINDS, default="auto", help="rollout vector env (default: fast if available)")
@@ -105,19 +121,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from rfc_gym.sb3.train import TrainConfig, train  # noqa: PLC0415 - torch/SB3 only when needed
+    from rfc_gym.sb3.train import TrainConfig, synthesis_env_id, train  # noqa: PLC0415 - torch/SB3 only when needed
 
-    out = args.out or _RUNS_ROOT / f"{args.env}-{Path(str(args.clip)).stem}-s{args.seed}"
+    env_name = synthesis_env_id(args.env) if args.cvae is not None else args.env
+    out = args.out or _RUNS_ROOT / f"{env_name}-{Path(str(args.clip)).stem}-s{args.seed}"
     cfg = TrainConfig(
         env_id=args.env, clip=args.clip, out_dir=out, timesteps=args.timesteps, n_envs=args.n_envs,
         n_steps=args.n_steps, batch_size=args.batch_size, seed=args.seed, checkpoint_every=args.checkpoint_every,
-        resume=args.resume, threads=args.threads, config=args.config, env_kwargs=dict(args.env_kwarg),
+        resume=args.resume, threads=args.threads, update_threads=args.update_threads, cvae=args.cvae,
+        config=args.config, env_kwargs=dict(args.env_kwarg),
         vec_env=args.vec_env, progress_bar=not args.no_progress, verbose=0 if args.quiet else 1,
     )
     result = train(cfg)
     m = result.checkpoint.manifest
     print(
-        f"run {result.run_dir}: {m['num_timesteps']} samples, iteration {m['iteration']}, "
+        f"run {result.run_dir} ({m['env_id']}): {m['num_timesteps']} samples, iteration {m['iteration']}, "
         f"checkpoint {result.run_dir / 'checkpoint.json'}"
     )
     return 0

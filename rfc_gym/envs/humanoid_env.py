@@ -48,14 +48,15 @@ last valid one and the reward 0); ``truncated`` at the last reference frame.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
-from rfc_gym.config import DEFAULT_HUMANOID, REWARDS, HumanoidConfig
-from rfc_gym.envs.observations import OBS_FRAMES, build_observation, observation_structure
-from rfc_gym.envs.rewards import reward_features, reward_from_features
+from rfc_gym.config import DEFAULT_HUMANOID, REWARDS, HumanoidConfig, RewardSpec
+from rfc_gym.envs.observations import OBS_FRAMES, observation_structure, write_observation
+from rfc_gym.envs.rewards import ImitationReward
 from rfc_gym.envs.simulation import HumanoidSim, SimOptions
 from rfc_gym.mocap.reference import ReferenceMotion, load_reference
 
@@ -153,14 +154,36 @@ class RFCHumanoidEnv(gym.Env):
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(obs_dim,), dtype=np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(self.sim.action_size,), dtype=np.float32)
         self._min_root_z = ref.min_root_height - self.termination_margin
-        self._ref_feats = {
-            "body_quat": ref.body_quat, "qvel": ref.qvel, "ee_pos": ref.ee_pos, "com": ref.com,
-            "root_pos": ref.qpos[:, 0:3], "root_quat": ref.qpos[:, 3:7],
-        }
+        self._imitation: ImitationReward | None = None  # built on first use for self.reference
+        self._obs_dim = obs_dim
+        self._action_shape = self.action_space.shape
+        self._reward_vec: np.ndarray | None = None  # (1, vector_size) row of the reward's inputs
         self.ref_index = 0
         self._last_obs: np.ndarray | None = None
 
     # ----------------------------------------------------------------- properties
+    @property
+    def reward_kind(self) -> str:
+        """"world" or "local"; settable (with ``reward_spec``), e.g. by
+        :class:`rfc_gym.wrappers.kinematic_targets.KinematicPolicyTargets`."""
+        return self._reward_kind
+
+    @reward_kind.setter
+    def reward_kind(self, kind: str) -> None:
+        self._reward_kind = kind
+        self._imitation = None  # rebuilt for the new kind on first use
+
+    @property
+    def reward_spec(self) -> RewardSpec:
+        """Weights and sharpnesses of the reward's terms (``rfc_gym.config.REWARDS[reward_kind]``); settable."""
+        return self._reward_spec
+
+    @reward_spec.setter
+    def reward_spec(self, spec: RewardSpec) -> None:
+        self._reward_spec = spec
+        self._reward_info_keys = [f"reward_{k}" for k in spec.weights]
+        self._imitation = None
+
     @property
     def model(self):
         return self.sim.model
@@ -202,10 +225,7 @@ class RFCHumanoidEnv(gym.Env):
             raise ValueError(f"index must be in [0, {reference.num_frames - 2}] for a reference of {reference.num_frames} frames, got {index}")
         self.reference = reference
         self._min_root_z = reference.min_root_height - self.termination_margin
-        self._ref_feats = {
-            "body_quat": reference.body_quat, "qvel": reference.qvel, "ee_pos": reference.ee_pos, "com": reference.com,
-            "root_pos": reference.qpos[:, 0:3], "root_quat": reference.qpos[:, 3:7],
-        }
+        self._imitation = None  # the reward's reference tables are rebuilt on first use
         self.ref_index = int(index)
 
     def step(self, action):
@@ -217,9 +237,9 @@ class RFCHumanoidEnv(gym.Env):
         residual = sim.residual_state()
         contact_pos, contact_force, contact_normal = sim.contacts()
         self.ref_index = nxt
-        truncated = bool(self.ref_index >= ref.num_frames - 1)
+        truncated = nxt >= ref.num_frames - 1
         info: dict[str, Any] = {
-            "frame": self.ref_index,
+            "frame": nxt,
             "unstable": not ok,
             "residual_force": residual.force,
             "residual_torque": residual.torque,
@@ -230,47 +250,61 @@ class RFCHumanoidEnv(gym.Env):
             "joint_torque": sim.joint_torque(),
         }
         if not ok:
-            for k in self.reward_spec.weights:
-                info[f"reward_{k}"] = 0.0
+            for k in self._reward_info_keys:
+                info[k] = 0.0
             return self._last_obs.copy(), 0.0, True, truncated, info
         sim.refresh()
-        reward, terms = self._reward()
-        for k, v in terms.items():
-            info[f"reward_{k}"] = float(v[0])
+        total, terms = self._reward_arrays()
+        info.update(zip(self._reward_info_keys, terms[0].tolist()))
         obs = self._observation()
         self._last_obs = obs
-        terminated = bool(sim.data.qpos[2] < self._min_root_z)
-        return obs.copy(), float(reward[0]), terminated, truncated, info
+        terminated = bool(sim._qpos[2] < self._min_root_z)
+        return obs.copy(), total.item(), terminated, truncated, info
 
     # ----------------------------------------------------------------- helpers
     def _check_action(self, action) -> np.ndarray:
         a = np.asarray(action, dtype=np.float64)
-        if a.shape != self.action_space.shape:
+        if a.shape != self._action_shape:
             raise ValueError(
                 f"action has shape {a.shape}, expected {self.action_space.shape}: {self.num_joint_actions} "
                 f"joint targets then {self.sim.num_residual_actions} residual values ({self.residual_mode})"
             )
-        if not np.isfinite(a).all():
+        # One reduction instead of an element-wise pass: a sum is finite iff every term is (or it
+        # overflowed, in which case the element-wise check decides).
+        if not math.isfinite(np.add.reduce(a)) and not np.isfinite(a).all():
             raise ValueError(f"action contains non-finite values at indices {np.flatnonzero(~np.isfinite(a)).tolist()}")
-        # Actions live in [-1, 1]; anything outside is clipped, as SB3 does for Box spaces.
-        return np.clip(a, -1.0, 1.0)
+        # Actions live in [-1, 1]; anything outside is clipped, as SB3 does for Box spaces
+        # (= np.clip for finite values, in two ufunc calls: ~60 % of np.clip's cost).
+        out = np.maximum(a, -1.0)
+        return np.minimum(out, 1.0, out=out)
 
-    def _ref_reward_features(self) -> dict[str, np.ndarray]:
-        """The reference's reward features for all T frames (rewards.reward_features), computed
-        once per reference: recomputed whenever ``_ref_feats`` is replaced (set_reference)."""
-        if getattr(self, "_ref_reward_src", None) is not self._ref_feats:
-            self._ref_reward = reward_features(self.reward_kind, self._ref_feats, self.sim.parent_index)
-            self._ref_reward_src = self._ref_feats
-        return self._ref_reward
+    def reward_function(self) -> ImitationReward:
+        """The reward against the current reference (its tables built once per reference)."""
+        if self._imitation is None:
+            sim = self.sim
+            m = sim.model
+            self._imitation = ImitationReward(
+                self.reward_kind, self.reward_spec, self.reference, sim.body_ids, m.body_parentid[sim.body_ids],
+                sim.ee_ids, sim.hinge_dofs,
+            )
+            self._reward_vec = np.empty((1, self._imitation.vector_size))
+        return self._imitation
+
+    def _reward_arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """(reward (1,), terms (1, n_terms)) of the current simulation state at ``ref_index``."""
+        fn = self.reward_function()
+        sim, vec = self.sim, self._reward_vec
+        fn.write_vector(sim._qpos, sim._qvel, sim._xpos, sim._subtree_com, vec[0])
+        return fn(sim._xquat[None], vec, self.ref_index)
 
     def _reward(self):
-        i = self.ref_index
-        sim_feats = {k: v[None] for k, v in self.sim.features().items()}
-        ref = {k: v[i : i + 1] for k, v in self._ref_reward_features().items()}
-        sim = reward_features(self.reward_kind, sim_feats, self.sim.parent_index)
-        return reward_from_features(self.reward_kind, self.reward_spec, sim, ref)
+        """(reward (1,), {term: value (1,)}) of the current state (kinematics must be current)."""
+        total, terms = self._reward_arrays()
+        return total, {k: terms[:, j] for j, k in enumerate(self._imitation.names)}
 
     def _observation(self) -> np.ndarray:
-        d = self.sim.data
-        phase = np.array([self.ref_index / (self.reference.num_frames - 1)]) if self.obs_include_phase else None
-        return build_observation(d.qpos[None], d.qvel[None], phase, self.obs_frame)[0]
+        sim = self.sim
+        out = np.empty(self._obs_dim, dtype=np.float32)
+        phase = self.ref_index / (self.reference.num_frames - 1) if self.obs_include_phase else None
+        write_observation(sim._qpos, sim._qvel, phase, self.obs_frame, out)
+        return out

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rfc_gym.math3d import heading_quat, quat_conj, quat_mul, quat_rotate, quat_rotate_inv
+from rfc_gym.envs.residual import heading_half_angle, rotate_scalar
 
 OBS_FRAMES = ("heading", "root")
 
@@ -38,29 +38,43 @@ def observation_structure(num_hinges: int, include_phase: bool = True) -> dict[s
     return out
 
 
-def build_observation(qpos: np.ndarray, qvel: np.ndarray, phase: np.ndarray | None, frame: str = "heading") -> np.ndarray:
-    """Batched observation (B, obs_dim) float32 from qpos (B, nq), qvel (B, nv), phase (B,)."""
-    # Written for speed on small batches (the single env calls it with B = 1, where every NumPy
-    # call costs ~0.5 µs): both velocities go through one rotation and the parts are written
-    # into a preallocated array. Same operations per element as the part-wise formulas.
-    b, nj = qpos.shape[0], qpos.shape[1] - 7
-    root_quat = qpos[:, 3:7]
-    h = heading_quat(root_quat)
-    local_quat = quat_mul(quat_conj(h), root_quat)
-    out = np.empty((b, 12 + 2 * nj if phase is not None else 11 + 2 * nj), dtype=np.float32)
+def write_observation(qpos: np.ndarray, qvel: np.ndarray, phase: float | None, frame: str, out: np.ndarray) -> None:
+    """One observation into ``out`` (obs_dim,) float32 from qpos (nq,), qvel (nv,), phase.
+
+    The root part (heading-free orientation, two rotated velocities: ~60 float operations) is
+    computed on Python floats, which costs ~3 µs where the same formulas as NumPy calls on (1, 4)
+    arrays cost ~30 µs (each call ~0.5–1 µs); the hinge parts are two slice copies. The single and
+    the vector env both build every observation with this function (identical results).
+    With h = (cos ψ/2, 0, 0, sin ψ/2) the heading quaternion of the root orientation q:
+    root_quat = h⁻¹ ⊗ q; heading frame: linear velocity h⁻¹ v h (world → heading), angular
+    velocity (h⁻¹ ⊗ q) ω (root local → heading); root frame: q⁻¹ v q and ω itself.
+    """
+    nj = qpos.shape[0] - 7
+    z0, w, x, y, z = qpos[2:7].tolist()
+    vx, vy, vz, ox, oy, oz = qvel[0:6].tolist()
     if frame == "heading":
-        # Linear (world) and angular (root local → world) velocity, both rotated into the heading frame.
-        vel = np.empty((b, 2, 3))
-        vel[:, 0] = qvel[:, 0:3]
-        vel[:, 1] = quat_rotate(root_quat, qvel[:, 3:6])
-        out[:, 5 + nj : 11 + nj] = quat_rotate_inv(h[:, None, :], vel).reshape(b, 6)
+        ch, sh = heading_half_angle(w, x, y, z)
+        # h⁻¹ ⊗ q with h⁻¹ = (ch, 0, 0, −sh) (Hamilton product, zero terms dropped).
+        lw, lx, ly, lz = ch * w + sh * z, ch * x + sh * y, ch * y - sh * x, ch * z - sh * w
+        out[1:5] = (lw, lx, ly, lz)
+        out[5 + nj : 11 + nj] = rotate_scalar(ch, 0.0, 0.0, -sh, vx, vy, vz) + rotate_scalar(lw, lx, ly, lz, ox, oy, oz)
     else:  # root frame: velocities as the root body sees them
-        out[:, 5 + nj : 8 + nj] = quat_rotate_inv(root_quat, qvel[:, 0:3])
-        out[:, 8 + nj : 11 + nj] = qvel[:, 3:6]
-    out[:, 0] = qpos[:, 2]
-    out[:, 1:5] = local_quat
-    out[:, 5 : 5 + nj] = qpos[:, 7:]
-    out[:, 11 + nj : 11 + 2 * nj] = qvel[:, 6:]
+        ch, sh = heading_half_angle(w, x, y, z)
+        out[1:5] = (ch * w + sh * z, ch * x + sh * y, ch * y - sh * x, ch * z - sh * w)
+        out[5 + nj : 8 + nj] = rotate_scalar(w, -x, -y, -z, vx, vy, vz)
+        out[8 + nj : 11 + nj] = (ox, oy, oz)
+    out[0] = z0
+    out[5 : 5 + nj] = qpos[7:]
+    out[11 + nj : 11 + 2 * nj] = qvel[6:]
     if phase is not None:
-        out[:, 11 + 2 * nj] = phase
+        out[11 + 2 * nj] = phase
+
+
+def build_observation(qpos: np.ndarray, qvel: np.ndarray, phase: np.ndarray | None, frame: str = "heading") -> np.ndarray:
+    """Batched observation (B, obs_dim) float32 from qpos (B, nq), qvel (B, nv), phase (B,):
+    :func:`write_observation` row by row."""
+    b, nj = qpos.shape[0], qpos.shape[1] - 7
+    out = np.empty((b, 12 + 2 * nj if phase is not None else 11 + 2 * nj), dtype=np.float32)
+    for i in range(b):
+        write_observation(qpos[i], qvel[i], None if phase is None else float(phase[i]), frame, out[i])
     return out

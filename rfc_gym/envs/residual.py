@@ -18,12 +18,11 @@ and contact points by ``contact_scale`` (metres, default 1).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import mujoco
 import numpy as np
-
-from rfc_gym.math3d import heading_quat, quat_conj, quat_mul, quat_rotate
 
 RESIDUAL_MODES = ("none", "implicit", "explicit")
 EXPLICIT_PER_BODY = 9  # contact point (3), force (3), torque (3)
@@ -72,9 +71,46 @@ def split_explicit(residual: np.ndarray, num_bodies: int) -> tuple[np.ndarray, n
     return r[..., 0:3], r[..., 3:6], r[..., 6:9]
 
 
-def implicit_generalized_force(eta: np.ndarray, root_quat: np.ndarray, scale: float) -> np.ndarray:
-    """η_r (6,) in the heading frame → free-joint generalized force (6,): world force, local torque."""
-    h = heading_quat(root_quat)
-    f_world = quat_rotate(h, eta[0:3] * scale)
-    tau_local = quat_rotate(quat_mul(quat_conj(root_quat), h), eta[3:6] * scale)
-    return np.concatenate([f_world, tau_local])
+def rotate_scalar(w: float, x: float, y: float, z: float, a: float, b: float, c: float) -> tuple[float, float, float]:
+    """Rotate the vector (a, b, c) by the unit quaternion (w, x, y, z), on Python floats.
+
+    The operations of :func:`rfc_gym.math3d.quat_rotate` (v + w·t + u × t with t = 2 u × v), in
+    the same order, so the result is bitwise the one NumPy gives; used where one vector is rotated
+    per step, for which a NumPy call (~0.5–1 µs each, a rotation is ~10 of them) costs far more
+    than the ~30 float operations.
+    """
+    t0 = 2.0 * (y * c - z * b)
+    t1 = 2.0 * (z * a - x * c)
+    t2 = 2.0 * (x * b - y * a)
+    return (a + w * t0 + (y * t2 - z * t1), b + w * t1 + (z * t0 - x * t2), c + w * t2 + (x * t1 - y * t0))
+
+
+def heading_half_angle(w: float, x: float, y: float, z: float) -> tuple[float, float]:
+    """(cos ψ/2, sin ψ/2) of the heading yaw ψ of the root orientation (w, x, y, z), on floats.
+
+    ψ = atan2(2(xy + wz), 1 − 2(y² + z²)) (the yaw of the body +x axis, as
+    :func:`rfc_gym.math3d.heading_yaw`); the heading quaternion is (cos ψ/2, 0, 0, sin ψ/2).
+    """
+    half = 0.5 * math.atan2(2.0 * (x * y + w * z), 1.0 - 2.0 * (y * y + z * z))
+    return math.cos(half), math.sin(half)
+
+
+def implicit_generalized_force(eta: np.ndarray, root_quat: np.ndarray, scale: float) -> tuple[float, ...]:
+    """η_r (6,) in the heading frame → free-joint generalized force (6 floats): world force (N),
+    root-local torque (N·m).
+
+    f_world = h ⊗ f ⊗ h⁻¹ and τ_local = (q⁻¹ ⊗ h) ⊗ τ ⊗ (q⁻¹ ⊗ h)⁻¹ with h the heading quaternion
+    of the root orientation q: the formulas of ``quat_rotate(heading_quat(q), ·)`` and
+    ``quat_rotate(quat_mul(quat_conj(q), h), ·)`` written out on Python floats (one policy step
+    needs one of each; as NumPy calls on (4,) arrays they cost ~30 µs, here ~3 µs).
+    """
+    w, x, y, z = root_quat.tolist()
+    fx, fy, fz, tx, ty, tz = (e * scale for e in eta.tolist())
+    ch, sh = heading_half_angle(w, x, y, z)
+    f = rotate_scalar(ch, 0.0, 0.0, sh, fx, fy, fz)
+    # q⁻¹ ⊗ h with q⁻¹ = (w, −x, −y, −z) and h = (ch, 0, 0, sh) (Hamilton product, zero terms dropped).
+    rw = w * ch + z * sh
+    rx = -x * ch - y * sh
+    ry = -y * ch + x * sh
+    rz = -z * ch + w * sh
+    return f + rotate_scalar(rw, rx, ry, rz, tx, ty, tz)

@@ -9,6 +9,7 @@ and reports what was applied. Rewards, observations and episode logic live elsew
 from __future__ import annotations
 
 import copy
+import math
 from dataclasses import dataclass
 
 import mujoco
@@ -17,14 +18,14 @@ import numpy as np
 from rfc_gym.config import HumanoidConfig
 from rfc_gym.envs.control import CONTROLLERS, TARGET_MODES, StablePD
 from rfc_gym.envs.residual import (
+    EXPLICIT_PER_BODY,
     RESIDUAL_MODES,
     ResidualState,
     add_explicit_actuators,
     implicit_generalized_force,
     residual_action_size,
-    split_explicit,
+    rotate_scalar,
 )
-from rfc_gym.math3d import quat_rotate
 from rfc_gym.mocap.asf import read_asf
 from rfc_gym.mocap.humanoid import END_EFFECTORS, build_humanoid
 from rfc_gym.mocap.reference import ReferenceMotion
@@ -36,8 +37,31 @@ _FATAL_WARNINGS = (
     mujoco.mjtWarning.mjWARN_BADQVEL,
 )
 _FATAL_WARNING_IDS = np.array([int(w) for w in _FATAL_WARNINGS])
+# mjWARN_BADQPOS, BADQVEL, BADQACC are consecutive enum values: one slice reads all three counters.
+_FATAL_WARNING_SLICE = (
+    slice(int(_FATAL_WARNING_IDS.min()), int(_FATAL_WARNING_IDS.max()) + 1)
+    if np.array_equal(np.sort(_FATAL_WARNING_IDS), np.arange(_FATAL_WARNING_IDS.min(), _FATAL_WARNING_IDS.max() + 1))
+    else _FATAL_WARNING_IDS
+)
 # Pyramidal friction cone with condim 3: 2·(3 − 1) = 4 constraint rows per contact.
 _PYRAMID_ROWS = np.arange(4)
+_NUM_PYRAMID_ROWS = len(_PYRAMID_ROWS)
+# Body id of the humanoid's root (the free joint's body; 0 is MuJoCo's world body).
+ROOT_BODY = 1
+
+
+def _as_slice(ids: np.ndarray) -> slice | np.ndarray:
+    """``ids`` as a slice when they are consecutive ascending (basic indexing: a view, ~5× cheaper
+    than a fancy-index gather or scatter on these small arrays), else ``ids`` itself."""
+    ids = np.asarray(ids)
+    if ids.size and np.array_equal(ids, np.arange(ids[0], ids[0] + ids.size)):
+        return slice(int(ids[0]), int(ids[0]) + ids.size)
+    return ids
+
+
+# The residual state of residual="none": no bodies (read-only, shared by every step's info).
+_NO_RESIDUAL = np.zeros((0, 3))
+_NO_RESIDUAL.flags.writeable = False
 
 
 @dataclass(frozen=True)
@@ -147,8 +171,14 @@ class HumanoidSim:
             )
             self.data.ctrl[self.res_act_ids] = 1.0
             m.site_sameframe[self.res_site_ids] = 0  # site_pos changes every step: no "same frame as body" shortcut
+            # Per-step targets of apply_action: views of the model's site positions and gears
+            # (slices when the ids are consecutive, as add_explicit_actuators creates them).
+            self._res_site_idx = _as_slice(self.res_site_ids)
+            self._res_act_idx = _as_slice(self.res_act_ids)
+            self._res_body_idx = _as_slice(self.res_body_ids)
         self.target = np.zeros(self.nj)
-        self._residual = np.zeros(self.num_residual_actions)
+        # The implicit generalized force of the current step (6 floats: world force, local torque).
+        self._implicit_force: tuple[float, ...] = (0.0,) * 6
         # Views into MjData's buffers (stable for the data's lifetime): attribute access on
         # MjData costs ~0.1–0.4 µs per call and these are read every step.
         self._warning_number = self.data.warning.number
@@ -156,6 +186,16 @@ class HumanoidSim:
         self._qvel = self.data.qvel
         self._ctrl = self.data.ctrl
         self._qfrc_applied = self.data.qfrc_applied
+        self._xquat = self.data.xquat
+        self._xpos = self.data.xpos
+        self._subtree_com = self.data.subtree_com
+        self._actuator_force = self.data.actuator_force
+        self._site_pos = m.site_pos
+        self._actuator_gear = m.actuator_gear
+        self._frame_skip = options.frame_skip
+        self._native = options.controller == "native"
+        self._range_targets = options.target_mode == "range"
+        self._mode = options.residual
         # Every contact has condim 3 when every geom does and no explicit pair overrides it; with
         # the pyramidal cone, contacts() then decodes all contact forces at once.
         self._pyramid3 = bool(
@@ -173,29 +213,28 @@ class HumanoidSim:
         mujoco.mj_forward(self.model, d)
 
     def _warning_count(self) -> int:
-        return int(self._warning_number[_FATAL_WARNING_IDS].sum())
+        return sum(self._warning_number[_FATAL_WARNING_SLICE].tolist())
 
     # ------------------------------------------------------------------ step
     def apply_action(self, action: np.ndarray, ref_next_hinges: np.ndarray | None) -> None:
         """Set PD targets and residual wrenches from a clipped action in [-1, 1]."""
-        o = self.options
-        a_joint = action[: self.nj]
-        if o.target_mode == "range":
+        nj = self.nj
+        a_joint = action[:nj]
+        if self._range_targets:
             self.target = self.target_center + a_joint * self.target_half
         else:
-            self.target = ref_next_hinges + a_joint * o.reference_target_scale
-        if o.controller == "native":
-            self._ctrl[: self.nj] = self.target
-        res = action[self.nj :]
-        self._residual = res
-        m = self.model
-        if o.residual == "implicit":
-            self._qfrc_applied[0:6] = implicit_generalized_force(res, self._qpos[3:7], o.residual_scale)
-        elif o.residual == "explicit":
-            e, f, tau = split_explicit(res, len(self.residual_body_names))
-            m.site_pos[self.res_site_ids] = e * o.contact_scale
-            m.actuator_gear[self.res_act_ids, 0:3] = f * o.residual_scale
-            m.actuator_gear[self.res_act_ids, 3:6] = tau * o.residual_scale
+            self.target = ref_next_hinges + a_joint * self.options.reference_target_scale
+        if self._native:
+            self._ctrl[:nj] = self.target
+        res = action[nj:]
+        if self._mode == "implicit":
+            self._implicit_force = implicit_generalized_force(res, self._qpos[3:7], self.options.residual_scale)
+            self._qfrc_applied[0:6] = self._implicit_force
+        elif self._mode == "explicit":
+            o = self.options
+            r = res.reshape(-1, EXPLICIT_PER_BODY)  # per body: contact point (3), force (3), torque (3)
+            self._site_pos[self._res_site_idx] = r[:, 0:3] * o.contact_scale
+            self._actuator_gear[self._res_act_idx] = r[:, 3:9] * o.residual_scale
 
     def simulate(self) -> bool:
         """Step the physics ``frame_skip`` times. Returns False if the state became invalid."""
@@ -203,7 +242,7 @@ class HumanoidSim:
         warn0 = self._warning_count()
         if self.stable_pd is None:
             # nstep: the frame_skip steps in one C call (the GIL released once, not per step).
-            mujoco.mj_step(m, d, self.options.frame_skip)
+            mujoco.mj_step(m, d, self._frame_skip)
         else:
             spd = self.stable_pd
             for _ in range(self.options.frame_skip):
@@ -214,27 +253,26 @@ class HumanoidSim:
             return False
         # One reduction instead of two isfinite passes: a sum is finite iff every term is (or
         # it overflowed, in which case the element-wise check decides).
-        if np.isfinite(self._qpos.sum() + self._qvel.sum()):
+        if math.isfinite(np.add.reduce(self._qpos) + np.add.reduce(self._qvel)):
             return True
         return bool(np.isfinite(self._qpos).all() and np.isfinite(self._qvel).all())
 
     def residual_state(self) -> ResidualState:
         """World-frame residual wrenches applied in the last substep (call before ``refresh``)."""
-        o, d = self.options, self.data
-        if o.residual == "implicit":
-            gen = d.qfrc_applied[0:6]
-            f = gen[0:3].copy()[None]
-            tau = quat_rotate(d.xquat[1], gen[3:6])[None]
-            return ResidualState(f, tau, d.xpos[1:2].copy())
-        if o.residual == "explicit":
-            e, fb, tb = split_explicit(self._residual, len(self.residual_body_names))
-            rot = d.xmat[self.res_body_ids].reshape(-1, 3, 3)
-            force = np.einsum("bij,bj->bi", rot, fb * o.residual_scale)
-            torque = np.einsum("bij,bj->bi", rot, tb * o.residual_scale)
-            point = d.site_xpos[self.res_site_ids].copy()
-            return ResidualState(force, torque, point)
-        z = np.zeros((0, 3))
-        return ResidualState(z, z, z)
+        mode = self._mode
+        if mode == "implicit":
+            f = self._implicit_force  # = qfrc_applied[0:6], as written by apply_action
+            w, x, y, z = self._xquat[ROOT_BODY].tolist()
+            tau = rotate_scalar(w, x, y, z, f[3], f[4], f[5])  # root-local → world
+            return ResidualState(np.array([f[0:3]]), np.array([tau]), self._xpos[ROOT_BODY : ROOT_BODY + 1].copy())
+        if mode == "explicit":
+            # The gears are (f_j, τ_j) · residual_scale in the body frame; rotate both to world at once.
+            gear = self._actuator_gear[self._res_act_idx].reshape(-1, 2, 3)
+            rot = self.data.xmat[self._res_body_idx].reshape(-1, 3, 3)
+            world = np.matmul(gear, rot.transpose(0, 2, 1))  # row k: (R · gear_k)ᵀ
+            point = self.data.site_xpos[self._res_site_idx].copy()
+            return ResidualState(world[:, 0].copy(), world[:, 1].copy(), point)
+        return ResidualState(_NO_RESIDUAL, _NO_RESIDUAL, _NO_RESIDUAL)
 
     def refresh(self) -> None:
         """Recompute kinematics and CoM for the post-step state (mj_step leaves them one substep old)."""
@@ -263,12 +301,20 @@ class HumanoidSim:
         adr = con.efc_address
         frame = con.frame.reshape(n, 3, 3)  # rows: normal, tangent 1, tangent 2 (world)
         local = np.empty((n, 3))  # normal, tangent-1, tangent-2 force in the contact frame
-        if self._pyramid3 and adr.min() >= 0:
+        p = None
+        if self._pyramid3:
+            a0, a1 = int(adr[0]), int(adr[-1])
+            if a0 >= 0 and a1 == a0 + _NUM_PYRAMID_ROWS * (n - 1):
+                # Active contacts get consecutive 4-row blocks in contact order (inactive ones
+                # none): first and last this far apart means all n are active and contiguous.
+                p = d.efc_force[a0 : a0 + _NUM_PYRAMID_ROWS * n].reshape(n, _NUM_PYRAMID_ROWS)
+            elif adr.min() >= 0:
+                p = d.efc_force[adr[:, None] + _PYRAMID_ROWS]
+        if p is not None:
             # mj_contactForce (mju_decodePyramid) for all contacts at once: normal = Σ of the 4
             # pyramid-edge forces (in order), friction_k = (p_2k − p_2k+1) · μ_k.
-            p = d.efc_force[adr[:, None] + _PYRAMID_ROWS]
-            local[:, 0] = np.add.reduce(p, axis=1)
-            local[:, 1:] = (p[:, 0::2] - p[:, 1::2]) * con.friction[:, 0:2]
+            np.add.reduce(p, axis=1, out=local[:, 0])
+            np.multiply(p[:, 0::2] - p[:, 1::2], con.friction[:, 0:2], out=local[:, 1:])
         else:
             buf = np.zeros(6)
             for i in range(n):
@@ -279,4 +325,4 @@ class HumanoidSim:
         return con.pos.copy(), total, normal
 
     def joint_torque(self) -> np.ndarray:
-        return self.data.actuator_force[: self.nj].copy()
+        return self._actuator_force[: self.nj].copy()

@@ -6,12 +6,13 @@ cores, each with its own ``MjModel`` copy and ``MjData``) per call:
 * **physics in C, in parallel**: a persistent thread pool of ``num_threads`` (the calling thread
   is one of them) steps contiguous chunks of the cores; MuJoCo's bindings release the GIL inside
   ``mj_step``, so the chunks run concurrently. Each core's per-env Python work (action → controls,
-  the post-step kinematics, copying its features out) runs in the same worker, overlapping the
-  other workers' physics;
-* **observations and rewards as array operations over all N**: the features are gathered into
-  (N, …) arrays and the batched :func:`~rfc_gym.envs.rewards.reward_from_features` and
-  :func:`~rfc_gym.envs.observations.build_observation` are called once (the reference's reward
-  features are computed once per clip);
+  the post-step kinematics, its observation, copying its reward inputs out) runs in the same
+  worker, overlapping the other workers' physics;
+* **rewards as array operations over all N**: the reward inputs are gathered into (N, …) arrays
+  and one :class:`~rfc_gym.envs.rewards.ImitationReward` call compares them with the reference
+  (whose tables are built once per clip); observations are the single env's
+  :func:`~rfc_gym.envs.observations.write_observation` per env (float arithmetic on the root's
+  few numbers, cheaper per env than NumPy calls on (N, …) arrays are per batch for small N);
 * **episode logic exactly as the single env** (:class:`~rfc_gym.envs.humanoid_env.RFCHumanoidEnv`,
   same kwargs, same reset via :func:`~rfc_gym.envs.humanoid_env.initial_state`): for the same
   seeds and actions the transitions equal those of N single envs ``gym.make(id, ...)`` reset with
@@ -40,7 +41,6 @@ object arrays (N,) of (ncon_i, 3) arrays.
 from __future__ import annotations
 
 import os
-import time
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
@@ -53,8 +53,7 @@ from gymnasium.vector.utils import batch_space
 
 from rfc_gym.config import DEFAULT_HUMANOID
 from rfc_gym.envs.humanoid_env import RFCHumanoidEnv, initial_state
-from rfc_gym.envs.observations import build_observation
-from rfc_gym.envs.rewards import reward_features, reward_from_features
+from rfc_gym.envs.observations import write_observation
 from rfc_gym.envs.simulation import HumanoidSim
 
 __all__ = ["RFCHumanoidVectorEnv", "make_sb3_vec_env", "default_num_threads"]
@@ -138,19 +137,18 @@ class RFCHumanoidVectorEnv(gym.vector.VectorEnv):
         n, ref = self.num_envs, self.reference
         self._num_frames = ref.num_frames
         self._ref_next_hinges = ref.qpos[:, 7:]
-        self._ref_reward = proto._ref_reward_features()
-        self._parent = proto.sim.parent_index
+        self._imitation = proto.reward_function()
         self.ref_index = np.zeros(n, dtype=np.int64)
         self._rngs: list[np.random.Generator | None] = [None] * n
         self._rng_seeds: list[int | None] = [None] * n
         self._last_obs = np.zeros((n,) + self.single_observation_space.shape, dtype=np.float32)
         self._autoreset = np.zeros(n, dtype=bool)
         self._needs_reset = True
-        # Per-step buffers, one row per env, written by the workers.
-        feats = proto.sim.features()
-        self._feat = {k: np.zeros((n,) + np.shape(v)) for k, v in feats.items()}
-        self._qpos = np.zeros((n, proto.sim.model.nq))
-        self._qvel = np.zeros((n, proto.sim.model.nv))
+        # Per-step buffers, one row per env, written by the workers: the reward's inputs (body
+        # orientations and vector row, rewards.ImitationReward) and the root height.
+        self._xquat = np.zeros((n,) + proto.sim.data.xquat.shape)
+        self._reward_vec = np.zeros((n, self._imitation.vector_size))
+        self._root_z = np.zeros(n)
         self._ok = np.ones(n, dtype=bool)
         self._actions = np.zeros((n,) + self.single_action_space.shape)
         self._details: list[dict[str, Any] | None] = [None] * n
@@ -231,16 +229,14 @@ class RFCHumanoidVectorEnv(gym.vector.VectorEnv):
             self.ref_index[i], qpos, qvel = initial_state(self.reference, start, proto.init_noise, self._rng(i))
             sim = self.sims[i]
             sim.set_state(qpos, qvel)
-            self._qpos[i] = sim.data.qpos
-            self._qvel[i] = sim.data.qvel
-        obs = self._observe(rows)
-        self._last_obs[rows] = obs
-        return obs
+            self._observe(i, int(self.ref_index[i]))
+        return self._last_obs[rows]
 
-    def _observe(self, rows: np.ndarray | slice) -> np.ndarray:
-        proto = self._proto
-        phase = self.ref_index[rows] / (self._num_frames - 1) if proto.obs_include_phase else None
-        return build_observation(self._qpos[rows], self._qvel[rows], phase, proto.obs_frame)
+    def _observe(self, i: int, frame: int) -> None:
+        """Env ``i``'s observation at reference frame ``frame`` into ``_last_obs[i]`` (as the single env)."""
+        proto, sim = self._proto, self.sims[i]
+        phase = frame / (self._num_frames - 1) if proto.obs_include_phase else None
+        write_observation(sim._qpos, sim._qvel, phase, proto.obs_frame, self._last_obs[i])
 
     # ------------------------------------------------------------------ step
     def step(self, actions):
@@ -272,16 +268,13 @@ class RFCHumanoidVectorEnv(gym.vector.VectorEnv):
         spec = self._proto.reward_spec
         term_values = {k: np.zeros(n) for k in spec.weights}
         if good.size:
+            # The workers wrote the good envs' observations into _last_obs and their reward inputs.
             sub = slice(None) if good.size == n else good
-            sim_rf = reward_features(self._proto.reward_kind, {k: v[sub] for k, v in self._feat.items()}, self._parent)
-            idx = self.ref_index[good]
-            ref_rf = {k: v[idx] for k, v in self._ref_reward.items()}
-            total, terms = reward_from_features(self._proto.reward_kind, spec, sim_rf, ref_rf)
+            total, terms = self._imitation(self._xquat[sub], self._reward_vec[sub], self.ref_index[good])
             rewards[good] = total
-            for k, v in terms.items():
-                term_values[k][good] = v
-            self._last_obs[good] = self._observe(sub)
-            terminated[good] = self._qpos[good, 2] < self._proto._min_root_z
+            for j, k in enumerate(self._imitation.names):
+                term_values[k][good] = terms[:, j]
+            terminated[good] = self._root_z[good] < self._proto._min_root_z
         # Unstable: the last valid observation, reward 0, terminated (as the single env).
         terminated[bad] = True
         obs = self._last_obs.copy()
@@ -355,9 +348,14 @@ class RFCHumanoidVectorEnv(gym.vector.VectorEnv):
     def _step_chunk(self, rows: np.ndarray) -> None:
         """Everything per env of one step (the same calls, in the same order, as the single env)."""
         hinges, actions, details = self._ref_next_hinges, self._actions, self.vector_info_details
-        for i in rows:
+        reward, xquat, vec, root_z, obs = self._imitation, self._xquat, self._reward_vec, self._root_z, self._last_obs
+        proto = self._proto
+        with_phase, obs_frame, last = proto.obs_include_phase, proto.obs_frame, self._num_frames - 1
+        ref_index = self.ref_index.tolist()
+        for i in rows.tolist():
             sim = self.sims[i]
-            sim.apply_action(actions[i], hinges[self.ref_index[i] + 1])
+            nxt = ref_index[i] + 1
+            sim.apply_action(actions[i], hinges[nxt])
             ok = sim.simulate()
             self._ok[i] = ok
             if details:
@@ -370,10 +368,10 @@ class RFCHumanoidVectorEnv(gym.vector.VectorEnv):
                 }
             if ok:
                 sim.refresh()
-                for k, v in sim.features().items():
-                    self._feat[k][i] = v
-                self._qpos[i] = sim.data.qpos
-                self._qvel[i] = sim.data.qvel
+                xquat[i] = sim._xquat
+                reward.write_vector(sim._qpos, sim._qvel, sim._xpos, sim._subtree_com, vec[i])
+                root_z[i] = sim._qpos[2]
+                write_observation(sim._qpos, sim._qvel, nxt / last if with_phase else None, obs_frame, obs[i])
 
     def _add_detail_info(self, info: dict[str, Any], active: np.ndarray, stepped: np.ndarray) -> None:
         n = self.num_envs

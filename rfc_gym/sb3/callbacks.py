@@ -9,6 +9,7 @@ and checkpoints happen there.
 from __future__ import annotations
 
 import math
+import os
 import time
 from collections import defaultdict
 from collections.abc import Callable
@@ -16,15 +17,78 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 
-__all__ = ["ResidualActionLayout", "IterationTimer", "RFCTensorboardCallback", "PeriodicCheckpointCallback", "REWARD_PREFIX"]
+__all__ = [
+    "ResidualActionLayout",
+    "IterationTimer",
+    "RFCTensorboardCallback",
+    "PeriodicCheckpointCallback",
+    "TorchThreadsPerPhase",
+    "usable_cores",
+    "REWARD_PREFIX",
+]
 
 #: Every ``info`` key starting with this is a reward term (see the env's ``info`` contract).
 REWARD_PREFIX = "reward_"
 #: TensorBoard namespace of our scalars.
 TB_NAMESPACE = "rfc"
+
+
+def usable_cores() -> int:
+    """CPU cores this process may run on (its affinity mask on Linux, else ``os.cpu_count()``)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+class TorchThreadsPerPhase(BaseCallback):
+    """Torch intra-op threads per PPO phase: ``rollout_threads`` while the envs are stepped,
+    ``update_threads`` during the update (and restores the caller's count when training ends).
+
+    Why: in the rollout the policy runs on batches of ``n_envs`` observations between env steps,
+    and the RFC vector env steps its physics on threads of its own; a second torch (OpenMP)
+    thread then only competes with the physics for the cores (measured on 2 cores, 16 envs:
+    1 126 against 1 838 rollout samples/s). The update (10 epochs of 2048-sample mini-batches)
+    runs while the envs are idle, and there every core helps (14.2 s → 7.4 s per 50 000 samples
+    on 2 cores; BENCHMARKS.md "Train throughput").
+    SB3 calls ``on_rollout_end`` after the rollout's last value prediction and GAE, immediately
+    before ``train()``, and ``on_rollout_start`` right after the update, so the switch points
+    are exactly the phase boundaries. The counts change the speed, not the algorithm (at most
+    the floating-point summation order of a matrix product).
+
+    :param rollout_threads: threads while collecting (default 1).
+    :param update_threads: threads during the update (None: :func:`usable_cores`).
+    """
+
+    def __init__(self, rollout_threads: int = 1, update_threads: int | None = None, verbose: int = 0) -> None:
+        super().__init__(verbose)
+        update_threads = usable_cores() if update_threads is None else update_threads
+        for name, value in (("rollout_threads", rollout_threads), ("update_threads", update_threads)):
+            if int(value) < 1:
+                raise ValueError(f"{name} must be >= 1, got {value!r}.")
+        self.rollout_threads = int(rollout_threads)
+        self.update_threads = int(update_threads)
+        self._caller_threads: int | None = None
+
+    def _on_training_start(self) -> None:
+        self._caller_threads = th.get_num_threads()
+
+    def _on_rollout_start(self) -> None:
+        th.set_num_threads(self.rollout_threads)
+
+    def _on_rollout_end(self) -> None:
+        th.set_num_threads(self.update_threads)
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_training_end(self) -> None:
+        if self._caller_threads is not None:
+            th.set_num_threads(self._caller_threads)
 
 
 class IterationTimer(BaseCallback):

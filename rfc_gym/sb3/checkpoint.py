@@ -39,6 +39,7 @@ __all__ = [
     "sha256_file",
     "save_checkpoint",
     "read_checkpoint",
+    "check_manifest_fields",
     "find_checkpoint",
 ]
 
@@ -207,7 +208,14 @@ def read_checkpoint(run_dir: str | os.PathLike, expect: dict[str, Any] | None = 
     norm_path = None
     if "vec_normalize" in files:
         norm_path = _verify_file(run_dir, files["vec_normalize"], "VecNormalize statistics", manifest_path)
-    for key, value in (expect or {}).items():
+    check_manifest_fields(manifest, expect or {}, manifest_path)
+    return Checkpoint(run_dir=run_dir, manifest=manifest, model_path=model_path, vec_normalize_path=norm_path)
+
+
+def check_manifest_fields(manifest: dict[str, Any], expect: dict[str, Any], manifest_path: Path) -> None:
+    """Raise :class:`CheckpointError` unless every ``expect`` field equals the manifest's (a field
+    the manifest lacks counts as None), in ``expect``'s order."""
+    for key, value in expect.items():
         stored = manifest.get(key)
         if _jsonable(stored) != _jsonable(value):
             raise CheckpointError(
@@ -215,7 +223,6 @@ def read_checkpoint(run_dir: str | os.PathLike, expect: dict[str, Any] | None = 
                 f"{key}={value!r}. Resume with the same setting ({key}={stored!r}), or start a new run "
                 "in another folder (--out) without --resume."
             )
-    return Checkpoint(run_dir=run_dir, manifest=manifest, model_path=model_path, vec_normalize_path=norm_path)
 
 
 def _jsonable(value: Any) -> Any:

@@ -19,8 +19,10 @@ from __future__ import annotations
 
 import copy
 import importlib
+import inspect
 import json
 import os
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -40,12 +42,21 @@ from rfc_gym.sb3.callbacks import (
     PeriodicCheckpointCallback,
     ResidualActionLayout,
     RFCTensorboardCallback,
+    TorchThreadsPerPhase,
 )
-from rfc_gym.sb3.checkpoint import Checkpoint, CheckpointError, read_checkpoint, save_checkpoint
+from rfc_gym.sb3.checkpoint import (
+    Checkpoint,
+    CheckpointError,
+    check_manifest_fields,
+    read_checkpoint,
+    save_checkpoint,
+)
 from rfc_gym.sb3.vec_regularizer import VecResidualRegularizer, residual_layout
 
 __all__ = [
     "ENV_IDS",
+    "SYNTHESIS_ENV_IDS",
+    "TRAIN_ENV_IDS",
     "CONFIG_ENV",
     "VEC_ENV_KINDS",
     "LinearSchedule",
@@ -53,18 +64,28 @@ __all__ = [
     "TrainConfig",
     "TrainResult",
     "find_config",
+    "synthesis_env_id",
+    "base_env_id",
     "load_hyperparams",
     "make_train_env",
     "wrap_train_env",
     "train",
 ]
 
-#: The RFC env ids this trainer knows.
+#: The RFC (mocap-tracking) env ids.
 ENV_IDS: tuple[str, ...] = tuple(rfc_gym.ENV_IDS)
+#: The extended-motion-synthesis ids (a CVAE proposes the reference; ``--cvae DIR``).
+SYNTHESIS_ENV_IDS: tuple[str, ...] = tuple(rfc_gym.SYNTHESIS_ENV_IDS)
+#: Every env id this trainer accepts.
+TRAIN_ENV_IDS: tuple[str, ...] = ENV_IDS + SYNTHESIS_ENV_IDS
+#: Env kwarg of the synthesis ids naming the CVAE (directory or cvae.pt).
+CVAE_KWARG = "cvae_model"
 #: Environment variable naming the YAML when it is not passed explicitly.
 CONFIG_ENV = "RFC_GYM_PPO_CONFIG"
 #: Where the YAML lives in a source checkout (repo_root/zoo_configs/ppo.yml).
 _REPO_CONFIG = Path(rfc_gym.__file__).resolve().parent.parent / "zoo_configs" / "ppo.yml"
+#: Where a (non-editable) pip install puts it: setup.cfg's [options.data_files] share/rfc_gym.
+_INSTALLED_CONFIG_PARTS = ("share", "rfc_gym", "ppo.yml")
 #: Base vector env choices for :func:`make_train_env`.
 VEC_ENV_KINDS: tuple[str, ...] = ("auto", "fast", "dummy", "subproc")
 #: Class path of the Gymnasium regulariser in the YAML; rfc-gym train applies its VecEnv twin.
@@ -79,11 +100,13 @@ _PPO_KEYS = {
     "clip_range_vf", "normalize_advantage", "ent_coef", "vf_coef", "max_grad_norm", "use_sde",
     "sde_sample_freq", "target_kl", "stats_window_size",
 }
-#: Torch CPU threads while training. The MLPs are small (batches of n_envs in the rollout, 2048
-#: in the update) and extra intra-op threads contend with the vector env's physics threads: on 2
-#: shared cores, 1 thread gave 918 samples/s end to end against 185 with torch's default
-#: (benchmarks/train_throughput.py, 16 envs, 10 000 samples).
-DEFAULT_TORCH_THREADS = 1
+#: Torch CPU threads during the rollout. The policy runs on batches of n_envs observations there,
+#: and more intra-op threads only contend with the vector env's physics threads (2 shared cores:
+#: 1 838 rollout samples/s with 1 thread, 1 126 with 2). The update switches to every usable
+#: core (:class:`~rfc_gym.sb3.callbacks.TorchThreadsPerPhase`; BENCHMARKS.md "Train throughput").
+DEFAULT_ROLLOUT_THREADS = 1
+#: Former name of :data:`DEFAULT_ROLLOUT_THREADS` (benchmarks and scripts import it).
+DEFAULT_TORCH_THREADS = DEFAULT_ROLLOUT_THREADS
 #: Keys that scale the run (and only these may be overridden from the command line).
 SIZE_KEYS = ("n_timesteps", "n_envs", "n_steps", "batch_size")
 
@@ -113,6 +136,7 @@ class ZooHyperparams:
     :ivar normalize_kwargs: ``VecNormalize`` kwargs, or None for no normalisation.
     :ivar wrappers: ``(class path, kwargs)`` of the YAML's ``env_wrapper`` entries, in order.
     :ivar env_kwargs: env kwargs given in the YAML (the CLI's ``--clip`` etc. are added on top).
+    :ivar entry: the YAML entry read (``env_id`` itself, or its fallback: :func:`hyperparams_entry`).
     """
 
     raw: dict[str, Any]
@@ -123,26 +147,69 @@ class ZooHyperparams:
     normalize_kwargs: dict[str, Any] | None
     wrappers: list[tuple[str, dict[str, Any]]]
     env_kwargs: dict[str, Any]
+    entry: str = ""
 
     @property
     def samples_per_iteration(self) -> int:
         return self.n_envs * int(self.ppo_kwargs["n_steps"])
 
 
+def installed_config() -> Path:
+    """Where ``pip install`` (non-editable) puts the YAML: ``<sys.prefix>/share/rfc_gym/ppo.yml``."""
+    return Path(sys.prefix).joinpath(*_INSTALLED_CONFIG_PARTS)
+
+
 def find_config(path: str | os.PathLike | None = None) -> Path:
-    """The hyper-parameter YAML: ``path``, else ``$RFC_GYM_PPO_CONFIG``, else the checkout's file."""
+    """The hyper-parameter YAML: ``path``, else ``$RFC_GYM_PPO_CONFIG``, else the source
+    checkout's ``zoo_configs/ppo.yml``, else the installed copy (:func:`installed_config`)."""
     candidates = [Path(path)] if path is not None else []
     if path is None and os.environ.get(CONFIG_ENV):
         candidates.append(Path(os.environ[CONFIG_ENV]))
     if path is None:
-        candidates.append(_REPO_CONFIG)
+        candidates += [_REPO_CONFIG, installed_config()]
     for candidate in candidates:
         if candidate.is_file():
             return candidate
     raise FileNotFoundError(
         f"PPO hyper-parameter file not found (looked at {', '.join(map(str, candidates))}). Pass "
-        f"--config PATH to zoo_configs/ppo.yml of the rfc_gym source tree, or set ${CONFIG_ENV}."
+        f"--config PATH (zoo_configs/ppo.yml of the rfc_gym source tree), set ${CONFIG_ENV}, or "
+        "reinstall rfc_gym (pip install rfc_gym installs it under <prefix>/share/rfc_gym/)."
     )
+
+
+def synthesis_env_id(env_id: str) -> str:
+    """The synthesis id with ``env_id``'s residual mode (``RFCHumanoid-Implicit-v0`` →
+    ``RFCHumanoidSynthesis-Implicit-v0``); a synthesis id maps to itself."""
+    if env_id in SYNTHESIS_ENV_IDS:
+        return env_id
+    if env_id not in ENV_IDS:
+        raise ValueError(f"unknown env id {env_id!r}; valid: {', '.join(TRAIN_ENV_IDS)}.")
+    mode = rfc_gym.ENV_IDS[env_id]
+    return next(s for s, m in rfc_gym.SYNTHESIS_ENV_IDS.items() if m == mode)
+
+
+def base_env_id(env_id: str) -> str:
+    """The RFC (mocap) id with ``env_id``'s residual mode; an RFC id maps to itself."""
+    if env_id in ENV_IDS:
+        return env_id
+    if env_id not in SYNTHESIS_ENV_IDS:
+        raise ValueError(f"unknown env id {env_id!r}; valid: {', '.join(TRAIN_ENV_IDS)}.")
+    mode = rfc_gym.SYNTHESIS_ENV_IDS[env_id]
+    return next(b for b, m in rfc_gym.ENV_IDS.items() if m == mode)
+
+
+def hyperparams_entry(env_id: str, entries: Any) -> str | None:
+    """The YAML entry that configures ``env_id``: its own, else, for a synthesis id, the entry of
+    the RFC id with the same residual mode (the synthesis trains the same policy with the same
+    PPO; that entry also has the right ``env_wrapper``: the regulariser for a residual, none for
+    NoResidual, which the Implicit synthesis entry would get wrong). None if neither exists."""
+    if not isinstance(entries, dict):
+        return None
+    if env_id in entries:
+        return env_id
+    if env_id in SYNTHESIS_ENV_IDS and base_env_id(env_id) in entries:
+        return base_env_id(env_id)
+    return None
 
 
 def _eval_python(text: str, what: str) -> Any:
@@ -193,17 +260,19 @@ def _wrapper_entries(value: Any) -> list[tuple[str, dict[str, Any]]]:
 def load_hyperparams(
     env_id: str, config: str | os.PathLike | None = None, overrides: dict[str, int | None] | None = None
 ) -> ZooHyperparams:
-    """Read ``env_id``'s entry of the YAML and apply size overrides (None values are ignored).
+    """Read ``env_id``'s entry of the YAML (or its fallback, :func:`hyperparams_entry`) and apply
+    size overrides (None values are ignored).
 
     :raises ValueError: unknown env id, an override of a non-size key, or a key we do not support.
     """
     path = find_config(config)
     with open(path) as fh:
         table = yaml.safe_load(fh)
-    if not isinstance(table, dict) or env_id not in table:
+    entry = hyperparams_entry(env_id, table)
+    if entry is None:
         known = ", ".join(sorted(table)) if isinstance(table, dict) else "none"
         raise ValueError(f"{path} has no entry for {env_id!r}; entries: {known}. Add one or fix --env.")
-    raw = copy.deepcopy(table[env_id])
+    raw = copy.deepcopy(table[entry])
     for key, value in (overrides or {}).items():
         if key not in SIZE_KEYS:
             raise ValueError(f"only sizes may be overridden ({', '.join(SIZE_KEYS)}); got {key!r}. Edit {path} instead.")
@@ -214,7 +283,7 @@ def load_hyperparams(
     unknown = set(raw) - _ZOO_RUN_KEYS - _PPO_KEYS
     if unknown:
         raise ValueError(
-            f"{path} entry {env_id!r} has keys rfc-gym train does not support: {sorted(unknown)}; "
+            f"{path} entry {entry!r} has keys rfc-gym train does not support: {sorted(unknown)}; "
             f"supported: {sorted(_ZOO_RUN_KEYS | _PPO_KEYS)}. Remove them or train with RL Zoo."
         )
     ppo_kwargs = {k: raw[k] for k in _PPO_KEYS if k in raw}
@@ -251,6 +320,7 @@ def load_hyperparams(
         normalize_kwargs=normalize_kwargs,
         wrappers=_wrapper_entries(raw.get("env_wrapper")),
         env_kwargs=dict(raw.get("env_kwargs") or {}),
+        entry=entry,
     )
 
 
@@ -269,13 +339,20 @@ def make_train_env(
 
     :param kind: ``"fast"`` the RFC vector env (``rfc_gym.envs.vector.make_sb3_vec_env``),
         ``"dummy"`` / ``"subproc"`` SB3's DummyVecEnv / SubprocVecEnv over ``gym.make(env_id)``,
-        ``"auto"`` fast when available, else dummy.
+        ``"auto"`` fast when available and the id is an RFC (mocap) id, else dummy. The
+        synthesis ids wrap a Gymnasium env (the CVAE proposes each env's reference), which the
+        fast env does not batch: they run in a DummyVecEnv (or SubprocVecEnv).
     :param seed: sub-env i is seeded with ``seed + i``.
     """
     if kind not in VEC_ENV_KINDS:
         raise ValueError(f"unknown vector env kind {kind!r}; choose one of {', '.join(VEC_ENV_KINDS)}.")
     env_kwargs = dict(env_kwargs or {})
-    fast = _fast_vec_env_factory() if kind in ("auto", "fast") else None
+    if env_id not in ENV_IDS and kind == "fast":
+        raise ValueError(
+            f"the fast RFC vector env steps the RFC ids ({', '.join(ENV_IDS)}), not {env_id!r}; "
+            "use --vec-env auto, dummy or subproc."
+        )
+    fast = _fast_vec_env_factory() if kind in ("auto", "fast") and env_id in ENV_IDS else None
     if kind == "fast" and fast is None:
         raise ValueError(
             "the fast RFC vector env (rfc_gym.envs.vector.make_sb3_vec_env) is not available in this "
@@ -299,12 +376,27 @@ def make_train_env(
     return venv
 
 
-def residual_action_layout(venv: VecEnv) -> ResidualActionLayout | None:
-    """The residual layout and wrench scale of an RFC vector env (None if it cannot tell)."""
+def _default_residual_scale() -> float:
+    """``RFCHumanoidEnv``'s default ``residual_scale`` (N or N·m per action unit)."""
+    from rfc_gym.envs.humanoid_env import RFCHumanoidEnv  # noqa: PLC0415
+
+    return float(inspect.signature(RFCHumanoidEnv.__init__).parameters["residual_scale"].default)
+
+
+def residual_action_layout(venv: VecEnv, env_kwargs: dict[str, Any] | None = None) -> ResidualActionLayout | None:
+    """The residual layout and wrench scale of an RFC vector env (None if it cannot tell).
+
+    The scale is read from sub-env 0's simulation where it lives in this process; a
+    SubprocVecEnv cannot send its simulation across (MuJoCo objects do not pickle), so there it
+    is ``env_kwargs["residual_scale"]``, else the env's default.
+    """
     try:
         mode, num_joint, num_bodies = residual_layout(venv)
-        scale = float(venv.get_attr("sim", indices=[0])[0].options.residual_scale)
-    except (ValueError, AttributeError, NotImplementedError):
+        if isinstance(venv, SubprocVecEnv):
+            scale = float((env_kwargs or {}).get("residual_scale", _default_residual_scale()))
+        else:
+            scale = float(venv.get_attr("sim", indices=[0])[0].options.residual_scale)
+    except (ValueError, AttributeError, NotImplementedError, KeyError):
         return None
     return ResidualActionLayout(mode, num_joint, num_bodies, scale)
 
@@ -336,8 +428,12 @@ class TrainConfig:
         target stored in the checkpoint).
     :ivar n_envs, n_steps, batch_size: size overrides of the YAML (None: YAML / checkpoint).
     :ivar checkpoint_every: K, save after every K iterations (plus at the end).
-    :ivar threads: torch CPU threads (default :data:`DEFAULT_TORCH_THREADS`; None: torch's own
-        default, one per core).
+    :ivar threads: torch CPU threads during the rollout (default :data:`DEFAULT_ROLLOUT_THREADS`);
+        None: leave torch's thread count alone in both phases (and ignore ``update_threads``).
+    :ivar update_threads: torch CPU threads during the PPO update (None: every usable core).
+    :ivar cvae: a CVAE (``rfc-gym cvae train`` output directory or its ``cvae.pt``): train the
+        extended motion synthesis, i.e. ``env_id``'s synthesis id (:func:`synthesis_env_id`)
+        with ``cvae_model`` = this path, resolved. On ``resume`` None means the run's own CVAE.
     """
 
     env_id: str
@@ -350,7 +446,9 @@ class TrainConfig:
     seed: int = 0
     checkpoint_every: int = 10
     resume: bool = False
-    threads: int | None = DEFAULT_TORCH_THREADS
+    threads: int | None = DEFAULT_ROLLOUT_THREADS
+    update_threads: int | None = None
+    cvae: Path | None = None
     config: Path | None = None
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     vec_env: str = "auto"
@@ -383,18 +481,63 @@ def _check_resume_sizes(cfg: TrainConfig, manifest: dict[str, Any], path: Path) 
             )
 
 
+def resolve_env(env_id: str, cvae: str | os.PathLike | None, env_kwargs: dict[str, Any]) -> tuple[str, dict[str, Any]]:
+    """The env id and kwargs a run trains on: with a CVAE (``cvae``, or a ``cvae_model`` path in
+    ``env_kwargs``), ``env_id``'s synthesis id and ``cvae_model`` = the CVAE's absolute path (so a
+    resumed run finds it from any directory)."""
+    if env_id not in TRAIN_ENV_IDS:
+        raise ValueError(f"unknown env id {env_id!r}; valid: {', '.join(TRAIN_ENV_IDS)}.")
+    kwargs = dict(env_kwargs)
+    given = kwargs.pop(CVAE_KWARG, None)
+    if given is not None and not isinstance(given, (str, os.PathLike)):
+        # A CVAE object (Python API): nothing to resolve; it selects the synthesis id all the same.
+        if cvae is not None:
+            raise ValueError(f"give the CVAE once: cvae={cvae} or env kwarg {CVAE_KWARG}, not both.")
+        return synthesis_env_id(env_id), {**kwargs, CVAE_KWARG: given}
+    if cvae is not None and given is not None and Path(given).resolve() != Path(cvae).resolve():
+        raise ValueError(f"two CVAEs: --cvae {cvae} and the env kwarg {CVAE_KWARG}={given}; give one.")
+    cvae = cvae if cvae is not None else given
+    if cvae is None:
+        if env_id in SYNTHESIS_ENV_IDS:
+            raise ValueError(
+                f"{env_id} tracks the motion a CVAE proposes; pass --cvae DIR (an `rfc-gym cvae train` "
+                f"output), e.g. rfc-gym train --env {base_env_id(env_id)} --cvae runs/cvae."
+            )
+        return env_id, kwargs
+    return synthesis_env_id(env_id), {**kwargs, CVAE_KWARG: str(Path(cvae).resolve())}
+
+
+def phase_threads_callback(cfg: TrainConfig) -> TorchThreadsPerPhase | None:
+    """The per-phase torch thread switch of ``cfg`` (None when ``cfg.threads`` is None)."""
+    if cfg.threads is None:
+        return None
+    return TorchThreadsPerPhase(rollout_threads=int(cfg.threads), update_threads=cfg.update_threads)
+
+
 def train(cfg: TrainConfig) -> TrainResult:
     """Train (or resume) one run; returns the model and the final checkpoint."""
-    if cfg.env_id not in ENV_IDS:
-        raise ValueError(f"unknown env id {cfg.env_id!r}; valid: {', '.join(ENV_IDS)}.")
+    if cfg.env_id not in TRAIN_ENV_IDS:
+        raise ValueError(f"unknown env id {cfg.env_id!r}; valid: {', '.join(TRAIN_ENV_IDS)}.")
+    threads_cb = phase_threads_callback(cfg)
     if cfg.threads is not None:
-        th.set_num_threads(int(cfg.threads))
+        th.set_num_threads(int(cfg.threads))  # env construction and the first rollout
     run_dir = Path(cfg.out_dir)
-    env_kwargs = {**cfg.env_kwargs, "clip": cfg.clip}
     ckpt: Checkpoint | None = None
+    cvae = cfg.cvae
     if cfg.resume:
-        ckpt = read_checkpoint(run_dir, expect={"env_id": cfg.env_id, "clip": cfg.clip, "env_kwargs": _json_safe(env_kwargs)})
-        _check_resume_sizes(cfg, ckpt.manifest, run_dir / "checkpoint.json")
+        ckpt = read_checkpoint(run_dir)
+        if cvae is None and CVAE_KWARG not in cfg.env_kwargs:
+            cvae = ckpt.manifest.get("cvae")  # the run's own CVAE (an absolute path)
+    env_id, env_kwargs = resolve_env(cfg.env_id, cvae, {**cfg.env_kwargs, "clip": cfg.clip})
+    cvae_path = env_kwargs.get(CVAE_KWARG) if isinstance(env_kwargs.get(CVAE_KWARG), str) else None
+    if ckpt is not None:
+        manifest_path = run_dir / "checkpoint.json"
+        check_manifest_fields(
+            ckpt.manifest,
+            {"env_id": env_id, "clip": cfg.clip, "cvae": cvae_path, "env_kwargs": _json_safe(env_kwargs)},
+            manifest_path,
+        )
+        _check_resume_sizes(cfg, ckpt.manifest, manifest_path)
         sizes = {k: ckpt.manifest[k] for k in ("n_envs", "n_steps", "batch_size")}
         target = int(cfg.timesteps) if cfg.timesteps is not None else int(ckpt.manifest["total_timesteps"])
         seed = int(ckpt.manifest["seed"])
@@ -407,16 +550,19 @@ def train(cfg: TrainConfig) -> TrainResult:
         sizes = {"n_envs": cfg.n_envs, "n_steps": cfg.n_steps, "batch_size": cfg.batch_size}
         target = None if cfg.timesteps is None else int(cfg.timesteps)
         seed = int(cfg.seed)
-    hp = load_hyperparams(cfg.env_id, cfg.config, {**sizes, "n_timesteps": target})
-    if cfg.env_id.endswith("NoResidual-v0") and any(n == REGULARIZER_WRAPPER for n, _ in hp.wrappers):
-        raise ValueError(f"the YAML applies {REGULARIZER_WRAPPER} to {cfg.env_id}, which has no residual; set env_wrapper: null.")
+    hp = load_hyperparams(env_id, cfg.config, {**sizes, "n_timesteps": target})
+    if env_id.endswith("NoResidual-v0") and any(n == REGULARIZER_WRAPPER for n, _ in hp.wrappers):
+        raise ValueError(
+            f"the YAML entry {hp.entry} applies {REGULARIZER_WRAPPER} to {env_id}, which has no residual; "
+            "set env_wrapper: null."
+        )
     env_kwargs = {**hp.env_kwargs, **env_kwargs}
     # A resumed run reseeds with seed + samples done, so it does not replay the random start
     # frames (and sampling noise) of the run's beginning; a fresh run uses the seed itself.
     run_seed = seed + (ckpt.num_timesteps if ckpt is not None else 0)
     set_random_seed(run_seed)
 
-    base = make_train_env(cfg.env_id, hp.n_envs, run_seed, env_kwargs, kind=cfg.vec_env)
+    base = make_train_env(env_id, hp.n_envs, run_seed, env_kwargs, kind=cfg.vec_env)
     obs_shape = list(base.observation_space.shape or ())
     action_shape = list(base.action_space.shape or ())
     if ckpt is not None:
@@ -425,7 +571,7 @@ def train(cfg: TrainConfig) -> TrainResult:
                 base.close()
                 raise CheckpointError(
                     f"checkpoint {run_dir / 'checkpoint.json'} was made for {key}={ckpt.manifest[key]} but "
-                    f"{cfg.env_id} with clip {cfg.clip!r} now has {key}={now} (the env changed). Start a "
+                    f"{env_id} with clip {cfg.clip!r} now has {key}={now} (the env changed). Start a "
                     "new run (another --out) without --resume."
                 )
     venv = wrap_train_env(base, hp, ckpt.vec_normalize_path if ckpt is not None else None)
@@ -439,8 +585,9 @@ def train(cfg: TrainConfig) -> TrainResult:
         model = PPO(hp.policy, venv, seed=seed, device=cfg.device, tensorboard_log=tb_dir, verbose=cfg.verbose, **hp.ppo_kwargs)
 
     meta = {
-        "env_id": cfg.env_id,
+        "env_id": env_id,
         "clip": cfg.clip,
+        "cvae": cvae_path,
         "env_kwargs": _json_safe(env_kwargs),
         "seed": seed,
         "n_envs": hp.n_envs,
@@ -451,6 +598,7 @@ def train(cfg: TrainConfig) -> TrainResult:
         "obs_shape": obs_shape,
         "action_shape": action_shape,
         "hyperparams": _json_safe(hp.raw),
+        "hyperparams_entry": hp.entry,
         "vec_env": type(base).__name__,
         "rfc_gym_version": rfc_gym.__version__,
     }
@@ -460,8 +608,8 @@ def train(cfg: TrainConfig) -> TrainResult:
 
     timer = IterationTimer()
     checkpoints = PeriodicCheckpointCallback(save, cfg.checkpoint_every, hp.samples_per_iteration)
-    tb = RFCTensorboardCallback(timer, residual=residual_action_layout(base))
-    callbacks = CallbackList([timer, tb, checkpoints, *cfg.extra_callbacks])
+    tb = RFCTensorboardCallback(timer, residual=residual_action_layout(base, env_kwargs))
+    callbacks = CallbackList([cb for cb in (threads_cb, timer, tb, checkpoints) if cb is not None] + list(cfg.extra_callbacks))
     remaining = hp.n_timesteps - model.num_timesteps
     try:
         if remaining > 0:

@@ -3,19 +3,19 @@
 Every function takes an explicit :class:`rerun.RecordingStream` (never rerun's global stream), so
 each env / evaluation run writes its own recording with its own recording id.
 
-Two ways to draw a model (all 3D data is in the MuJoCo **world frame**, Z-up, metres):
-
-* **batched** (what :class:`~rfc_gym.wrappers.rerun_recorder.RerunRecorder` uses, a handful of
-  log calls per pose): :func:`log_humanoid_static` once, then :func:`log_humanoid_pose` per step;
-* **per body** (one ``Transform3D`` per body per step, body-frame shapes):
-  :func:`log_model_static` once, then :func:`log_bodies` / :func:`log_reference_pose` per step.
+A model is drawn in batches, a handful of log calls per pose (what
+:class:`~rfc_gym.wrappers.rerun_recorder.RerunRecorder` does): :func:`log_humanoid_static` once,
+then :func:`log_humanoid_pose` per step. All 3D data is in the MuJoCo **world frame**, Z-up, metres.
+Forces: :func:`log_arrow_scales` and :func:`log_force_styles` once, then
+:func:`log_residual_vectors` / :func:`log_contact_vectors` per step (:func:`contact_forces_world`
+decodes a model's contacts into the latter's inputs). Scalars: :class:`ScalarBuffer`.
 
 Entity layout:
 
 =====================================  ===========================================================
-``<root>/geoms/capsules``              batched: ``Capsules3D``, one instance per capsule geom of a
-                                       moving body; per step ``translations`` (the capsule's start
-                                       cap centre: rerun capsules run from their origin along +z,
+``<root>/geoms/capsules``              ``Capsules3D``, one instance per capsule geom of a moving
+                                       body; per step ``translations`` (the capsule's start cap
+                                       centre: rerun capsules run from their origin along +z,
                                        MuJoCo's are centred) and ``quaternions`` (xyzw, world);
                                        static ``lengths``, ``radii``, ``colors``, and ``geom_names``
                                        / ``body_names`` per instance (``AnyValues``)
@@ -29,7 +29,7 @@ cylinders}``                           (per step ``centers`` + ``quaternions``)
                                        (``data.xpos``); static ``labels`` = body names (hidden)
 ``<root>/frames/<body>``               optional: ``Transform3D`` per step (xpos, xquat) drawn as
                                        axes (``TransformAxes3D``)
-``world/sim/<body>[/<geom>]``          per body: ``Transform3D`` per step, static body-frame geoms
+``world/sim/...``                      the simulated humanoid (``<root>`` = ``world/sim``)
 ``world/ref/...``                      the reference pose (``<root>`` = ``world/ref``), ghost colour
 ``world/residual/force``               ``Arrows3D``: residual force f_j at its point e_j, vector =
                                        f × ``force_scale`` (m per N, default 1 m per 500 N)
@@ -39,12 +39,11 @@ cylinders}``                           (per step ``centers`` + ``quaternions``)
 ``world/contacts/normal_force``        ``Arrows3D``: normal part of the force on geom2, × scale
 ``world/contacts/friction_force``      ``Arrows3D``: tangential (friction) part, × scale
 ``scalars/reward/<term>``              ``Scalars``: ``info["reward_<term>"]``; ``.../total``
-``scalars/residual/force``             batched: ``Scalars``, one series per residual body: ‖f_j‖ N
+``scalars/residual/force``             ``Scalars``, one series per residual body: ‖f_j‖ N
                                        (``.../torque``: ‖τ_j‖ N·m); series names static
-                                       (``SeriesLines``). Per-entity primitive:
-                                       ``scalars/residual/force/<body>``
-``scalars/torque``                     batched: ``Scalars``, one series per joint: joint torque,
-                                       N·m (hinge) or N (slide). Per entity: ``scalars/torque/<j>``
+                                       (``SeriesLines``)
+``scalars/torque``                     ``Scalars``, one series per joint: joint torque, N·m
+                                       (hinge) or N (slide); series names static
 =====================================  ===========================================================
 
 Each arrow entity also carries a static ``AnyValues`` component ``scale_m_per_unit`` (and a
@@ -52,13 +51,15 @@ Each arrow entity also carries a static ``AnyValues`` component ``scale_m_per_un
 
 Timelines: ``step`` (sequence: policy steps) and ``sim_time`` (duration, seconds), both set with
 :func:`set_time` (or given per row to :class:`ScalarBuffer`, which sends buffered scalars with
-``rr.send_columns``: one call per entity instead of one ``log`` per value and step).
+``rr.send_columns``: one call per entity instead of one ``log`` per value and step; the paths
+of the scalar entities are relative to ``scalars/``: :data:`REWARD_SCALARS`,
+:data:`RESIDUAL_FORCE_SCALARS`, :data:`RESIDUAL_TORQUE_SCALARS`, :data:`JOINT_TORQUE_SCALARS`).
 """
 
 from __future__ import annotations
 
 import uuid
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -73,10 +74,8 @@ __all__ = [
     "APPLICATION_ID", "SIM_ROOT", "REF_ROOT", "RESIDUAL_FORCE_PATH", "RESIDUAL_TORQUE_PATH",
     "CONTACT_POINTS_PATH", "CONTACT_NORMAL_PATH", "CONTACT_FRICTION_PATH", "SCALARS_ROOT",
     "DEFAULT_FORCE_SCALE", "DEFAULT_TORQUE_SCALE", "DEFAULT_CONTACT_FORCE_SCALE", "GHOST_RGBA",
-    "new_recording", "default_blueprint", "log_world_axes", "log_model_static", "log_bodies",
-    "log_reference_pose", "log_residual", "log_contacts", "contact_forces_world", "log_scalar",
-    "log_scalars", "log_reward_terms", "log_residual_magnitudes", "log_joint_torques", "set_time",
-    "log_arrow_scales", "body_entity_path", "geom_entity_name", "joint_action_names",
+    "new_recording", "default_blueprint", "log_world_axes", "set_time", "contact_forces_world",
+    "log_arrow_scales", "geom_entity_name", "joint_action_names",
     "HumanoidLayout", "geom_group_path", "log_humanoid_static", "log_humanoid_pose", "log_force_styles",
     "log_residual_vectors", "log_contact_vectors", "ScalarBuffer", "REWARD_SCALARS",
     "RESIDUAL_FORCE_SCALARS", "RESIDUAL_TORQUE_SCALARS", "JOINT_TORQUE_SCALARS",
@@ -191,11 +190,6 @@ def _name(model: mujoco.MjModel, obj: mujoco.mjtObj, idx: int, prefix: str) -> s
     return name if name else f"{prefix}_{idx}"
 
 
-def body_entity_path(model: mujoco.MjModel, body_id: int, root: str = SIM_ROOT) -> str:
-    """``<root>/<body name>`` (escaped for rerun; unnamed bodies are ``body_<id>``)."""
-    return f"{root}/{rr.escape_entity_path_part(_name(model, _OBJ_BODY, body_id, 'body'))}"
-
-
 def geom_entity_name(model: mujoco.MjModel, geom_id: int) -> str:
     """Entity path part of a geom: its name, or ``geom_<id>`` when unnamed (escaped for rerun)."""
     return rr.escape_entity_path_part(_name(model, _OBJ_GEOM, geom_id, "geom"))
@@ -295,74 +289,8 @@ def _geom_archetype(
     return None  # height fields, SDFs, flex: not drawn
 
 
-def log_model_static(
-    rec: rr.RecordingStream,
-    model: mujoco.MjModel,
-    root: str = SIM_ROOT,
-    rgba: Sequence[float] | None = None,
-) -> list[str]:
-    """Log every visible geom's shape once (static) under ``<root>/<body>/<geom>``.
-
-    Shapes are expressed in their **body frame** (the geom's pos/quat in the body are baked in), so
-    the per-step :func:`log_bodies` transforms of ``<root>/<body>`` place them in the world.
-    Geoms with alpha 0 (MuJoCo's invisible collision-only geoms) are skipped.
-
-    :param rgba: one RGBA in [0, 1] for every geom (e.g. :data:`GHOST_RGBA`); None: the model's.
-    :return: the entity paths logged.
-    """
-    log_world_axes(rec)
-    paths: list[str] = []
-    for g in range(model.ngeom):
-        model_rgba = _geom_rgba(model, g)
-        if model_rgba[3] <= 0.0:
-            continue
-        arche = _geom_archetype(model, g, np.asarray(rgba, dtype=float) if rgba is not None else model_rgba)
-        if arche is None:
-            continue
-        path = f"{body_entity_path(model, int(model.geom_bodyid[g]), root)}/{geom_entity_name(model, g)}"
-        rec.log(path, arche, static=True)
-        paths.append(path)
-    return paths
-
-
-def log_bodies(
-    rec: rr.RecordingStream,
-    model: mujoco.MjModel,
-    data: mujoco.MjData,
-    root: str = SIM_ROOT,
-) -> None:
-    """Log each body's world pose (``data.xpos``, ``data.xquat`` wxyz → xyzw) at the current time.
-
-    The world body (id 0) never moves and is left untransformed.
-    """
-    quats = wxyz_to_xyzw(np.asarray(data.xquat, dtype=float))
-    for b in range(1, model.nbody):
-        rec.log(
-            body_entity_path(model, b, root),
-            rr.Transform3D(translation=data.xpos[b], quaternion=rr.Quaternion(xyzw=quats[b])),
-        )
-
-
-def log_reference_pose(
-    rec: rr.RecordingStream,
-    model: mujoco.MjModel,
-    ref_data: mujoco.MjData,
-    qpos: np.ndarray,
-    root: str = REF_ROOT,
-) -> None:
-    """Pose ``ref_data`` at ``qpos`` (``mj_kinematics`` only) and log its bodies under ``root``.
-
-    ``ref_data`` is a separate :class:`mujoco.MjData` of ``model`` owned by the caller, so the
-    simulated state is never touched. Log the ghost's shapes once with
-    ``log_model_static(rec, model, root, rgba=GHOST_RGBA)``.
-    """
-    ref_data.qpos[:] = qpos
-    mujoco.mj_kinematics(model, ref_data)
-    log_bodies(rec, model, ref_data, root)
-
-
 # --------------------------------------------------------------------------------------------
-# Batched humanoid drawing: a handful of log calls per pose
+# Humanoid drawing, batched: a handful of log calls per pose
 # --------------------------------------------------------------------------------------------
 
 _SOLID = rr.components.FillMode.Solid
@@ -600,45 +528,6 @@ def _as_vec3(a: Any) -> np.ndarray:
     return np.asarray(a, dtype=float).reshape(-1, 3)
 
 
-def log_residual(
-    rec: rr.RecordingStream,
-    points: np.ndarray,
-    forces: np.ndarray,
-    torques: np.ndarray | None = None,
-    names: Sequence[str] | None = None,
-    force_scale: float = DEFAULT_FORCE_SCALE,
-    torque_scale: float = DEFAULT_TORQUE_SCALE,
-) -> None:
-    """Residual forces (and torques) as arrows starting at their application points.
-
-    :param points: (nb, 3) application points e_j, world frame, m.
-    :param forces: (nb, 3) residual forces f_j, world frame, N; drawn as ``forces * force_scale``.
-    :param torques: (nb, 3) residual torques τ_j, world frame, N·m; drawn as
-        ``torques * torque_scale`` on ``world/residual/torque``. None: not logged.
-    :param names: residual body names, used in the arrow labels.
-    """
-    points, forces = _as_vec3(points), _as_vec3(forces)
-    labels = None
-    if names is not None and len(names) == len(forces):
-        labels = [f"{n} {np.linalg.norm(f):.0f} N" for n, f in zip(names, forces)]
-    rec.log(
-        RESIDUAL_FORCE_PATH,
-        rr.Arrows3D(
-            origins=points, vectors=forces * force_scale, labels=labels,
-            colors=[_rgba_u8(RESIDUAL_FORCE_RGBA)], radii=[ARROW_RADIUS],
-        ),
-    )
-    if torques is not None:
-        torques = _as_vec3(torques)
-        rec.log(
-            RESIDUAL_TORQUE_PATH,
-            rr.Arrows3D(
-                origins=points, vectors=torques * torque_scale,
-                colors=[_rgba_u8(RESIDUAL_TORQUE_RGBA)], radii=[ARROW_RADIUS],
-            ),
-        )
-
-
 def contact_forces_world(
     model: mujoco.MjModel, data: mujoco.MjData
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -665,38 +554,6 @@ def contact_forces_world(
     return pos, normal, friction
 
 
-def log_contacts(
-    rec: rr.RecordingStream,
-    pos: np.ndarray,
-    normal_force: np.ndarray,
-    friction_force: np.ndarray,
-    force_scale: float = DEFAULT_CONTACT_FORCE_SCALE,
-) -> None:
-    """Contact points and their normal / friction forces (world frame; arrows × ``force_scale``).
-
-    Always logs, even with no contacts, so the previous step's contacts disappear.
-    """
-    pos, normal_force, friction_force = _as_vec3(pos), _as_vec3(normal_force), _as_vec3(friction_force)
-    rec.log(
-        CONTACT_POINTS_PATH,
-        rr.Points3D(pos, colors=[_rgba_u8(CONTACT_POINT_RGBA)], radii=[CONTACT_POINT_RADIUS]),
-    )
-    rec.log(
-        CONTACT_NORMAL_PATH,
-        rr.Arrows3D(
-            origins=pos, vectors=normal_force * force_scale,
-            colors=[_rgba_u8(CONTACT_NORMAL_RGBA)], radii=[ARROW_RADIUS],
-        ),
-    )
-    rec.log(
-        CONTACT_FRICTION_PATH,
-        rr.Arrows3D(
-            origins=pos, vectors=friction_force * force_scale,
-            colors=[_rgba_u8(CONTACT_FRICTION_RGBA)], radii=[ARROW_RADIUS],
-        ),
-    )
-
-
 def log_force_styles(rec: rr.RecordingStream, residual_names: Sequence[str] | None = None) -> None:
     """Static colours, radii (and residual body labels) of the force / contact entities.
 
@@ -721,7 +578,16 @@ def log_residual_vectors(
     force_scale: float = DEFAULT_FORCE_SCALE,
     torque_scale: float = DEFAULT_TORQUE_SCALE,
 ) -> None:
-    """:func:`log_residual` without per-step styling (see :func:`log_force_styles`); same units."""
+    """Residual forces (and torques) as arrows starting at their application points.
+
+    Only what changes per step is sent; colours, radii and body labels come from
+    :func:`log_force_styles`. An empty batch clears the previous step's arrows.
+
+    :param points: (nb, 3) application points e_j, world frame, m.
+    :param forces: (nb, 3) residual forces f_j, world frame, N; drawn as ``forces * force_scale``.
+    :param torques: (nb, 3) residual torques τ_j, world frame, N·m; drawn as
+        ``torques * torque_scale`` on ``world/residual/torque``. None: not logged.
+    """
     points = _as_vec3(points)
     rec.log(RESIDUAL_FORCE_PATH, rr.Arrows3D.from_fields(origins=points, vectors=_as_vec3(forces) * force_scale))
     if torques is not None:
@@ -736,9 +602,14 @@ def log_contact_vectors(
     friction_force: np.ndarray,
     force_scale: float = DEFAULT_CONTACT_FORCE_SCALE,
 ) -> None:
-    """:func:`log_contacts` without per-step styling (see :func:`log_force_styles`); same units.
+    """Contact points and their normal / friction forces (world frame; arrows × ``force_scale``).
 
+    Only what changes per step is sent; colours and radii come from :func:`log_force_styles`.
     Always logs, even with no contacts, so the previous step's contacts disappear.
+
+    :param pos: (ncon, 3) contact positions, world frame, m.
+    :param normal_force: (ncon, 3) normal part of the force on geom2, world frame, N.
+    :param friction_force: (ncon, 3) tangential (friction) part, world frame, N.
     """
     pos = _as_vec3(pos)
     rec.log(CONTACT_POINTS_PATH, rr.Points3D.from_fields(positions=pos))
@@ -750,51 +621,6 @@ def log_contact_vectors(
 # --------------------------------------------------------------------------------------------
 # Scalars
 # --------------------------------------------------------------------------------------------
-
-def log_scalar(rec: rr.RecordingStream, path: str, value: float) -> None:
-    """One ``rr.Scalars`` value at ``scalars/<path>``."""
-    rec.log(f"{SCALARS_ROOT}/{path}", rr.Scalars(float(value)))
-
-
-def log_scalars(rec: rr.RecordingStream, values: Mapping[str, float]) -> None:
-    """``rr.Scalars`` for each ``{relative path: value}`` under ``scalars/``."""
-    for path, value in values.items():
-        log_scalar(rec, path, value)
-
-
-def log_reward_terms(
-    rec: rr.RecordingStream, info: Mapping[str, Any], reward: float | None = None
-) -> None:
-    """``scalars/reward/<term>`` for every ``info["reward_<term>"]``, plus ``reward/total``."""
-    for key, value in info.items():
-        if key.startswith("reward_") and np.ndim(value) == 0:
-            log_scalar(rec, f"reward/{rr.escape_entity_path_part(key[len('reward_'):])}", value)
-    if reward is not None:
-        log_scalar(rec, "reward/total", reward)
-
-
-def log_residual_magnitudes(
-    rec: rr.RecordingStream,
-    forces: np.ndarray,
-    torques: np.ndarray | None,
-    names: Sequence[str],
-) -> None:
-    """``scalars/residual/force/<body>`` = ‖f_j‖ (N), ``scalars/residual/torque/<body>`` = ‖τ_j‖ (N·m)."""
-    forces = _as_vec3(forces)
-    for name, f in zip(names, forces):
-        log_scalar(rec, f"residual/force/{rr.escape_entity_path_part(name)}", np.linalg.norm(f))
-    if torques is not None:
-        for name, t in zip(names, _as_vec3(torques)):
-            log_scalar(rec, f"residual/torque/{rr.escape_entity_path_part(name)}", np.linalg.norm(t))
-
-
-def log_joint_torques(
-    rec: rr.RecordingStream, torques: np.ndarray, names: Sequence[str]
-) -> None:
-    """``scalars/torque/<joint>``: applied joint torques (N·m)."""
-    for name, tau in zip(names, np.asarray(torques, dtype=float).ravel()):
-        log_scalar(rec, f"torque/{rr.escape_entity_path_part(name)}", tau)
-
 
 class ScalarBuffer:
     """Scalar rows kept in memory and sent with ``rr.send_columns``: one call per entity per send.
