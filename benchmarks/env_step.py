@@ -150,6 +150,26 @@ def env_steps(env_id: str, controller: str, wrapped: bool, clip: str, steps: int
     return Runner(f"{env_id} {controller} {'gym.make' if wrapped else 'unwrapped'}", run, steps)
 
 
+def recorded_steps(env_id: str, every: int, clip: str, steps: int, reference) -> Runner:
+    """``env.step`` through :class:`RerunRecorder` writing a real .rrd (recording on)."""
+    import tempfile
+
+    from rfc_gym.wrappers import RerunRecorder
+
+    tmp = tempfile.mkdtemp(prefix="rfc_env_step_rrd_")
+    env = RerunRecorder(gym.make(env_id, clip=clip, reference=reference), path=f"{tmp}/bench.rrd", every=every)
+    env.reset(seed=SEED)
+    a = np.zeros(env.action_space.shape, dtype=np.float32)
+
+    def run(n: int) -> None:
+        for _ in range(n):
+            _, _, term, trunc, _ = env.step(a)
+            if term or trunc:
+                env.reset()
+
+    return Runner(f"{env_id} native + RerunRecorder every={every}", run, steps, close=env.close)
+
+
 def vector_steps(num_envs: int, threads: int, clip: str, steps: int, reference) -> Runner:
     venv = RFCHumanoidVectorEnv(num_envs, num_threads=threads, clip=clip, residual="implicit", reference=reference)
     venv.reset(seed=SEED)
@@ -353,6 +373,9 @@ def main(argv: list[str] | None = None) -> int:
             for wrapped in (False, True):
                 runners.append(env_steps(env_id, ctrl, wrapped, args.clip, steps, reference))
                 single[(env_id, ctrl, wrapped)] = runners[-1]
+    for every in (1, 10):  # the cost of recording (issue: "cost per step with recording on")
+        runners.append(recorded_steps(IDS[1], every, args.clip, steps, reference))
+        single[("rerun", every)] = runners[-1]
     base = single[(IDS[0], "native", False)]
     for r in runners[1:]:
         r.anchors = [raw]
