@@ -15,7 +15,6 @@ edited, from another run) is refused. Older checkpoints are pruned after the man
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import re
@@ -29,6 +28,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.vec_env import VecNormalize
 
 from rfc_gym._atomic import atomic_path, atomic_write_text
+from rfc_gym.mocap.data import sha256_file
 
 __all__ = [
     "MANIFEST_NAME",
@@ -36,7 +36,6 @@ __all__ = [
     "MANIFEST_FORMAT",
     "CheckpointError",
     "Checkpoint",
-    "sha256_file",
     "save_checkpoint",
     "read_checkpoint",
     "check_manifest_fields",
@@ -50,7 +49,6 @@ MANIFEST_FORMAT = 1
 #: Checkpoints kept on disk (the newest one is what the manifest names; one older as a spare).
 KEEP_CHECKPOINTS = 2
 _FILE_RE = re.compile(r"^(model|vec_normalize)_it(\d+)\.(zip|pkl)$")
-_HASH_CHUNK = 1 << 20
 
 
 class CheckpointError(ValueError):
@@ -73,14 +71,6 @@ class Checkpoint:
     @property
     def iteration(self) -> int:
         return int(self.manifest["iteration"])
-
-
-def sha256_file(path: str | os.PathLike) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(_HASH_CHUNK), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def save_checkpoint(
