@@ -99,27 +99,30 @@ def quat_to_mat(q: np.ndarray) -> np.ndarray:
 
 
 def mat_to_quat(m: np.ndarray) -> np.ndarray:
-    """Rotation matrices → unit quaternions (w ≥ 0), robust for all rotations."""
+    """Rotation matrices (..., 3, 3) → unit quaternions (..., 4), (w, x, y, z) with w ≥ 0.
+
+    Vectorised Shepperd's method: per matrix, the largest of the four candidate components
+    (w, x, y, z) is computed from the diagonal and the others from it, which is robust for every
+    rotation (including 180° turns, where w ≈ 0).
+    """
     m = np.asarray(m, dtype=float)
-    flat = m.reshape(-1, 3, 3)
-    out = np.empty((flat.shape[0], 4))
-    for i, r in enumerate(flat):
-        tr = r[0, 0] + r[1, 1] + r[2, 2]
-        if tr > 0:
-            s = 2.0 * np.sqrt(tr + 1.0)
-            out[i] = [0.25 * s, (r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s]
-        elif r[0, 0] > r[1, 1] and r[0, 0] > r[2, 2]:
-            s = 2.0 * np.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2])
-            out[i] = [(r[2, 1] - r[1, 2]) / s, 0.25 * s, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s]
-        elif r[1, 1] > r[2, 2]:
-            s = 2.0 * np.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2])
-            out[i] = [(r[0, 2] - r[2, 0]) / s, (r[0, 1] + r[1, 0]) / s, 0.25 * s, (r[1, 2] + r[2, 1]) / s]
-        else:
-            s = 2.0 * np.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1])
-            out[i] = [(r[1, 0] - r[0, 1]) / s, (r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, 0.25 * s]
-    out = quat_normalize(out)
-    out *= np.where(out[:, :1] < 0, -1.0, 1.0)
-    return out.reshape(m.shape[:-2] + (4,))
+    m00, m11, m22 = m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]
+    tr = m00 + m11 + m22
+    pick = np.argmax(np.stack([tr, m00, m11, m22], axis=-1), axis=-1)[..., None]
+    d21, d02, d10 = m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]
+    s01, s02, s12 = m[..., 0, 1] + m[..., 1, 0], m[..., 0, 2] + m[..., 2, 0], m[..., 1, 2] + m[..., 2, 1]
+    # Candidates that are not picked may divide by ~0; they are discarded by the selection below.
+    with np.errstate(invalid="ignore", divide="ignore"):
+        sw = 2.0 * np.sqrt(np.maximum(1.0 + tr, 0.0))
+        sx = 2.0 * np.sqrt(np.maximum(1.0 + m00 - m11 - m22, 0.0))
+        sy = 2.0 * np.sqrt(np.maximum(1.0 + m11 - m00 - m22, 0.0))
+        sz = 2.0 * np.sqrt(np.maximum(1.0 + m22 - m00 - m11, 0.0))
+        qw = np.stack([0.25 * sw, d21 / sw, d02 / sw, d10 / sw], axis=-1)
+        qx = np.stack([d21 / sx, 0.25 * sx, s01 / sx, s02 / sx], axis=-1)
+        qy = np.stack([d02 / sy, s01 / sy, 0.25 * sy, s12 / sy], axis=-1)
+        qz = np.stack([d10 / sz, s02 / sz, s12 / sz, 0.25 * sz], axis=-1)
+    q = quat_normalize(np.where(pick == 0, qw, np.where(pick == 1, qx, np.where(pick == 2, qy, qz))))
+    return q * np.where(q[..., :1] < 0, -1.0, 1.0)
 
 
 def quat_angle(q: np.ndarray) -> np.ndarray:
@@ -167,13 +170,14 @@ def wxyz_to_xyzw(q: np.ndarray) -> np.ndarray:
 
 
 def make_continuous(quats: np.ndarray) -> np.ndarray:
-    """Flip signs along axis 0 so consecutive quaternions have a non-negative dot product."""
-    out = np.array(quats, dtype=float, copy=True)
-    for i in range(1, len(out)):
-        if np.dot(out[i], out[i - 1]) < 0:
-            out[i] = -out[i]
-    return out
-
+    """Flip signs along axis 0 so consecutive quaternions have a non-negative dot product
+    (the sign of element t is the product of all flips up to t)."""
+    q = np.asarray(quats, dtype=float)
+    if len(q) < 2:
+        return q.copy()
+    dots = np.sum(q[1:] * q[:-1], axis=-1)
+    flips = np.concatenate([[1.0], np.cumprod(np.where(dots < 0, -1.0, 1.0))])
+    return q * flips.reshape((-1,) + (1,) * (q.ndim - 1))
 
 def _rot(axis: int, angle: np.ndarray) -> np.ndarray:
     c, s = np.cos(angle), np.sin(angle)

@@ -121,32 +121,6 @@ def qpos_qvel_to_states(qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
     )
 
 
-def _mat_to_quat_vec(m: np.ndarray) -> np.ndarray:
-    """Rotation matrices → unit quaternions (wxyz), vectorised Shepperd's method.
-
-    ``math3d.mat_to_quat`` loops in Python; this picks, per matrix, the numerically largest of
-    the four candidate components (w, x, y, z) and derives the others from it."""
-    m00, m11, m22 = m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]
-    tr = m00 + m11 + m22
-    cand = np.stack([tr, m00, m11, m22], axis=-1)
-    pick = np.argmax(cand, axis=-1)
-    d21, d02, d10 = m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]
-    s01, s02, s12 = m[..., 0, 1] + m[..., 1, 0], m[..., 0, 2] + m[..., 2, 0], m[..., 1, 2] + m[..., 2, 1]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        sw = 2.0 * np.sqrt(np.maximum(1.0 + tr, 0.0))
-        sx = 2.0 * np.sqrt(np.maximum(1.0 + m00 - m11 - m22, 0.0))
-        sy = 2.0 * np.sqrt(np.maximum(1.0 + m11 - m00 - m22, 0.0))
-        sz = 2.0 * np.sqrt(np.maximum(1.0 + m22 - m00 - m11, 0.0))
-        qw = np.stack([0.25 * sw, d21 / sw, d02 / sw, d10 / sw], axis=-1)
-        qx = np.stack([d21 / sx, 0.25 * sx, s01 / sx, s02 / sx], axis=-1)
-        qy = np.stack([d02 / sy, s01 / sy, 0.25 * sy, s12 / sy], axis=-1)
-        qz = np.stack([d10 / sz, s02 / sz, s12 / sz, 0.25 * sz], axis=-1)
-    pk = pick[..., None]
-    q = np.where(pk == 0, qw, np.where(pk == 1, qx, np.where(pk == 2, qy, qz)))
-    q = math3d.quat_normalize(q)
-    return q * np.where(q[..., :1] < 0, -1.0, 1.0)
-
-
 def rot6d_to_quat(rot6d: np.ndarray) -> np.ndarray:
     """6-D rotation representation ``[c0 (3), c1 (3)]`` → unit quaternions (wxyz).
 
@@ -157,7 +131,7 @@ def rot6d_to_quat(rot6d: np.ndarray) -> np.ndarray:
     a2 = a2 - np.sum(b1 * a2, axis=-1, keepdims=True) * b1
     b2 = a2 / np.linalg.norm(a2, axis=-1, keepdims=True)
     b3 = np.cross(b1, b2)
-    return _mat_to_quat_vec(np.stack([b1, b2, b3], axis=-1))
+    return math3d.mat_to_quat(np.stack([b1, b2, b3], axis=-1))
 
 
 def _quat_exp(rotvec: np.ndarray) -> np.ndarray:
@@ -169,16 +143,6 @@ def _quat_exp(rotvec: np.ndarray) -> np.ndarray:
     safe = np.where(small, 1.0, theta)
     scale = np.where(small, 0.5 - theta2 / 48.0, np.sin(0.5 * safe) / safe)
     return np.concatenate([np.cos(0.5 * theta), scale * rotvec], axis=-1)
-
-
-def _continuous_signs(q: np.ndarray) -> np.ndarray:
-    """Flip quaternion signs along axis 0 so consecutive ones have non-negative dot products
-    (vectorised: the sign of frame t is the product of all flips up to t)."""
-    if len(q) < 2:
-        return q
-    dots = np.sum(q[1:] * q[:-1], axis=-1)
-    flips = np.concatenate([[1.0], np.cumprod(np.where(dots < 0, -1.0, 1.0))])
-    return q * flips[:, None]
 
 
 def states_to_qpos(
@@ -234,7 +198,7 @@ def states_to_qpos(
     dyaw = math3d.heading_yaw(step_q)
     yaw = float(start_yaw) + np.concatenate([[0.0], np.cumsum(dyaw)])
     yq = math3d.yaw_quat(yaw)
-    quat = _continuous_signs(math3d.quat_mul(yq, h))
+    quat = math3d.make_continuous(math3d.quat_mul(yq, h))
     vel_w = math3d.quat_rotate(yq, lin_h)
     xy = np.asarray(start_xy, dtype=np.float64)[None, :] + np.concatenate(
         [np.zeros((1, 2)), np.cumsum(step_mean(vel_w)[:, :2] * dt, axis=0)], axis=0
