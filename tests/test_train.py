@@ -365,6 +365,16 @@ def test_cli_cvae_trains_the_synthesis_id_and_resumes(tmp_path: Path, cvae_dir: 
     with pytest.raises(CheckpointError, match="cvae") as err:
         cli([*common, "--timesteps", "96", "--resume", "--cvae", str(other)])
     assert "--out" in str(err.value)
+    # rfc-gym eval knows synthesis runs: episodes run to the horizon (or a fall), never to the clip's end.
+    from rfc_gym.sb3.evaluate import evaluate
+
+    report = evaluate(out, episodes=1, start_modes=("frame0",))
+    assert report["env_id"] == SYNTH_ID
+    ep = report["results"]["frame0"]["episodes"][0]
+    # Frames (states) from the start to the horizon: the start state + 900 steps (30 s), not the
+    # 196-frame clip.
+    assert ep["clip_length"] == 901
+    assert ep["num_frames"] - 1 < 900 and not ep["completed"]  # an untrained policy falls first
 
 
 def test_synthesis_ids_need_a_cvae_and_no_fast_env(tmp_path: Path):

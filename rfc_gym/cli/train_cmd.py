@@ -114,7 +114,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     e.add_argument("--clip", default=None, help="clip to imitate (default: the run's training clip)")
     e.add_argument("--episodes", type=_positive, default=5, help="episodes per start mode")
     e.add_argument("--seed", type=int, default=0, help="seed of the random start frames")
-    e.add_argument("--env", choices=_ENV_IDS, default=None, help="env id (only for a bare model .zip)")
+    e.add_argument("--env", choices=_TRAIN_ENV_IDS, default=None, help="env id (only for a bare model .zip)")
     e.add_argument("--vec-normalize", type=Path, default=None, help="observation statistics .pkl (bare model only)")
     e.add_argument("--json", action="store_true", help="print JSON instead of a table")
     e.set_defaults(func=cmd_eval)

@@ -45,7 +45,7 @@ START_MODES: dict[str, int | str] = {"frame0": 0, "random": "random"}
 #: Extra steps allowed beyond the clip length before an episode is cut (a safety cap: the env
 #: truncates at the clip's last frame by itself).
 _STEP_CAP_MARGIN = 10
-_ENV_IDS: tuple[str, ...] = tuple(rfc_gym.ENV_IDS)
+_ENV_IDS: tuple[str, ...] = tuple(rfc_gym.ENV_IDS) + tuple(rfc_gym.SYNTHESIS_ENV_IDS)
 #: Env kwargs of the training run that an evaluation does not reuse (it sets its own).
 _EVAL_OVERRIDDEN_KWARGS = ("clip", "start_frame")
 
@@ -147,10 +147,14 @@ class EpisodeRecord:
     truncated: bool
     start_frame: int
     clip_frames: int
+    #: Synthesis episodes (KinematicPolicyTargets) track generated motion up to a horizon, not a clip.
+    open_ended: bool = False
 
     @property
     def completed(self) -> bool:
-        """Reached the clip's last frame without early termination."""
+        """Reached the clip's last frame (synthesis: the horizon) without early termination."""
+        if self.open_ended:
+            return self.truncated and not self.terminated
         return self.truncated and not self.terminated and int(self.ref_index[-1]) == self.clip_frames - 1
 
 
@@ -171,7 +175,11 @@ def rollout_episode(
     """Roll one episode out with ``act`` (obs → action) from ``start_frame`` (int or "random")."""
     base = env.unwrapped
     obs, _ = env.reset(seed=seed, options={"start_frame": start_frame})
-    clip_frames = int(base.reference.num_frames)
+    try:  # a synthesis env runs to its horizon, whatever the reference window in use
+        horizon: int | None = int(env.get_wrapper_attr("horizon"))
+    except AttributeError:
+        horizon = None
+    clip_frames = int(base.reference.num_frames) if horizon is None else int(base.ref_index) + horizon + 1
     cap = max_steps if max_steps is not None else clip_frames + _STEP_CAP_MARGIN
     sim_pos, ref_pos, sim_quat, ref_quat, idx = ([] for _ in range(5))
     forces, torques, rewards = [], [], []
@@ -199,7 +207,7 @@ def rollout_episode(
         residual_force=np.asarray(forces).reshape(len(forces), nr, 3),
         residual_torque=np.asarray(torques).reshape(len(torques), nr, 3),
         rewards=np.asarray(rewards), terminated=bool(terminated), truncated=bool(truncated),
-        start_frame=start, clip_frames=clip_frames,
+        start_frame=start, clip_frames=clip_frames, open_ended=horizon is not None,
     )
 
 
