@@ -135,19 +135,24 @@ def raw_simulate(clip: str, controller: str, steps: int, reference) -> Runner:
     return Runner(f"raw physics, {controller} (simulate only)", run, steps)
 
 
-def env_steps(env_id: str, controller: str, wrapped: bool, clip: str, steps: int, reference) -> Runner:
-    env = gym.make(env_id, clip=clip, controller=controller, reference=reference)
-    target = env if wrapped else env.unwrapped
-    target.reset(seed=SEED)
+def _zero_action_runner(name: str, env, steps: int, close=None) -> Runner:
+    """Step ``env`` with zero actions, resetting at episode ends."""
+    env.reset(seed=SEED)
     a = np.zeros(env.action_space.shape, dtype=np.float32)
 
     def run(n: int) -> None:
         for _ in range(n):
-            _, _, term, trunc, _ = target.step(a)
+            _, _, term, trunc, _ = env.step(a)
             if term or trunc:
-                target.reset()
+                env.reset()
 
-    return Runner(f"{env_id} {controller} {'gym.make' if wrapped else 'unwrapped'}", run, steps)
+    return Runner(name, run, steps, close=close)
+
+
+def env_steps(env_id: str, controller: str, wrapped: bool, clip: str, steps: int, reference) -> Runner:
+    env = gym.make(env_id, clip=clip, controller=controller, reference=reference)
+    target = env if wrapped else env.unwrapped
+    return _zero_action_runner(f"{env_id} {controller} {'gym.make' if wrapped else 'unwrapped'}", target, steps)
 
 
 def recorded_steps(env_id: str, every: int, clip: str, steps: int, reference) -> Runner:
@@ -158,16 +163,7 @@ def recorded_steps(env_id: str, every: int, clip: str, steps: int, reference) ->
 
     tmp = tempfile.mkdtemp(prefix="rfc_env_step_rrd_")
     env = RerunRecorder(gym.make(env_id, clip=clip, reference=reference), path=f"{tmp}/bench.rrd", every=every)
-    env.reset(seed=SEED)
-    a = np.zeros(env.action_space.shape, dtype=np.float32)
-
-    def run(n: int) -> None:
-        for _ in range(n):
-            _, _, term, trunc, _ = env.step(a)
-            if term or trunc:
-                env.reset()
-
-    return Runner(f"{env_id} native + RerunRecorder every={every}", run, steps, close=env.close)
+    return _zero_action_runner(f"{env_id} native + RerunRecorder every={every}", env, steps, close=env.close)
 
 
 def vector_steps(num_envs: int, threads: int, clip: str, steps: int, reference) -> Runner:

@@ -72,3 +72,26 @@ def test_fused_reward_and_observation_equal_readable_formulas(kind, obs_frame):
 
         expected_obs = _expected_observation(d.qpos.copy(), d.qvel.copy(), i / (ref.num_frames - 1), obs_frame)
         np.testing.assert_allclose(env._observation(), expected_obs, rtol=1e-6, atol=1e-6)
+
+
+def test_batched_contact_decoding_equals_mj_contact_force():
+    """The all-at-once pyramid decoding against one ``mj_contactForce`` per contact."""
+    from rfc_gym.envs.contacts import all_pyramidal_condim3, contact_forces_world
+
+    env = gym.make("RFCHumanoid-NoResidual-v0", clip="cartwheel", start_frame=0).unwrapped
+    env.reset(seed=0)
+    m, d = env.model, env.data
+    assert all_pyramidal_condim3(m)  # the humanoid takes the batched path
+    seen = 0
+    for _ in range(10):
+        env.step(np.zeros(env.action_space.shape))
+        pos, total, normal = contact_forces_world(m, d)
+        buf = np.zeros(6)
+        for i in range(d.ncon):
+            mujoco.mj_contactForce(m, d, i, buf)
+            frame = d.contact.frame[i].reshape(3, 3)
+            np.testing.assert_allclose(total[i], frame.T @ buf[:3], atol=1e-9)
+            np.testing.assert_allclose(normal[i], frame[0] * buf[0], atol=1e-9)
+            np.testing.assert_allclose(pos[i], d.contact.pos[i])
+        seen += d.ncon
+    assert seen > 0

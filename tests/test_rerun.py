@@ -24,6 +24,7 @@ import pyarrow as pa
 import pytest
 from rerun.chunk import RrdReader
 
+from rfc_gym.envs.contacts import contact_forces_world
 from rfc_gym.math3d import quat_rotate
 from rfc_gym.viz import rerun_log as rl
 from rfc_gym.wrappers.rerun_recorder import RerunRecorder
@@ -401,7 +402,7 @@ def simulate_and_log(model: mujoco.MjModel, data: mujoco.MjData, path: Path, ste
             mujoco.mj_step(model, data)
         # xfrc_applied acts at the body's centre of mass.
         point = data.xipos[torso].copy()
-        pos, normal, friction = rl.contact_forces_world(model, data)
+        pos, normal, friction = _contacts(model, data)
         info = {
             "reward_pose": float(np.exp(-k / 10)), "reward_vel": 0.25,
             "residual_force": force[None], "residual_torque": torque[None],
@@ -488,6 +489,12 @@ def test_logged_values_match_inputs(tmp_path: Path, toy) -> None:
     assert static_value(rows, "world/residual/force", "scale_m_per_unit")[0] == pytest.approx(rl.DEFAULT_FORCE_SCALE)
 
 
+def _contacts(model, data):
+    """(points, normal forces, friction forces), world frame, from the envs' contact decoding."""
+    pos, total, normal = contact_forces_world(model, data)
+    return pos, normal, total - normal
+
+
 @pytest.mark.parametrize("tilt_deg", [0.0, 15.0])
 def test_contact_forces_balance_gravity(tilt_deg: float) -> None:
     """A box at rest: contact forces carry its weight; on a slope, split as m·g·cos / m·g·sin."""
@@ -496,7 +503,7 @@ def test_contact_forces_balance_gravity(tilt_deg: float) -> None:
     for _ in range(1500):  # 3 s: settle
         mujoco.mj_step(model, data)
     assert np.linalg.norm(data.qvel) < 1e-2, "box did not come to rest"
-    pos, normal, friction = rl.contact_forces_world(model, data)
+    pos, normal, friction = _contacts(model, data)
     assert len(pos) == data.ncon >= 3
     weight = 4.0 * GRAVITY
     theta = np.deg2rad(tilt_deg)
@@ -562,7 +569,7 @@ class ToyRFCEnv(gym.Env):
             mujoco.mj_step(self.model, self.data)
         self._t += 1
         self.ref_index = self._t
-        pos, normal, friction = rl.contact_forces_world(self.model, self.data)
+        pos, normal, friction = _contacts(self.model, self.data)
         info = {
             "reward_pose": float(np.exp(-abs(self.data.qpos[2] - 1.0))),
             "reward_residual": float(-1e-4 * force @ force),

@@ -16,6 +16,7 @@ import mujoco
 import numpy as np
 
 from rfc_gym.config import HumanoidConfig
+from rfc_gym.envs.contacts import all_pyramidal_condim3, contact_forces_world
 from rfc_gym.envs.control import CONTROLLERS, TARGET_MODES, StablePD
 from rfc_gym.envs.residual import (
     EXPLICIT_PER_BODY,
@@ -43,9 +44,6 @@ _FATAL_WARNING_SLICE = (
     if np.array_equal(np.sort(_FATAL_WARNING_IDS), np.arange(_FATAL_WARNING_IDS.min(), _FATAL_WARNING_IDS.max() + 1))
     else _FATAL_WARNING_IDS
 )
-# Pyramidal friction cone with condim 3: 2·(3 − 1) = 4 constraint rows per contact.
-_PYRAMID_ROWS = np.arange(4)
-_NUM_PYRAMID_ROWS = len(_PYRAMID_ROWS)
 # Body id of the humanoid's root (the free joint's body; 0 is MuJoCo's world body).
 ROOT_BODY = 1
 
@@ -196,11 +194,8 @@ class HumanoidSim:
         self._native = options.controller == "native"
         self._range_targets = options.target_mode == "range"
         self._mode = options.residual
-        # Every contact has condim 3 when every geom does and no explicit pair overrides it; with
-        # the pyramidal cone, contacts() then decodes all contact forces at once.
-        self._pyramid3 = bool(
-            m.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL and (m.geom_condim == 3).all() and m.npair == 0
-        )
+        # With the pyramidal cone and condim 3 everywhere, contacts() decodes all at once.
+        self._pyramid3 = all_pyramidal_condim3(m)
 
     # ------------------------------------------------------------------ state
     def set_state(self, qpos: np.ndarray, qvel: np.ndarray) -> None:
@@ -292,37 +287,8 @@ class HumanoidSim:
         }
 
     def contacts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Contact points (ncon, 3) and total / normal contact forces on the humanoid (ncon, 3), world, N."""
-        m, d = self.model, self.data
-        n = d.ncon
-        if n == 0:
-            return np.empty((0, 3)), np.empty((0, 3)), np.empty((0, 3))
-        con = d.contact
-        adr = con.efc_address
-        frame = con.frame.reshape(n, 3, 3)  # rows: normal, tangent 1, tangent 2 (world)
-        local = np.empty((n, 3))  # normal, tangent-1, tangent-2 force in the contact frame
-        p = None
-        if self._pyramid3:
-            a0, a1 = int(adr[0]), int(adr[-1])
-            if a0 >= 0 and a1 == a0 + _NUM_PYRAMID_ROWS * (n - 1):
-                # Active contacts get consecutive 4-row blocks in contact order (inactive ones
-                # none): first and last this far apart means all n are active and contiguous.
-                p = d.efc_force[a0 : a0 + _NUM_PYRAMID_ROWS * n].reshape(n, _NUM_PYRAMID_ROWS)
-            elif adr.min() >= 0:
-                p = d.efc_force[adr[:, None] + _PYRAMID_ROWS]
-        if p is not None:
-            # mj_contactForce (mju_decodePyramid) for all contacts at once: normal = Σ of the 4
-            # pyramid-edge forces (in order), friction_k = (p_2k − p_2k+1) · μ_k.
-            np.add.reduce(p, axis=1, out=local[:, 0])
-            np.multiply(p[:, 0::2] - p[:, 1::2], con.friction[:, 0:2], out=local[:, 1:])
-        else:
-            buf = np.zeros(6)
-            for i in range(n):
-                mujoco.mj_contactForce(m, d, i, buf)
-                local[i] = buf[:3]
-        total = np.matmul(local[:, None, :], frame)[:, 0]  # Σ_k f_k · frame row k
-        normal = frame[:, 0] * local[:, 0:1]
-        return con.pos.copy(), total, normal
+        """Contact points (ncon, 3) and total / normal contact forces (ncon, 3), world, m and N."""
+        return contact_forces_world(self.model, self.data, self._pyramid3)
 
     def joint_torque(self) -> np.ndarray:
         return self._actuator_force[: self.nj].copy()

@@ -360,11 +360,10 @@ def make_train_env(
         )
     if fast is not None:
         return fast(env_id, n_envs, seed, **env_kwargs)
-    import rfc_gym.envs  # noqa: F401 - registers the ids in this (and every worker) process
-
     def make(rank: int):
         def _thunk() -> gym.Env:
-            import rfc_gym.envs  # noqa: F401, PLC0415 - SubprocVecEnv workers start from scratch
+            # SubprocVecEnv workers unpickle this closure by value, so they must register the ids.
+            import rfc_gym  # noqa: F401, PLC0415
 
             return gym.make(env_id, **env_kwargs)
 

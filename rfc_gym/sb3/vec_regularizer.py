@@ -8,7 +8,6 @@ clipped to the action space, and ``infos[i]["reward_residual"]`` = the unweighte
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
@@ -21,8 +20,7 @@ from rfc_gym.wrappers.residual_regularizer import (
     DEFAULT_K_F,
     DEFAULT_K_R,
     DEFAULT_W_REG,
-    EXPLICIT_RESIDUAL_SIZE_PER_BODY,
-    IMPLICIT_RESIDUAL_SIZE,
+    check_regularizer_setup,
     INFO_KEY,
     residual_regularizer_from_action,
 )
@@ -76,26 +74,11 @@ class VecResidualRegularizer(VecEnvWrapper):
         layout: tuple[str, int, int] | None = None,
     ) -> None:
         super().__init__(venv)
-        for name, value in (("w_reg", w_reg), ("k_f", k_f), ("k_cp", k_cp), ("k_r", k_r)):
-            if not (math.isfinite(value) and value >= 0.0):
-                raise ValueError(f"{name} must be a finite number >= 0, got {value}.")
         mode, num_joint, num_bodies = layout if layout is not None else residual_layout(venv)
-        if mode == "none":
-            raise ValueError(
-                "the NoResidual env has no residual to regularise; use RFCHumanoid-Implicit-v0 or "
-                "RFCHumanoid-Explicit-v0, or drop the regulariser (env_wrapper: null in the YAML)."
-            )
-        if mode not in ("implicit", "explicit"):
-            raise ValueError(f"unknown residual_mode {mode!r}; expected 'none', 'implicit' or 'explicit'.")
-        space = venv.action_space
-        if not isinstance(space, spaces.Box) or len(space.shape) != 1:
-            raise ValueError(f"expected a 1-D Box action space, got {space!r}.")
-        residual = IMPLICIT_RESIDUAL_SIZE if mode == "implicit" else EXPLICIT_RESIDUAL_SIZE_PER_BODY * num_bodies
-        if num_joint + residual != space.shape[0]:
-            raise ValueError(
-                f"action space has {space.shape[0]} components but a {mode} env with {num_joint} joint "
-                f"actions and {num_bodies} residual bodies needs {num_joint + residual}."
-            )
+        check_regularizer_setup(
+            {"w_reg": w_reg, "k_f": k_f, "k_cp": k_cp, "k_r": k_r}, mode, num_joint, num_bodies,
+            venv.action_space, "drop the regulariser (env_wrapper: null in the YAML)",
+        )
         self.residual_mode, self.num_joint_actions, self.num_residual_bodies = mode, num_joint, num_bodies
         self.w_reg, self.k_f, self.k_cp, self.k_r = float(w_reg), float(k_f), float(k_cp), float(k_r)
         self._actions: np.ndarray | None = None

@@ -7,8 +7,9 @@ A model is drawn in batches, a handful of log calls per pose (what
 :class:`~rfc_gym.wrappers.rerun_recorder.RerunRecorder` does): :func:`log_humanoid_static` once,
 then :func:`log_humanoid_pose` per step. All 3D data is in the MuJoCo **world frame**, Z-up, metres.
 Forces: :func:`log_arrow_scales` and :func:`log_force_styles` once, then
-:func:`log_residual_vectors` / :func:`log_contact_vectors` per step (:func:`contact_forces_world`
-decodes a model's contacts into the latter's inputs). Scalars: :class:`ScalarBuffer`.
+:func:`log_residual_vectors` / :func:`log_contact_vectors` per step (the envs' ``info`` carries
+their inputs; :func:`rfc_gym.envs.contacts.contact_forces_world` decodes any model's contacts).
+Scalars: :class:`ScalarBuffer`.
 
 Entity layout:
 
@@ -74,7 +75,7 @@ __all__ = [
     "APPLICATION_ID", "SIM_ROOT", "REF_ROOT", "RESIDUAL_FORCE_PATH", "RESIDUAL_TORQUE_PATH",
     "CONTACT_POINTS_PATH", "CONTACT_NORMAL_PATH", "CONTACT_FRICTION_PATH", "SCALARS_ROOT",
     "DEFAULT_FORCE_SCALE", "DEFAULT_TORQUE_SCALE", "DEFAULT_CONTACT_FORCE_SCALE", "GHOST_RGBA",
-    "new_recording", "default_blueprint", "log_world_axes", "set_time", "contact_forces_world",
+    "new_recording", "default_blueprint", "log_world_axes", "set_time",
     "log_arrow_scales", "geom_entity_name", "joint_action_names",
     "HumanoidLayout", "geom_group_path", "log_humanoid_static", "log_humanoid_pose", "log_force_styles",
     "log_residual_vectors", "log_contact_vectors", "ScalarBuffer", "REWARD_SCALARS",
@@ -526,32 +527,6 @@ def log_arrow_scales(
 
 def _as_vec3(a: Any) -> np.ndarray:
     return np.asarray(a, dtype=float).reshape(-1, 3)
-
-
-def contact_forces_world(
-    model: mujoco.MjModel, data: mujoco.MjData
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Positions and world-frame forces of the ``data.ncon`` active contacts.
-
-    ``mj_contactForce`` returns the force in the contact frame, whose axes are the **rows** of
-    ``contact.frame`` (row 0 = normal, pointing from geom1 to geom2; rows 1, 2 = tangents). The
-    world force is therefore ``frame.T @ f``; it is the force geom1 exerts on geom2 (a body resting
-    on the ground plane, geom1, gets an upward normal force).
-
-    :return: ``pos`` (ncon, 3) world m, ``normal_force`` (ncon, 3) world N, ``friction_force``
-        (ncon, 3) world N (tangential part; normal + friction = total contact force).
-    """
-    ncon = int(data.ncon)
-    pos = np.array(data.contact.pos[:ncon], dtype=float).reshape(ncon, 3)
-    normal = np.zeros((ncon, 3))
-    friction = np.zeros((ncon, 3))
-    f6 = np.zeros(6)
-    for i in range(ncon):
-        mujoco.mj_contactForce(model, data, i, f6)
-        frame = np.asarray(data.contact.frame[i], dtype=float).reshape(3, 3)
-        normal[i] = f6[0] * frame[0]
-        friction[i] = f6[1] * frame[1] + f6[2] * frame[2]
-    return pos, normal, friction
 
 
 def log_force_styles(rec: rr.RecordingStream, residual_names: Sequence[str] | None = None) -> None:

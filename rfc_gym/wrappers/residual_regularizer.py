@@ -23,6 +23,8 @@ from typing import Any, SupportsFloat
 import gymnasium as gym
 import numpy as np
 
+from rfc_gym.envs.residual import EXPLICIT_PER_BODY, IMPLICIT_SIZE, residual_action_size
+
 __all__ = [
     "DEFAULT_W_REG",
     "DEFAULT_K_F",
@@ -30,6 +32,7 @@ __all__ = [
     "DEFAULT_K_R",
     "IMPLICIT_RESIDUAL_SIZE",
     "EXPLICIT_RESIDUAL_SIZE_PER_BODY",
+    "check_regularizer_setup",
     "explicit_regularizer",
     "implicit_regularizer",
     "residual_regularizer_from_action",
@@ -47,9 +50,9 @@ DEFAULT_K_CP: float = 4.0
 DEFAULT_K_R: float = 1.0
 
 #: Implicit residual action: [force (3), torque (3)].
-IMPLICIT_RESIDUAL_SIZE = 6
-#: Explicit residual action per body: [contact point e_j (3), force f_j (3), torque τ_j (3)].
-EXPLICIT_RESIDUAL_SIZE_PER_BODY = 9
+# The env's action layout (rfc_gym.envs.residual), re-exported under the names used here.
+IMPLICIT_RESIDUAL_SIZE = IMPLICIT_SIZE
+EXPLICIT_RESIDUAL_SIZE_PER_BODY = EXPLICIT_PER_BODY
 _WRENCH_SIZE = 6
 _POINT_SIZE = 3
 
@@ -127,6 +130,33 @@ def residual_regularizer_from_action(
     raise ValueError(f"residual_mode must be 'implicit' or 'explicit' to regularise; got {residual_mode!r}.")
 
 
+def check_regularizer_setup(
+    weights: dict[str, float], mode: str, num_joint_actions: int, num_residual_bodies: int,
+    action_space: Any, drop_hint: str,
+) -> None:
+    """Refuse what the regulariser cannot score: negative / non-finite weights, the NoResidual env
+    (``drop_hint`` says how to remove the wrapper), an unknown mode, or an action space whose size
+    is not ``num_joint_actions`` + the residual layout of ``mode``."""
+    for name, value in weights.items():
+        if not (math.isfinite(value) and value >= 0.0):
+            raise ValueError(f"{name} must be a finite number ≥ 0, got {value}.")
+    if mode == "none":
+        raise ValueError(
+            "the NoResidual env has no residual to regularise; use RFCHumanoid-Implicit-v0 or "
+            f"RFCHumanoid-Explicit-v0, or {drop_hint}."
+        )
+    if mode not in ("implicit", "explicit"):
+        raise ValueError(f"unknown residual_mode {mode!r}; expected 'none', 'implicit' or 'explicit'.")
+    if not isinstance(action_space, gym.spaces.Box) or len(action_space.shape) != 1:
+        raise ValueError(f"expected a 1-D Box action space, got {action_space!r}.")
+    needed = num_joint_actions + residual_action_size(mode, num_residual_bodies)
+    if needed != action_space.shape[0]:
+        raise ValueError(
+            f"action space has {action_space.shape[0]} components but a {mode} env with "
+            f"{num_joint_actions} joint actions and {num_residual_bodies} residual bodies needs {needed}."
+        )
+
+
 class ResidualRegularizer(gym.Wrapper):
     """Adds ``w_reg · r_reg`` to the reward of an RFC env (Implicit or Explicit).
 
@@ -153,9 +183,6 @@ class ResidualRegularizer(gym.Wrapper):
         k_r: float = DEFAULT_K_R,
     ) -> None:
         super().__init__(env)
-        for name, value in (("w_reg", w_reg), ("k_f", k_f), ("k_cp", k_cp), ("k_r", k_r)):
-            if not (math.isfinite(value) and value >= 0.0):
-                raise ValueError(f"{name} must be a finite number ≥ 0, got {value}.")
         base = env.unwrapped
         missing = [a for a in ("residual_mode", "num_joint_actions", "residual_body_names") if not hasattr(base, a)]
         if missing:
@@ -163,30 +190,13 @@ class ResidualRegularizer(gym.Wrapper):
                 f"ResidualRegularizer needs an RFC env exposing {missing} on env.unwrapped; got "
                 f"{type(base).__name__}. Wrap an RFCHumanoid-Implicit/Explicit env."
             )
-        mode = base.residual_mode
-        if mode == "none":
-            raise ValueError(
-                "the NoResidual env has no residual to regularise; use RFCHumanoid-Implicit-v0 or "
-                "RFCHumanoid-Explicit-v0, or drop the ResidualRegularizer wrapper."
-            )
-        if mode not in ("implicit", "explicit"):
-            raise ValueError(f"unknown residual_mode {mode!r}; expected 'none', 'implicit' or 'explicit'.")
-        if not isinstance(env.action_space, gym.spaces.Box) or len(env.action_space.shape) != 1:
-            raise ValueError(f"expected a 1-D Box action space, got {env.action_space!r}.")
-        self.residual_mode: str = mode
+        self.residual_mode: str = base.residual_mode
         self.num_joint_actions: int = int(base.num_joint_actions)
         self.num_residual_bodies: int = len(base.residual_body_names)
-        residual_size = (
-            IMPLICIT_RESIDUAL_SIZE
-            if mode == "implicit"
-            else EXPLICIT_RESIDUAL_SIZE_PER_BODY * self.num_residual_bodies
+        check_regularizer_setup(
+            {"w_reg": w_reg, "k_f": k_f, "k_cp": k_cp, "k_r": k_r}, self.residual_mode, self.num_joint_actions,
+            self.num_residual_bodies, env.action_space, "drop the ResidualRegularizer wrapper",
         )
-        if self.num_joint_actions + residual_size != env.action_space.shape[0]:
-            raise ValueError(
-                f"action space has {env.action_space.shape[0]} components but a {mode} env with "
-                f"{self.num_joint_actions} joint actions and {self.num_residual_bodies} residual bodies "
-                f"needs {self.num_joint_actions + residual_size}."
-            )
         self.w_reg, self.k_f, self.k_cp, self.k_r = float(w_reg), float(k_f), float(k_cp), float(k_r)
 
     def regularizer(self, action: np.ndarray) -> float:
