@@ -85,6 +85,12 @@ class HumanoidConfig:
     :ivar friction: sliding friction of the ground and the humanoid's geoms.
     :ivar self_collision: let non-adjacent body parts collide (pairs that already overlap in the
         rest pose, or that are within two links of each other, are excluded).
+    :ivar solver: MuJoCo constraint solver, one of ``SOLVERS``. Both solve the same convex
+        soft-contact problem (the physics is the same up to the solver tolerance), but with this
+        humanoid's few contact rows PGS is much cheaper than MuJoCo's default Newton, whose every
+        iteration factors a 58 × 58 Hessian: 0.72× the time per 15-substep policy step on
+        training-like states and 0.63× lying on the floor with ~8 contacts; the two solvers'
+        qpos after one policy step differ by at most 8e-6 (BENCHMARKS.md, "Env step").
     """
 
     joints: dict[str, JointSpec] = field(default_factory=_default_joints)
@@ -98,6 +104,7 @@ class HumanoidConfig:
     friction: float = 1.0
     self_collision: bool = True
     root_radius: float = 0.07
+    solver: str = "pgs"
 
 
 DEFAULT_HUMANOID = HumanoidConfig()

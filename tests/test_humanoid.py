@@ -225,3 +225,58 @@ def test_model_export_cli_bad_skeleton(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "nonsense" in err and "08" in err
     assert not out.exists()
+
+
+def test_solver_choice_keeps_the_physics(humanoid08):
+    """PGS (the default, for speed) and MuJoCo's Newton solve the same soft-contact problem: from
+    a lying-on-the-floor state with several contacts, one 15-substep policy step ends in the same
+    state up to the solvers' tolerance, and the contact forces agree."""
+    import dataclasses
+
+    from rfc_gym.config import DEFAULT_HUMANOID
+
+    assert humanoid08.model.opt.solver == mujoco.mjtSolver.mjSOL_PGS
+    newton = build_humanoid(
+        humanoid08.skeleton,
+        dataclasses.replace(DEFAULT_HUMANOID, solver="newton"),
+    )
+    assert newton.model.opt.solver == mujoco.mjtSolver.mjSOL_NEWTON
+    states = []
+    for m in (humanoid08.model, newton.model):
+        d = mujoco.MjData(m)
+        # Rest pose turned 90° about +y (lying on its back), dropped from 0.3 m: falls flat.
+        d.qpos[2] = 0.3
+        d.qpos[3:7] = [math.cos(math.pi / 4), 0.0, math.sin(math.pi / 4), 0.0]
+        mujoco.mj_forward(m, d)
+        for _ in range(60):  # 2 s; zero targets hold the rest pose
+            mujoco.mj_step(m, d, 15)
+        states.append(d)
+    pgs_d, newton_d = states
+    assert pgs_d.ncon >= 4 and newton_d.ncon == pgs_d.ncon
+    # 60 policy steps of chaotic contact dynamics drift apart a little; one step from the same
+    # state must agree to the tolerance.
+    spec = mujoco.mjtState.mjSTATE_INTEGRATION
+    s = np.empty(mujoco.mj_stateSize(newton.model, spec))
+    mujoco.mj_getState(newton.model, newton_d, s, spec)
+    mujoco.mj_setState(humanoid08.model, pgs_d, s, spec)
+    mujoco.mj_step(humanoid08.model, pgs_d, 15)
+    mujoco.mj_step(newton.model, newton_d, 15)
+    np.testing.assert_allclose(pgs_d.qpos, newton_d.qpos, atol=1e-5)  # 1 PGS iteration: 3e-4
+    # Total normal contact force balances the weight on both (resting: within 5 %).
+    weight = float(np.sum(humanoid08.model.body_mass)) * 9.81
+    for m, d in ((humanoid08.model, pgs_d), (newton.model, newton_d)):
+        f = np.zeros(6)
+        normal = 0.0
+        for i in range(d.ncon):
+            mujoco.mj_contactForce(m, d, i, f)
+            normal += f[0]
+        assert normal == pytest.approx(weight, rel=0.05)
+
+
+def test_unknown_solver(acclaim):
+    import dataclasses
+
+    from rfc_gym.config import DEFAULT_HUMANOID
+
+    with pytest.raises(ValueError, match="unknown solver 'foo'; choose one of pgs, newton, cg"):
+        build_humanoid(acclaim.skeleton_08 and read_asf(acclaim.skeleton_08), dataclasses.replace(DEFAULT_HUMANOID, solver="foo"))

@@ -32,6 +32,8 @@ ROOT_BODY = "root"
 # End effectors used by the imitation rewards and metrics: feet, hands (wrists), head.
 END_EFFECTORS = ("lfoot", "rfoot", "lwrist", "rwrist", "head")
 FOOT_BODIES = ("lfoot", "rfoot")
+# HumanoidConfig.solver names → MuJoCo's constraint solvers.
+SOLVERS = {"pgs": mujoco.mjtSolver.mjSOL_PGS, "newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
 
 # Collision bits: the ground collides with everything; humanoid parts with each other only when
 # self-collision is on.
@@ -125,6 +127,8 @@ def build_humanoid(
     """
     if actuator not in ("position", "motor"):
         raise ValueError(f"actuator must be 'position' or 'motor', got {actuator!r}")
+    if config.solver not in SOLVERS:
+        raise ValueError(f"unknown solver {config.solver!r}; choose one of {', '.join(SOLVERS)}")
     missing = [b for b in config.joints if b not in skeleton.bones]
     if missing:
         raise ValueError(
@@ -141,6 +145,7 @@ def build_humanoid(
     # MuJoCo's "auto" picks dense constraint Jacobians below 60 dofs (nv = 58 here), but this
     # tree is sparse: measured 0.55 vs 0.77 ms per 15-substep policy step (BENCHMARKS.md).
     spec.option.jacobian = mujoco.mjtJacobian.mjJAC_SPARSE
+    spec.option.solver = SOLVERS[config.solver]
     spec.stat.extent = 2.0
 
     ground = spec.worldbody.add_geom()
