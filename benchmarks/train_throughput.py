@@ -4,13 +4,17 @@ Every row trains ``--iterations`` PPO iterations of ``--samples`` (paper: 50 000
 ``rfc-gym train``'s own code (:func:`rfc_gym.sb3.train.train`: the YAML's hyper-parameters,
 regulariser, VecMonitor, VecNormalize, RFCPolicy, 10 epochs of 2048-sample mini-batches, the
 TensorBoard-scalar and checkpoint callbacks; checkpoints go to a temporary folder). A row is
-``KIND:N_ENVS[:ROLLOUT_THREADS/UPDATE_THREADS]``:
+``KIND:N_ENVS[:ROLLOUT_THREADS/UPDATE_THREADS][:FLAG]...``:
 
 * ``KIND``: ``fast`` (the RFC vector env, ``rfc_gym.envs.vector``), ``subproc`` (SB3
   ``SubprocVecEnv`` over Gymnasium envs) or ``dummy`` (SB3 ``DummyVecEnv``);
 * ``N_ENVS``: sub-envs (n_steps = samples / N_ENVS);
 * torch threads during the rollout / during the update (default ``1/0``; 0 = every usable core,
-  as ``rfc-gym train``). ``1/1`` is the former default (one thread throughout).
+  as ``rfc-gym train``). ``1/1`` is the former default (one thread throughout);
+* flags that rebuild an earlier default for a before/after row in the same run: ``newton``
+  (MuJoCo's Newton constraint solver instead of the default PGS, ``HumanoidConfig.solver``) and
+  ``sb3fwd`` (SB3's own ``ActorCriticPolicy.forward`` in the rollout instead of
+  ``RFCPolicy.forward``).
 
 Reported per iteration (means over the iterations): rollout wall time, split into the policy
 forward (the policy calls of the rollout), the base vector env's ``step_wait`` (physics, rewards,
@@ -26,11 +30,13 @@ time from /proc/stat minus this process's and its children's): near 0 means the 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 import math
 import os
 import tempfile
 import time
+import types
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -38,8 +44,10 @@ from typing import Any
 from rich.console import Console
 from rich.table import Table
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
+from rfc_gym.config import DEFAULT_HUMANOID
 from rfc_gym.sb3.callbacks import usable_cores
 from rfc_gym.sb3.train import DEFAULT_ROLLOUT_THREADS, TrainConfig, load_hyperparams, train
 
@@ -47,10 +55,11 @@ ENV_ID = "RFCHumanoid-Implicit-v0"
 CLIP = "cartwheel"
 #: The paper's samples per iteration.
 PAPER_SAMPLES = 50_000
-#: Default rows: the former default (16 envs, 1 torch thread throughout), the current one (50
-#: envs, 1 torch thread in the rollout, every core in the update) and SB3's SubprocVecEnv over
-#: 2 Gymnasium envs (one per core here) with the same thread switch.
-DEFAULT_ROWS = "fast:16:1/1,fast:50,subproc:2"
+#: Default rows: the default of the previous round (Newton solver, SB3's policy forward), the
+#: current default (50 envs, 1 torch thread in the rollout, every core in the update, PGS, the
+#: written-out forward) and SB3's SubprocVecEnv over 2 Gymnasium envs (one per core here).
+DEFAULT_ROWS = "fast:50:1/0:newton:sb3fwd,fast:50,subproc:2"
+ROW_FLAGS = ("newton", "sb3fwd")
 
 
 @dataclass(frozen=True)
@@ -59,19 +68,25 @@ class Row:
     n_envs: int
     rollout_threads: int
     update_threads: int  # 0: every usable core
+    flags: tuple[str, ...] = ()
 
     @classmethod
     def parse(cls, text: str) -> Row:
         parts = text.strip().split(":")
-        if len(parts) not in (2, 3) or parts[0] not in ("fast", "subproc", "dummy"):
-            raise argparse.ArgumentTypeError(f"row {text!r}: expected KIND:N_ENVS[:R/U], KIND fast|subproc|dummy")
-        rollout, update = (parts[2].split("/") if len(parts) == 3 else (str(DEFAULT_ROLLOUT_THREADS), "0"))
-        return cls(parts[0], int(parts[1]), int(rollout), int(update))
+        flags = tuple(p for p in parts[2:] if p in ROW_FLAGS)
+        rest = [p for p in parts[2:] if p not in ROW_FLAGS]
+        if len(parts) < 2 or len(rest) > 1 or parts[0] not in ("fast", "subproc", "dummy"):
+            raise argparse.ArgumentTypeError(
+                f"row {text!r}: expected KIND:N_ENVS[:R/U][:FLAG]..., KIND fast|subproc|dummy, FLAG {'|'.join(ROW_FLAGS)}"
+            )
+        rollout, update = (rest[0].split("/") if rest else (str(DEFAULT_ROLLOUT_THREADS), "0"))
+        return cls(parts[0], int(parts[1]), int(rollout), int(update), flags)
 
     @property
     def label(self) -> str:
         update = self.update_threads or usable_cores()
-        return f"{self.kind} {self.n_envs} envs, torch {self.rollout_threads}/{update}"
+        flags = "".join(f", {f}" for f in self.flags)
+        return f"{self.kind} {self.n_envs} envs, torch {self.rollout_threads}/{update}{flags}"
 
 
 def machine_busy_s() -> float:
@@ -108,14 +123,21 @@ def _timed(owner: Any, name: str, acc: list[float]) -> None:
 
 class PhaseTimers(BaseCallback):
     """Installs timers on the policy's ``forward`` (what PPO calls once per rollout step; the
-    update calls ``evaluate_actions``) and on the base vector env's ``step_wait``."""
+    update calls ``evaluate_actions``) and on the base vector env's ``step_wait``.
 
-    def __init__(self) -> None:
+    :param sb3_forward: first put SB3's ``ActorCriticPolicy.forward`` in place of the policy's own.
+    """
+
+    def __init__(self, sb3_forward: bool = False) -> None:
         super().__init__()
         self.forward_s = [0.0]
         self.env_s = [0.0]
+        self.sb3_forward = sb3_forward
 
     def _on_training_start(self) -> None:
+        if self.sb3_forward:
+            policy = self.model.policy
+            policy.forward = types.MethodType(ActorCriticPolicy.forward, policy)
         _timed(self.model.policy, "forward", self.forward_s)
         venv: VecEnv = self.model.get_env()
         while isinstance(venv, VecEnvWrapper):
@@ -129,14 +151,15 @@ class PhaseTimers(BaseCallback):
 def run_row(row: Row, iterations: int, samples: int, seed: int) -> dict[str, Any]:
     if samples % row.n_envs:
         raise SystemExit(f"--samples {samples} is not a multiple of {row.n_envs} envs (row {row.label}).")
-    timers = PhaseTimers()
+    timers = PhaseTimers(sb3_forward="sb3fwd" in row.flags)
+    env_kwargs = {"config": dataclasses.replace(DEFAULT_HUMANOID, solver="newton")} if "newton" in row.flags else {}
     busy0, own0 = machine_busy_s(), own_cpu_s()
     with tempfile.TemporaryDirectory(prefix="rfc_bench_") as tmp:
         cfg = TrainConfig(
             env_id=ENV_ID, clip=CLIP, out_dir=Path(tmp) / "run", timesteps=iterations * samples,
             n_envs=row.n_envs, n_steps=samples // row.n_envs, seed=seed, checkpoint_every=10**6,
             threads=row.rollout_threads, update_threads=row.update_threads or None, vec_env=row.kind,
-            progress_bar=False, tensorboard=False, verbose=0, extra_callbacks=[timers],
+            progress_bar=False, tensorboard=False, verbose=0, extra_callbacks=[timers], env_kwargs=env_kwargs,
         )
         result = train(cfg)
     others = (machine_busy_s() - busy0) - (own_cpu_s() - own0)

@@ -171,6 +171,29 @@ def test_bad_arguments_are_refused(kwargs, match):
         make_model(eps=None, **kwargs)
 
 
+def test_rollout_forward_is_the_fixed_std_gaussian():
+    """The rollout's forward (written out for speed) against torch.distributions.Normal with
+    std 0.1: its log-probabilities, its deterministic action (the mean = SB3's mode) and the
+    spread of its samples; the value is the critic's."""
+    model = make_model()
+    policy = model.policy
+    obs = th.as_tensor(np.random.default_rng(0).normal(size=(4000, 3)), dtype=th.float32)
+    with th.no_grad():
+        actions, values, log_prob = policy(obs)
+        mean = policy.get_distribution(obs).mode()
+        expected = th.distributions.Normal(mean, th.full_like(mean, 0.1)).log_prob(actions).sum(-1)
+        np.testing.assert_allclose(log_prob.numpy(), expected.numpy(), rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(values.numpy(), policy.predict_values(obs).numpy(), rtol=1e-6)
+        det, _, det_log_prob = policy(obs, deterministic=True)
+        np.testing.assert_array_equal(det.numpy(), mean.numpy())
+        # At the mean each of the d dims has density 1 / (0.1·√(2π)).
+        d = mean.shape[1]
+        np.testing.assert_allclose(det_log_prob.numpy(), -d * math.log(0.1 * math.sqrt(2 * math.pi)), rtol=1e-6)
+        noise = (actions - mean).numpy()
+    assert actions.shape == (4000, 1)
+    assert abs(noise.std() - 0.1) < 0.005 and abs(noise.mean()) < 0.005  # 4000 samples: σ/√n ≈ 0.0016
+
+
 def test_gsde_refused():
     with pytest.raises(ValueError, match="use_sde"):
         PPO(RFCPolicy, gym.make("Pendulum-v1"), use_sde=True, n_steps=64, batch_size=64, device="cpu")

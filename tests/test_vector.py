@@ -250,3 +250,25 @@ def test_sb3_adapter_ppo_and_terminal_observation(reference):
     assert venv.get_attr("num_joint_actions") == [single.unwrapped.num_joint_actions] * 2
     assert venv.env_is_wrapped(gym.Wrapper) == [False, False]
     venv.close()
+
+
+def test_sb3_adapter_infos_match_the_single_env(reference):
+    """Every info key the SB3 adapter reports carries the single env's value and type (Python
+    scalars, per-env array rows), detail keys included."""
+    kwargs = dict(clip=CLIP, reference=reference, start_frame=3)
+    venv = make_sb3_vec_env("RFCHumanoid-Explicit-v0", 2, seed=0, num_threads=1, vector_info_details=True,
+                            residual_bodies=["root", "lfoot"], **kwargs)
+    single = gym.make("RFCHumanoid-Explicit-v0", residual_bodies=["root", "lfoot"], **kwargs)
+    venv.seed(7)
+    venv.reset()
+    single.reset(seed=7)
+    a = np.full((2,) + venv.action_space.shape, 0.3, dtype=np.float32)
+    _, _, _, infos = venv.step(a)
+    _, _, _, _, s_info = single.step(a[0])
+    shared = set(infos[0]) & set(s_info)
+    assert {"frame", "reward_pose", "residual_force", "contact_pos", "joint_torque"} <= shared
+    for key in shared:
+        mine, theirs = infos[0][key], s_info[key]
+        assert type(mine) is type(theirs), key
+        np.testing.assert_allclose(np.asarray(mine, dtype=float), np.asarray(theirs, dtype=float), rtol=1e-12, atol=1e-12, err_msg=key)
+    venv.close()

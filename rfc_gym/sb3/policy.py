@@ -57,6 +57,7 @@ __all__ = [
     "LRScaleMixin",
     "LRScaledAdam",
     "RFCPolicy",
+    "gaussian_log_prob",
 ]
 
 #: Actor (policy) learning rate of the RFC paper; use it as the algorithm's ``learning_rate``.
@@ -76,6 +77,16 @@ LR_SCALE_KEY = "lr_scale"
 #: Names given to the two param groups (stored in the group dict for inspection / logging).
 ACTOR_GROUP = "actor"
 CRITIC_GROUP = "critic"
+
+
+_HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
+
+
+def gaussian_log_prob(actions: th.Tensor, mean: th.Tensor, log_std: th.Tensor) -> th.Tensor:
+    """Log-density of a diagonal Gaussian, summed over the last axis (as ``torch.distributions.Normal``
+    computes it, then SB3's ``sum_independent_dims``)."""
+    var = th.exp(2.0 * log_std)
+    return (-((actions - mean) ** 2) / (2.0 * var) - log_std - _HALF_LOG_2PI).sum(dim=-1)
 
 
 class LRScaleMixin:
@@ -257,6 +268,33 @@ class RFCPolicy(ActorCriticPolicy):
         # dummy schedule whose initial value is 0 and no ratio could be derived from it.
         data.update(value_lr_ratio=self.value_lr_ratio, share_features_extractor=self.share_features_extractor)
         return data
+
+    # ------------------------------------------------------------------ rollout
+    def forward(self, obs: th.Tensor, deterministic: bool = False) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """Actions, values and log-probabilities for a batch of observations (the rollout's call).
+
+        The same Gaussian as SB3's ``DiagGaussianDistribution`` (``evaluate_actions`` in the
+        update still uses that class), written out because the std is fixed: building a
+        ``torch.distributions.Normal`` per call, with its argument validation, cost 0.84 vs
+        0.50 ms per 50-observation batch (BENCHMARKS.md, "Train throughput"), i.e. a third of
+        the rollout's policy time. The log-density is Normal's own formula, term for term.
+        """
+        features = self.extract_features(obs)
+        if self.share_features_extractor:
+            latent_pi, latent_vf = self.mlp_extractor(features)
+        else:
+            pi_features, vf_features = features
+            latent_pi = self.mlp_extractor.forward_actor(pi_features)
+            latent_vf = self.mlp_extractor.forward_critic(vf_features)
+        values = self.value_net(latent_vf)
+        mean = self.action_net(latent_pi)
+        log_std = self.log_std
+        if deterministic:
+            actions = mean
+        else:
+            actions = mean + th.randn_like(mean) * log_std.exp()
+        log_prob = gaussian_log_prob(actions, mean, log_std)
+        return actions.reshape((-1, *self.action_space.shape)), values, log_prob
 
     # ------------------------------------------------------------------ introspection
     @property

@@ -96,11 +96,14 @@ class RFCSB3VecEnv(VecEnv):
         self._ep_length += 1
         final_info = info.get("final_info", {})
         keys = [k for k in info if not k.startswith("_") and k not in ("final_obs", "final_info")]
+        # Each key's values and mask as Python lists, once per step (``tolist`` turns NumPy
+        # scalars into Python ones in C; per-element indexing cost ~0.5 ms per 50-env step).
+        columns = _columns(info, keys)
+        final_columns = _columns(final_info, keys) if dones.any() else []
         infos: list[dict[str, Any]] = []
-        for i in range(self.num_envs):
-            src = final_info if dones[i] else info
-            d = {k: _scalar(src[k][i]) for k in keys if k in src and src[f"_{k}"][i]}
-            if dones[i]:
+        for i, done in enumerate(dones.tolist()):
+            d = {k: values[i] for k, values, mask in (final_columns if done else columns) if mask[i]}
+            if done:
                 d["terminal_observation"] = info["final_obs"][i]
                 d["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
                 d["episode"] = {
@@ -152,7 +155,14 @@ class RFCSB3VecEnv(VecEnv):
         raise NotImplementedError("RFC humanoid envs do not render; record with rfc_gym.wrappers.RerunRecorder")
 
 
-def _scalar(v: Any) -> Any:
-    """NumPy scalars → Python scalars (infos are plain dicts, as from a single env)."""
-    return v.item() if isinstance(v, np.generic) else v
+def _columns(info: dict[str, Any], keys: list[str]) -> list[tuple[str, list[Any], list[bool]]]:
+    """``(key, values, mask)`` of the gymnasium vector ``info`` for each of ``keys`` it has, as
+    per-env lists (NumPy scalars become Python scalars: SB3 infos are plain dicts, as from a
+    single env)."""
+    return [(k, _rows(info[k]), info[f"_{k}"].tolist()) for k in keys if k in info]
+
+
+def _rows(values: np.ndarray) -> list[Any]:
+    # 1-D: Python scalars (or the objects of an object array); N-D: one array row per env.
+    return values.tolist() if values.ndim == 1 else list(values)
 
