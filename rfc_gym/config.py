@@ -85,12 +85,13 @@ class HumanoidConfig:
     :ivar friction: sliding friction of the ground and the humanoid's geoms.
     :ivar self_collision: let non-adjacent body parts collide (pairs that already overlap in the
         rest pose, or that are within two links of each other, are excluded).
-    :ivar solver: MuJoCo constraint solver, one of ``SOLVERS``. Both solve the same convex
-        soft-contact problem (the physics is the same up to the solver tolerance), but with this
-        humanoid's few contact rows PGS is much cheaper than MuJoCo's default Newton, whose every
-        iteration factors a 58 × 58 Hessian: 0.72× the time per 15-substep policy step on
-        training-like states and 0.63× lying on the floor with ~8 contacts; the two solvers'
-        qpos after one policy step differ by at most 8e-6 (BENCHMARKS.md, "Env step").
+    :ivar solver: MuJoCo constraint solver, one of ``rfc_gym.mocap.humanoid.SOLVERS``. All of
+        them solve the same convex soft-contact problem (the physics is the same up to the solver
+        tolerance: qpos after one policy step within 3e-6 of Newton's); PGS is the cheapest on the
+        states training visits, where this humanoid has a handful of contact rows and every
+        Newton iteration still factors a 58 × 58 Hessian: 0.87× Newton's time per policy step
+        (0.97× lying on the floor; CG is 0.76× there but 1.47× on training states). Measured by
+        ``benchmarks/solver.py`` (BENCHMARKS.md, "Constraint solver").
     """
 
     joints: dict[str, JointSpec] = field(default_factory=_default_joints)

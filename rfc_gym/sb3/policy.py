@@ -274,10 +274,10 @@ class RFCPolicy(ActorCriticPolicy):
         """Actions, values and log-probabilities for a batch of observations (the rollout's call).
 
         The same Gaussian as SB3's ``DiagGaussianDistribution`` (``evaluate_actions`` in the
-        update still uses that class), written out because the std is fixed: building a
-        ``torch.distributions.Normal`` per call, with its argument validation, cost 0.84 vs
-        0.50 ms per 50-observation batch (BENCHMARKS.md, "Train throughput"), i.e. a third of
-        the rollout's policy time. The log-density is Normal's own formula, term for term.
+        update still uses that class), written out because the std is fixed and building a
+        ``torch.distributions.Normal`` per call, with its argument validation, is a quarter of
+        the call: 0.66 vs 0.92 ms per 50-observation batch on one thread (BENCHMARKS.md, "Train
+        throughput"). The log-density is Normal's own formula, term for term.
         """
         features = self.extract_features(obs)
         if self.share_features_extractor:
