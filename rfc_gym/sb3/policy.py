@@ -275,9 +275,9 @@ class RFCPolicy(ActorCriticPolicy):
 
         The same Gaussian as SB3's ``DiagGaussianDistribution`` (``evaluate_actions`` in the
         update still uses that class), written out because the std is fixed and building a
-        ``torch.distributions.Normal`` per call, with its argument validation, is a quarter of
-        the call: 0.66 vs 0.92 ms per 50-observation batch on one thread (BENCHMARKS.md, "Train
-        throughput"). The log-density is Normal's own formula, term for term.
+        ``torch.distributions.Normal`` per call, with its argument validation, is a fifth of
+        the call: 0.57 vs 0.69 ms per 50-observation batch on one thread
+        (``benchmarks/policy_forward.py``). The log-density is Normal's own formula, term for term.
         """
         features = self.extract_features(obs)
         if self.share_features_extractor:
