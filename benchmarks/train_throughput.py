@@ -14,7 +14,8 @@ TensorBoard-scalar and checkpoint callbacks; checkpoints go to a temporary folde
 * flags that rebuild an earlier default for a before/after row in the same run: ``newton``
   (MuJoCo's Newton constraint solver instead of the default PGS, ``HumanoidConfig.solver``) and
   ``sb3fwd`` (SB3's own ``ActorCriticPolicy.forward`` in the rollout instead of
-  ``RFCPolicy.forward``).
+  ``RFCPolicy.forward``); and the opt-in ``bf16`` (``--compute-dtype bfloat16``: the policy's
+  layers multiply in bfloat16).
 
 Reported per iteration (means over the iterations): rollout wall time, split into the policy
 forward (the policy calls of the rollout), the base vector env's ``step_wait`` (physics, rewards,
@@ -57,9 +58,10 @@ CLIP = "cartwheel"
 PAPER_SAMPLES = 50_000
 #: Default rows: the default of the previous round (Newton solver, SB3's policy forward), the
 #: current default (50 envs, 1 torch thread in the rollout, every core in the update, PGS, the
-#: written-out forward) and SB3's SubprocVecEnv over 2 Gymnasium envs (one per core here).
-DEFAULT_ROWS = "fast:50:1/0:newton:sb3fwd,fast:50,subproc:2"
-ROW_FLAGS = ("newton", "sb3fwd")
+#: written-out forward), the same with bfloat16 matrix products (opt-in) and SB3's
+#: SubprocVecEnv over 2 Gymnasium envs (one per core here).
+DEFAULT_ROWS = "fast:50:1/0:newton:sb3fwd,fast:50,fast:50:bf16,subproc:2"
+ROW_FLAGS = ("newton", "sb3fwd", "bf16")
 
 
 @dataclass(frozen=True)
@@ -160,6 +162,7 @@ def run_row(row: Row, iterations: int, samples: int, seed: int) -> dict[str, Any
             n_envs=row.n_envs, n_steps=samples // row.n_envs, seed=seed, checkpoint_every=10**6,
             threads=row.rollout_threads, update_threads=row.update_threads or None, vec_env=row.kind,
             progress_bar=False, tensorboard=False, verbose=0, extra_callbacks=[timers], env_kwargs=env_kwargs,
+            compute_dtype="bfloat16" if "bf16" in row.flags else None,
         )
         result = train(cfg)
     others = (machine_busy_s() - busy0) - (own_cpu_s() - own0)

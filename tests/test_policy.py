@@ -194,6 +194,60 @@ def test_rollout_forward_is_the_fixed_std_gaussian():
     assert abs(noise.std() - 0.1) < 0.005 and abs(noise.mean()) < 0.005  # 4000 samples: σ/√n ≈ 0.0016
 
 
+def test_update_path_matches_sb3_in_float32():
+    """evaluate_actions, get_distribution and predict_values (ours) against SB3's own
+    ActorCriticPolicy methods on the same weights."""
+    from stable_baselines3.common.policies import ActorCriticPolicy
+
+    policy = make_model().policy
+    rng = np.random.default_rng(1)
+    obs = th.as_tensor(rng.normal(size=(256, 3)), dtype=th.float32)
+    actions = th.as_tensor(rng.uniform(-1, 1, size=(256, 1)), dtype=th.float32)
+    with th.no_grad():
+        values, log_prob, entropy = policy.evaluate_actions(obs, actions)
+        s_values, s_log_prob, s_entropy = ActorCriticPolicy.evaluate_actions(policy, obs, actions)
+        np.testing.assert_allclose(values.numpy(), s_values.numpy(), rtol=1e-6)
+        np.testing.assert_allclose(log_prob.numpy(), s_log_prob.numpy(), rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(entropy.numpy(), s_entropy.numpy(), rtol=1e-6)
+        # Entropy of N(μ, 0.1²) in one dimension: ½ ln(2πe · 0.01).
+        np.testing.assert_allclose(entropy.numpy(), 0.5 * math.log(2 * math.pi * math.e * 0.01), rtol=1e-6)
+        mode = policy.get_distribution(obs).mode()
+        np.testing.assert_allclose(mode.numpy(), ActorCriticPolicy.get_distribution(policy, obs).mode().numpy(), rtol=1e-6)
+        np.testing.assert_allclose(policy.predict_values(obs).numpy(), s_values.numpy(), rtol=1e-6)
+
+
+def test_bfloat16_compute(tmp_path):
+    """compute_dtype="bfloat16": the networks multiply in bfloat16 (the mean moves by about
+    bfloat16's resolution from the float32 one, no more), the rollout and the update evaluate
+    the same function (PPO's ratio starts at 1), outputs are float32, it survives save/load."""
+    model = make_model(compute_dtype="bfloat16")
+    policy = model.policy
+    reference = make_model().policy  # float32 twin with the same weights
+    reference.load_state_dict(policy.state_dict())
+    obs = th.as_tensor(np.random.default_rng(2).normal(size=(512, 3)), dtype=th.float32)
+    with th.no_grad():
+        actions, values, log_prob = policy(obs)
+        assert actions.dtype == values.dtype == log_prob.dtype == th.float32
+        v, lp, _ = policy.evaluate_actions(obs, actions)
+        np.testing.assert_allclose(lp.numpy(), log_prob.numpy(), rtol=0, atol=1e-5)
+        np.testing.assert_allclose(v.numpy(), values.numpy(), rtol=0, atol=1e-6)
+        low = policy.get_distribution(obs).mode()
+        high = reference.get_distribution(obs).mode()
+        diff = (low - high).abs().max().item()
+        # Three bfloat16-rounded layers: errors of a few 2^-8 relative, but not zero.
+        assert 0.0 < diff < 0.05 * max(high.abs().max().item(), 1e-3)
+    model.learn(64)  # trains in bfloat16 without dtype errors
+    model.save(tmp_path / "m.zip")
+    loaded = PPO.load(tmp_path / "m.zip", device="cpu")
+    assert loaded.policy.compute_dtype == "bfloat16"
+    with th.no_grad():
+        np.testing.assert_array_equal(
+            loaded.policy.get_distribution(obs).mode().numpy(), model.policy.get_distribution(obs).mode().numpy()
+        )
+    with pytest.raises(ValueError, match="compute_dtype must be one of float32, bfloat16"):
+        make_model(compute_dtype="float16")
+
+
 def test_gsde_refused():
     with pytest.raises(ValueError, match="use_sde"):
         PPO(RFCPolicy, gym.make("Pendulum-v1"), use_sde=True, n_steps=64, batch_size=64, device="cpu")

@@ -222,6 +222,18 @@ def test_changed_observation_shape_refused(one_iteration_run: Path, tmp_path: Pa
         train(tiny(run, timesteps=2 * PER_ITER, resume=True))
 
 
+def test_compute_dtype_trains_resumes_and_is_kept(one_iteration_run: Path, tmp_path: Path):
+    assert read_checkpoint(one_iteration_run).manifest["compute_dtype"] == "float32"
+    run = copy_run(one_iteration_run, tmp_path)
+    with pytest.raises(CheckpointError, match="compute_dtype=float32"):
+        train(tiny(run, timesteps=2 * PER_ITER, resume=True, compute_dtype="bfloat16"))
+    fresh = train(tiny(tmp_path / "bf16", timesteps=PER_ITER, compute_dtype="bfloat16"))
+    assert fresh.model.policy.compute_dtype == "bfloat16"
+    assert fresh.checkpoint.manifest["compute_dtype"] == "bfloat16"
+    resumed = train(tiny(tmp_path / "bf16", timesteps=2 * PER_ITER, resume=True))  # keeps the run's dtype
+    assert resumed.model.policy.compute_dtype == "bfloat16" and resumed.model.num_timesteps == 2 * PER_ITER
+
+
 def test_resume_without_checkpoint_refused(tmp_path: Path):
     with pytest.raises(CheckpointError, match="no checkpoint"):
         train(tiny(tmp_path / "empty", timesteps=PER_ITER, resume=True))

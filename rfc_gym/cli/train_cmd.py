@@ -95,6 +95,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--update-threads", type=_positive, default=None,
                    help="torch CPU threads during the PPO update (default: every usable core; 1 is faster "
                    "when other jobs keep the cores busy)")
+    p.add_argument("--compute-dtype", choices=("float32", "bfloat16"), default=None,
+                   help="dtype the policy's layers multiply in (default: the YAML's, float32; bfloat16 about halves "
+                   "the PPO update on CPUs with AMX/AVX512-BF16 and is slower elsewhere)")
     p.add_argument("--config", type=Path, default=None, help="hyper-parameter YAML (default: $RFC_GYM_PPO_CONFIG, else the source tree's "
                    "zoo_configs/ppo.yml, else the installed <prefix>/share/rfc_gym/ppo.yml)")
     p.add_argument("--env-kwarg", type=_env_kwarg, action="append", default=[], metavar="KEY=VALUE",
@@ -128,7 +131,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     cfg = TrainConfig(
         env_id=args.env, clip=args.clip, out_dir=out, timesteps=args.timesteps, n_envs=args.n_envs,
         n_steps=args.n_steps, batch_size=args.batch_size, seed=args.seed, checkpoint_every=args.checkpoint_every,
-        resume=args.resume, threads=args.threads, update_threads=args.update_threads, cvae=args.cvae,
+        resume=args.resume, threads=args.threads, update_threads=args.update_threads,
+        compute_dtype=args.compute_dtype, cvae=args.cvae,
         config=args.config, env_kwargs=dict(args.env_kwarg),
         vec_env=args.vec_env, progress_bar=not args.no_progress, verbose=0 if args.quiet else 1,
     )

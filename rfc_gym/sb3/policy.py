@@ -28,6 +28,16 @@ What the paper specifies, and how each point is realised here:
   training); the ratio is then ``value_lr / learning_rate(progress_remaining=1)`` and a schedule
   scales both alike.
 
+* **Optional bfloat16 matrix products** (``compute_dtype="bfloat16"``, not the default): every
+  network evaluation (rollout, update, ``predict``) runs under ``torch.autocast`` with bfloat16,
+  so the linear layers multiply in bfloat16 (fp32 accumulation, fp32 weights, fp32 optimizer);
+  the Gaussian's log-density, the losses and everything after the networks stay float32. The
+  rollout and the update evaluate the same function, so PPO's ratio is exact at the start of an
+  update. On CPUs with AMX / AVX512-BF16 the PPO update takes about half the time
+  (BENCHMARKS.md, "Train throughput"); elsewhere bfloat16 is emulated and slower. It changes the
+  policy's numerics (the action mean carries ~3 significant digits, against a 0.1 std), so it is
+  opt-in and float32 reproduces the paper's setting.
+
 RL Zoo (rl_zoo3 2.9) imports a policy given as a dotted path and ``eval``\\ s a
 ``policy_kwargs`` string in a namespace that has ``nn`` and ``th``::
 
@@ -44,8 +54,8 @@ from typing import Any
 
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.distributions import DiagGaussianDistribution
-from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.distributions import DiagGaussianDistribution, Distribution
+from stable_baselines3.common.policies import ActorCriticPolicy, BaseModel
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
@@ -54,6 +64,7 @@ __all__ = [
     "PAPER_VALUE_LR",
     "PAPER_ACTION_STD",
     "PAPER_NET_ARCH",
+    "COMPUTE_DTYPES",
     "LRScaleMixin",
     "LRScaledAdam",
     "RFCPolicy",
@@ -71,6 +82,9 @@ PAPER_NET_ARCH: dict[str, list[int]] = {"pi": [512, 256], "vf": [512, 256]}
 #: Adam epsilon SB3 uses for its own default Adam (it only applies it to ``th.optim.Adam``
 #: itself, so we apply it to our subclass explicitly to keep SB3's numerics).
 SB3_ADAM_EPS: float = 1e-5
+
+#: ``compute_dtype`` values: the dtype of the networks' matrix products.
+COMPUTE_DTYPES: dict[str, th.dtype] = {"float32": th.float32, "bfloat16": th.bfloat16}
 
 #: Name of the per-param-group multiplier honoured by :class:`LRScaleMixin`.
 LR_SCALE_KEY = "lr_scale"
@@ -143,6 +157,8 @@ class RFCPolicy(ActorCriticPolicy):
     :param activation_fn: default ``nn.ReLU``.
     :param log_std_init: log of the fixed action std (default ``ln 0.1``); never trained.
     :param share_features_extractor: default False (actor and critic share nothing).
+    :param compute_dtype: ``"float32"`` (default) or ``"bfloat16"``: the dtype the actor's and
+        critic's layers multiply in (``torch.autocast``); see the module docstring.
     :param optimizer_class: must honour ``lr_scale`` (subclass :class:`LRScaleMixin`);
         default :class:`LRScaledAdam`.
     Other arguments are those of ``ActorCriticPolicy``; gSDE (``use_sde=True``) is refused because
@@ -161,6 +177,7 @@ class RFCPolicy(ActorCriticPolicy):
         value_lr: float | None = None,
         log_std_init: float = math.log(PAPER_ACTION_STD),
         share_features_extractor: bool = False,
+        compute_dtype: str = "float32",
         use_sde: bool = False,
         optimizer_class: type[th.optim.Optimizer] = LRScaledAdam,
         optimizer_kwargs: dict[str, Any] | None = None,
@@ -182,6 +199,9 @@ class RFCPolicy(ActorCriticPolicy):
                 "critic would train at the actor's learning rate. Use "
                 "rfc_gym.sb3.policy.LRScaledAdam, or a class deriving from LRScaleMixin."
             )
+        if compute_dtype not in COMPUTE_DTYPES:
+            raise ValueError(f"compute_dtype must be one of {', '.join(COMPUTE_DTYPES)}, got {compute_dtype!r}.")
+        self.compute_dtype = compute_dtype
         if value_lr_ratio is not None and value_lr is not None:
             raise ValueError(
                 f"Give either value_lr_ratio ({value_lr_ratio}) or value_lr ({value_lr}), not both."
@@ -266,28 +286,41 @@ class RFCPolicy(ActorCriticPolicy):
         data = super()._get_constructor_parameters()
         # The resolved ratio is saved (not value_lr), because a policy loaded on its own gets a
         # dummy schedule whose initial value is 0 and no ratio could be derived from it.
-        data.update(value_lr_ratio=self.value_lr_ratio, share_features_extractor=self.share_features_extractor)
+        data.update(
+            value_lr_ratio=self.value_lr_ratio,
+            share_features_extractor=self.share_features_extractor,
+            compute_dtype=self.compute_dtype,
+        )
         return data
 
-    # ------------------------------------------------------------------ rollout
+    # ------------------------------------------------------------------ network evaluation
+    def _heads(self, obs: th.Tensor, actor: bool = True, critic: bool = True) -> tuple[th.Tensor | None, th.Tensor | None]:
+        """The action mean and the value of ``obs`` (float32; None for a head not asked for),
+        evaluated in ``compute_dtype``. Every path (rollout, update, predict) comes here, so
+        they all evaluate the same function."""
+        lowp = self.compute_dtype != "float32"
+        with th.autocast(self.device.type, dtype=COMPUTE_DTYPES[self.compute_dtype], enabled=lowp):
+            if self.share_features_extractor:
+                pi_features = vf_features = BaseModel.extract_features(self, obs, self.features_extractor)
+            else:
+                pi_features = BaseModel.extract_features(self, obs, self.pi_features_extractor) if actor else None
+                vf_features = BaseModel.extract_features(self, obs, self.vf_features_extractor) if critic else None
+            mean = self.action_net(self.mlp_extractor.forward_actor(pi_features)) if actor else None
+            values = self.value_net(self.mlp_extractor.forward_critic(vf_features)) if critic else None
+        if lowp:
+            mean = mean.float() if mean is not None else None
+            values = values.float() if values is not None else None
+        return mean, values
+
     def forward(self, obs: th.Tensor, deterministic: bool = False) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         """Actions, values and log-probabilities for a batch of observations (the rollout's call).
 
-        The same Gaussian as SB3's ``DiagGaussianDistribution`` (``evaluate_actions`` in the
-        update still uses that class), written out because the std is fixed and building a
-        ``torch.distributions.Normal`` per call, with its argument validation, is a fifth of
-        the call: 0.57 vs 0.69 ms per 50-observation batch on one thread
-        (``benchmarks/policy_forward.py``). The log-density is Normal's own formula, term for term.
+        The same Gaussian as SB3's ``DiagGaussianDistribution``, written out because the std is
+        fixed and building a ``torch.distributions.Normal`` per call, with its argument
+        validation, is a fifth of the call: 0.57 vs 0.69 ms per 50-observation batch on one
+        thread (``benchmarks/policy_forward.py``). The log-density is Normal's own formula.
         """
-        features = self.extract_features(obs)
-        if self.share_features_extractor:
-            latent_pi, latent_vf = self.mlp_extractor(features)
-        else:
-            pi_features, vf_features = features
-            latent_pi = self.mlp_extractor.forward_actor(pi_features)
-            latent_vf = self.mlp_extractor.forward_critic(vf_features)
-        values = self.value_net(latent_vf)
-        mean = self.action_net(latent_pi)
+        mean, values = self._heads(obs)
         log_std = self.log_std
         if deterministic:
             actions = mean
@@ -295,6 +328,24 @@ class RFCPolicy(ActorCriticPolicy):
             actions = mean + th.randn_like(mean) * log_std.exp()
         log_prob = gaussian_log_prob(actions, mean, log_std)
         return actions.reshape((-1, *self.action_space.shape)), values, log_prob
+
+    def evaluate_actions(self, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """Values, log-probabilities of ``actions`` and entropies (the update's call), with the
+        rollout's formula. The entropy of the fixed-std Gaussian is a constant per sample."""
+        mean, values = self._heads(obs)
+        log_std = self.log_std
+        log_prob = gaussian_log_prob(actions, mean, log_std)
+        entropy = (0.5 + _HALF_LOG_2PI + log_std).sum().expand(mean.shape[0])
+        return values, log_prob, entropy
+
+    def get_distribution(self, obs: th.Tensor) -> Distribution:
+        """The action distribution of ``obs`` (SB3's ``predict`` samples it or takes its mode)."""
+        mean, _ = self._heads(obs, critic=False)
+        return self.action_dist.proba_distribution(mean, self.log_std)
+
+    def predict_values(self, obs: th.Tensor) -> th.Tensor:
+        _, values = self._heads(obs, actor=False)
+        return values
 
     # ------------------------------------------------------------------ introspection
     @property

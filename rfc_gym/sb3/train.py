@@ -51,6 +51,7 @@ from rfc_gym.sb3.checkpoint import (
     read_checkpoint,
     save_checkpoint,
 )
+from rfc_gym.sb3.policy import RFCPolicy
 from rfc_gym.sb3.vec_regularizer import VecResidualRegularizer, residual_layout
 
 __all__ = [
@@ -430,6 +431,10 @@ class TrainConfig:
     :ivar threads: torch CPU threads during the rollout (default :data:`DEFAULT_ROLLOUT_THREADS`);
         None: leave torch's thread count alone in both phases (and ignore ``update_threads``).
     :ivar update_threads: torch CPU threads during the PPO update (None: every usable core).
+    :ivar compute_dtype: ``"float32"`` or ``"bfloat16"``: the dtype the policy's networks multiply
+        in (``RFCPolicy``'s ``compute_dtype``; bfloat16 halves the update on CPUs with AMX, see
+        :mod:`rfc_gym.sb3.policy`). None: the YAML's ``policy_kwargs`` (default float32); on
+        ``resume`` the run's own, and a different value is refused.
     :ivar cvae: a CVAE (``rfc-gym cvae train`` output directory or its ``cvae.pt``): train the
         extended motion synthesis, i.e. ``env_id``'s synthesis id (:func:`synthesis_env_id`)
         with ``cvae_model`` = this path, resolved. On ``resume`` None means the run's own CVAE.
@@ -447,6 +452,7 @@ class TrainConfig:
     resume: bool = False
     threads: int | None = DEFAULT_ROLLOUT_THREADS
     update_threads: int | None = None
+    compute_dtype: str | None = None
     cvae: Path | None = None
     config: Path | None = None
     env_kwargs: dict[str, Any] = field(default_factory=dict)
@@ -580,8 +586,23 @@ def train(cfg: TrainConfig) -> TrainResult:
         model.set_random_seed(run_seed)
         model.tensorboard_log = tb_dir
         model.verbose = cfg.verbose
+        saved_dtype = getattr(model.policy, "compute_dtype", "float32")
+        if cfg.compute_dtype is not None and cfg.compute_dtype != saved_dtype:
+            venv.close()
+            raise CheckpointError(
+                f"{run_dir} was trained with compute_dtype={saved_dtype}; --resume cannot switch it to "
+                f"{cfg.compute_dtype} (the policy would change). Drop --compute-dtype or start a new run."
+            )
     else:
-        model = PPO(hp.policy, venv, seed=seed, device=cfg.device, tensorboard_log=tb_dir, verbose=cfg.verbose, **hp.ppo_kwargs)
+        ppo_kwargs = dict(hp.ppo_kwargs)
+        if cfg.compute_dtype is not None:
+            if not (isinstance(hp.policy, type) and issubclass(hp.policy, RFCPolicy)):
+                venv.close()
+                raise ValueError(
+                    f"--compute-dtype needs the YAML's policy to be rfc_gym.sb3.policy.RFCPolicy, got {hp.policy!r}."
+                )
+            ppo_kwargs["policy_kwargs"] = {**(ppo_kwargs.get("policy_kwargs") or {}), "compute_dtype": cfg.compute_dtype}
+        model = PPO(hp.policy, venv, seed=seed, device=cfg.device, tensorboard_log=tb_dir, verbose=cfg.verbose, **ppo_kwargs)
 
     meta = {
         "env_id": env_id,
@@ -599,6 +620,7 @@ def train(cfg: TrainConfig) -> TrainResult:
         "hyperparams": _json_safe(hp.raw),
         "hyperparams_entry": hp.entry,
         "vec_env": type(base).__name__,
+        "compute_dtype": getattr(model.policy, "compute_dtype", "float32"),
         "rfc_gym_version": rfc_gym.__version__,
     }
 
