@@ -428,3 +428,32 @@ def test_resolve_env_routes_every_residual_mode(tmp_path: Path, monkeypatch):
     assert resolve_env(ENV_ID, absolute, {"cvae_model": "cvae"}) == (SYNTH_ID, {"cvae_model": absolute})
     with pytest.raises(ValueError, match="two CVAEs"):
         resolve_env(ENV_ID, "cvae", {"cvae_model": "other"})
+
+
+def test_tensorboard_callback_means_by_hand():
+    """The per-iteration scalars are plain means over the rollout's steps and envs."""
+    from types import SimpleNamespace
+
+    from rfc_gym.sb3.callbacks import RFCTensorboardCallback
+
+    recorded: dict[str, float] = {}
+    cb = RFCTensorboardCallback()
+    cb.model = SimpleNamespace(logger=SimpleNamespace(record=lambda k, v: recorded.__setitem__(k, v)))
+    cb._on_rollout_start()
+    steps = [
+        ([{"reward_pose": 0.2, "unstable": False, "residual_force": np.array([[3.0, 4.0, 0.0]])},
+          {"reward_pose": np.float64(0.4), "unstable": True, "residual_force": np.array([[0.0, 0.0, 1.0]])}],
+         [False, True]),
+        ([{"reward_pose": 0.6, "unstable": False, "reward_note": "not a number"},
+          {"reward_pose": 1.0, "unstable": False}],
+         [False, False]),
+    ]
+    for infos, dones in steps:
+        cb.locals = {"infos": infos, "dones": np.array(dones)}
+        cb._on_step()
+    cb._on_rollout_end()
+    assert recorded["rfc/reward_pose"] == pytest.approx((0.2 + 0.4 + 0.6 + 1.0) / 4)
+    assert recorded["rfc/unstable_rate"] == pytest.approx(1 / 4)
+    assert recorded["rfc/residual_force_n"] == pytest.approx((5.0 + 1.0) / 2)  # ‖(3,4,0)‖, ‖(0,0,1)‖
+    assert recorded["rfc/episode_length"] == 1.0  # env 1 ended after its first step
+    assert "rfc/reward_note" not in recorded

@@ -162,6 +162,10 @@ class ResidualActionLayout:
         return force, torque
 
 
+# Info values averaged as scalars (Python and NumPy numbers).
+_SCALAR_TYPES = (float, int, np.floating, np.integer)
+
+
 class RFCTensorboardCallback(BaseCallback):
     """Logs per-iteration means of the RFC env's diagnostics to the SB3 logger (TensorBoard).
 
@@ -211,21 +215,26 @@ class RFCTensorboardCallback(BaseCallback):
             self._current_lengths = np.zeros(len(infos), dtype=np.int64)
         self._current_lengths += 1
         from_actions = self.residual is not None and not any("residual_force" in info for info in infos[:1])
+        sums, counts = self._sums, self._counts
         if from_actions and self.residual is not None and "clipped_actions" in self.locals:
             forces, torques = self.residual.norms(np.asarray(self.locals["clipped_actions"]))
-            for f, t in zip(forces, torques):
-                self._add("residual_force_n", float(f))
-                self._add("residual_torque_nm", float(t))
+            for name, values in (("residual_force_n", forces), ("residual_torque_nm", torques)):
+                sums[name] += float(values.sum())
+                counts[name] += len(values)
+        # Runs every step over every env's info (50 dicts per step in training): plain loops on
+        # the dicts' items, no per-value NumPy calls.
         for info in infos:
             for key, value in info.items():
-                if key.startswith(REWARD_PREFIX) and isinstance(value, (float, int, np.floating, np.integer)):
-                    self._add(key, float(value))
+                if key.startswith(REWARD_PREFIX) and isinstance(value, _SCALAR_TYPES):
+                    sums[key] += float(value)
+                    counts[key] += 1
             for key, name in (("residual_force", "residual_force_n"), ("residual_torque", "residual_torque_nm")):
                 vectors = info.get(key)
                 if vectors is not None and np.size(vectors):
                     self._add(name, float(np.linalg.norm(np.reshape(vectors, (-1, 3)), axis=-1).mean()))
             if "unstable" in info:
-                self._add("unstable_rate", float(bool(info["unstable"])))
+                sums["unstable_rate"] += float(bool(info["unstable"]))
+                counts["unstable_rate"] += 1
         for i in np.flatnonzero(dones):
             self._episode_lengths.append(int(self._current_lengths[i]))
             self._current_lengths[i] = 0
