@@ -6,6 +6,9 @@ Each variant trains with ``rfc-gym train``'s code path (the YAML's hyper-paramet
 in ``--out/<env id>``; an interrupted benchmark resumes where it stopped when run again), then
 is evaluated with ``rfc-gym eval``'s code (deterministic rollouts from frame 0 and from random
 frames). The table shows the three side by side.
+
+``--variants`` picks which ids to train and in which order (default: all three; e.g. the
+baseline right after the first RFC variant, when the budget may run out before the third).
 """
 
 from __future__ import annotations
@@ -24,6 +27,14 @@ from rfc_gym.sb3.evaluate import evaluate, finite_or_none
 from rfc_gym.sb3.train import DEFAULT_ROLLOUT_THREADS, ENV_IDS, TrainConfig, train
 
 
+def _variants(text: str) -> list[str]:
+    ids = [t.strip() for t in text.split(",") if t.strip()]
+    unknown = [i for i in ids if i not in ENV_IDS]
+    if unknown or not ids:
+        raise argparse.ArgumentTypeError(f"unknown env ids {unknown or ids}; choose from {', '.join(ENV_IDS)}")
+    return ids
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--clip", default="cartwheel")
@@ -36,10 +47,12 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=DEFAULT_ROLLOUT_THREADS,
                         help="torch CPU threads in the rollout (the update uses every core)")
     parser.add_argument("--json", type=Path, default=None, help="also write the reports to this JSON file")
+    parser.add_argument("--variants", type=_variants, default=list(ENV_IDS),
+                        help=f"comma-separated env ids, trained in this order (default: {','.join(ENV_IDS)})")
     args = parser.parse_args()
 
     reports = {}
-    for env_id in ENV_IDS:
+    for env_id in args.variants:
         run_dir = args.out / f"{env_id}-{args.clip}-s{args.seed}"
         done = find_checkpoint(run_dir) is not None and read_checkpoint(run_dir).num_timesteps >= args.timesteps
         if not done:
@@ -52,7 +65,7 @@ def main() -> None:
 
     table = Table(title=f"{args.clip}: {args.timesteps} samples per variant, seed {args.seed}")
     table.add_column("metric")
-    columns = [(env_id, mode) for env_id in ENV_IDS for mode in ("frame0", "random")]
+    columns = [(env_id, mode) for env_id in ENV_IDS if env_id in reports for mode in ("frame0", "random")]
     for env_id, mode in columns:
         table.add_column(f"{env_id.split('-')[1]}\n{mode}", justify="right")
     for key, label in TABLE_METRICS:
