@@ -17,6 +17,9 @@
 # rollout samples/s against 1 420 with 16 envs on 2 cores (larger policy batches, 3x fewer SB3
 # steps; BENCHMARKS.md "Train throughput"); 1000 steps per env still cover 5 cartwheels (196
 # frames). RL Zoo steps the 50 envs in one process with DummyVecEnv.
+# On CPUs with AMX / AVX512-BF16, policy_kwargs "dict(value_lr_ratio=6.0, compute_dtype='bfloat16')"
+# (or rfc-gym train --compute-dtype bfloat16) makes the policy's layers multiply in bfloat16,
+# about halving the PPO update; float32, the default, is the paper's setting.
 # NB: floats in exponent notation need !!float (PyYAML reads a bare 5e-5 as a string).
 
 RFCHumanoid-Implicit-v0: &rfc_ppo
