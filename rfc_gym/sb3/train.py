@@ -178,25 +178,23 @@ def find_config(path: str | os.PathLike | None = None) -> Path:
     )
 
 
+def _same_mode_id(env_id: str, targets: dict[str, str]) -> str:
+    """The id in ``targets`` (id → residual mode) with ``env_id``'s residual mode."""
+    modes = {**rfc_gym.ENV_IDS, **rfc_gym.SYNTHESIS_ENV_IDS}
+    if env_id not in modes:
+        raise ValueError(f"unknown env id {env_id!r}; valid: {', '.join(TRAIN_ENV_IDS)}.")
+    return next(t for t, m in targets.items() if m == modes[env_id])
+
+
 def synthesis_env_id(env_id: str) -> str:
     """The synthesis id with ``env_id``'s residual mode (``RFCHumanoid-Implicit-v0`` →
     ``RFCHumanoidSynthesis-Implicit-v0``); a synthesis id maps to itself."""
-    if env_id in SYNTHESIS_ENV_IDS:
-        return env_id
-    if env_id not in ENV_IDS:
-        raise ValueError(f"unknown env id {env_id!r}; valid: {', '.join(TRAIN_ENV_IDS)}.")
-    mode = rfc_gym.ENV_IDS[env_id]
-    return next(s for s, m in rfc_gym.SYNTHESIS_ENV_IDS.items() if m == mode)
+    return _same_mode_id(env_id, rfc_gym.SYNTHESIS_ENV_IDS)
 
 
 def base_env_id(env_id: str) -> str:
     """The RFC (mocap) id with ``env_id``'s residual mode; an RFC id maps to itself."""
-    if env_id in ENV_IDS:
-        return env_id
-    if env_id not in SYNTHESIS_ENV_IDS:
-        raise ValueError(f"unknown env id {env_id!r}; valid: {', '.join(TRAIN_ENV_IDS)}.")
-    mode = rfc_gym.SYNTHESIS_ENV_IDS[env_id]
-    return next(b for b, m in rfc_gym.ENV_IDS.items() if m == mode)
+    return _same_mode_id(env_id, rfc_gym.ENV_IDS)
 
 
 def hyperparams_entry(env_id: str, entries: Any) -> str | None:
