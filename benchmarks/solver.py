@@ -18,7 +18,11 @@ to Newton (within a round every state is stepped by every solver in turn, so a l
 shared machine hits all of them); and the largest and median |Δqpos| (m or rad) after one policy
 step from the same state against Newton.
 
-    RFC_GYM_DATA_DIR=/work/shared/cmu_mocap python benchmarks/solver.py --clip cartwheel
+    RFC_GYM_DATA_DIR=/work/shared/cmu_mocap python benchmarks/solver.py --clip cartwheel [--options]
+
+``--options`` adds rows for the default PGS model with one more MuJoCo option changed
+(midphase off, dense constraint Jacobians, the explicit Euler integrator instead of
+implicitfast), with their time relative to PGS ("x PGS").
 """
 
 from __future__ import annotations
@@ -101,12 +105,23 @@ def end_states(m: mujoco.MjModel, states: list[np.ndarray], frame_skip: int) -> 
     return np.array(out)
 
 
+#: ``--options``: the default PGS model with one more MuJoCo option changed, to see which of them
+#: could make the physics cheaper and whether they change it (name → function editing ``opt``).
+OPTION_VARIANTS = {
+    "pgs+nomidphase": lambda opt: setattr(opt, "disableflags", opt.disableflags | mujoco.mjtDisableBit.mjDSBL_MIDPHASE),
+    "pgs+dense": lambda opt: setattr(opt, "jacobian", mujoco.mjtJacobian.mjJAC_DENSE),
+    "pgs+euler": lambda opt: setattr(opt, "integrator", mujoco.mjtIntegrator.mjINT_EULER),
+}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--clip", default="cartwheel")
     parser.add_argument("--states", type=int, default=400, help="states per set")
     parser.add_argument("--repeats", type=int, default=9)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--options", action="store_true",
+                        help=f"also time the PGS model with other MuJoCo options: {', '.join(OPTION_VARIANTS)}")
     args = parser.parse_args()
 
     base, train = training_states(args.clip, args.states, args.seed)
@@ -117,9 +132,14 @@ def main() -> None:
         m = copy.deepcopy(base)
         m.opt.solver = solver
         models[name] = m
+    if args.options:
+        for name, edit in OPTION_VARIANTS.items():
+            m = copy.deepcopy(models["pgs"])
+            edit(m.opt)
+            models[name] = m
     print(f"{ENV_ID} / {args.clip}: {args.states} states per set, {args.repeats} rounds, "
           f"frame_skip {frame_skip}; load before {os.getloadavg()[0]:.2f}")
-    print(f"{'states':9s} {'solver':7s} {'ms/step':>8s} {'x Newton':>9s} {'max |dqpos|':>12s} {'median |dqpos|':>15s}")
+    print(f"{'states':9s} {'solver':15s} {'ms/step':>8s} {'x Newton':>9s} {'x PGS':>6s} {'max |dqpos|':>12s} {'median |dqpos|':>15s}")
     for set_name, states in sets.items():
         times: dict[str, list[float]] = {n: [] for n in models}
         for _ in range(args.repeats):
@@ -129,7 +149,8 @@ def main() -> None:
         for n, m in models.items():
             dev = np.abs(end_states(m, states, frame_skip) - ref).max(axis=1)
             ratio = statistics.median(t / b for t, b in zip(times[n], times["newton"]))
-            print(f"{set_name:9s} {n:7s} {statistics.median(times[n]) * 1e3:8.3f} {ratio:9.3f} "
+            ratio_pgs = statistics.median(t / b for t, b in zip(times[n], times["pgs"]))
+            print(f"{set_name:9s} {n:15s} {statistics.median(times[n]) * 1e3:8.3f} {ratio:9.3f} {ratio_pgs:6.3f} "
                   f"{dev.max():12.2e} {np.median(dev):15.2e}")
     print(f"load after {os.getloadavg()[0]:.2f}")
 

@@ -143,7 +143,9 @@ def build_humanoid(
     spec.option.timestep = config.timestep
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     # MuJoCo's "auto" picks dense constraint Jacobians below 60 dofs (nv = 58 here), but this
-    # tree is sparse: measured 0.55 vs 0.77 ms per 15-substep policy step (BENCHMARKS.md).
+    # tree is sparse: with the Newton solver sparse took 0.55 vs 0.77 ms per 15-substep policy
+    # step. With PGS (the default) the two are within 2 % on training states (BENCHMARKS.md,
+    # "Constraint solver", --options), so sparse stays.
     spec.option.jacobian = mujoco.mjtJacobian.mjJAC_SPARSE
     spec.option.solver = SOLVERS[config.solver]
     spec.stat.extent = 2.0
