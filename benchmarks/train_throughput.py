@@ -21,8 +21,11 @@ Reported per iteration (means over the iterations): rollout wall time, split int
 forward (the policy calls of the rollout), the base vector env's ``step_wait`` (physics, rewards,
 observations; for SubprocVecEnv the wait for the workers) and the rest (SB3's buffer, VecNormalize,
 the regulariser, VecMonitor, callbacks); the update; and samples / (rollout + update) seconds.
-"other procs" is the CPU time the rest of the machine used while the row ran (all CPUs' busy
-time from /proc/stat minus this process's and its children's): near 0 means the timing is clean.
+"rollout CPU use" is this process's CPU time during the rollouts over (cores × their wall time);
+1 minus it is the share of core time the rollout left idle (serial Python, waits for the GIL);
+"—" for SubprocVecEnv, whose live workers' CPU time the parent cannot see. "other procs" is the
+CPU time the rest of the machine used while the row ran (all CPUs' busy time from /proc/stat
+minus this process's and its children's): near 0 means the timing is clean.
 
     flock /tmp/rfc_bench.lock python benchmarks/train_throughput.py              # the BENCHMARKS.md table
     python benchmarks/train_throughput.py --iterations 1 --samples 10000 --rows fast:16,fast:50
@@ -135,6 +138,11 @@ class PhaseTimers(BaseCallback):
         self.forward_s = [0.0]
         self.env_s = [0.0]
         self.sb3_forward = sb3_forward
+        # This process's CPU seconds and wall seconds summed over the rollouts (SB3's
+        # rollout-start / rollout-end callbacks bracket collect_rollouts).
+        self.rollout_cpu_s = 0.0
+        self.rollout_wall_s = 0.0
+        self._start = (0.0, 0.0)
 
     def _on_training_start(self) -> None:
         if self.sb3_forward:
@@ -145,6 +153,14 @@ class PhaseTimers(BaseCallback):
         while isinstance(venv, VecEnvWrapper):
             venv = venv.venv
         _timed(venv, "step_wait", self.env_s)
+
+    def _on_rollout_start(self) -> None:
+        self._start = (own_cpu_s(), time.perf_counter())
+
+    def _on_rollout_end(self) -> None:
+        cpu0, wall0 = self._start
+        self.rollout_cpu_s += own_cpu_s() - cpu0
+        self.rollout_wall_s += time.perf_counter() - wall0
 
     def _on_step(self) -> bool:
         return True
@@ -184,6 +200,10 @@ def run_row(row: Row, iterations: int, samples: int, seed: int) -> dict[str, Any
         "rollout_per_s": done / max(rollout, 1e-9),
         "samples_per_s": done / max(rollout + update, 1e-9),
         "others_cpu_s": others,
+        # Share of the machine's cores this process kept busy during the rollouts; SubprocVecEnv's
+        # workers are live children whose CPU time os.times() does not see, hence None.
+        "rollout_cpu_use": (timers.rollout_cpu_s / (usable_cores() * timers.rollout_wall_s)
+                            if row.kind != "subproc" and timers.rollout_wall_s > 0 else None),
         "history": history,
     }
 
@@ -207,16 +227,16 @@ def main() -> None:
         f"load before {load[0]:.2f}"
     )
     columns = ("config", "vec env", "rollout s", "policy fwd s", "env step s", "other s", "update s",
-               "rollout samples/s", "samples/s", "other procs CPU s")
+               "rollout samples/s", "samples/s", "rollout CPU use", "other procs CPU s")
     for col in columns:
         table.add_column(col, justify="left" if col in ("config", "vec env") else "right")
     for r in results:
         table.add_row(
             r["label"], r["vec_env"], f"{r['rollout_s']:.2f}", f"{r['forward_s']:.2f}", f"{r['env_s']:.2f}",
             f"{r['other_s']:.2f}", f"{r['update_s']:.2f}", f"{r['rollout_per_s']:.0f}", f"{r['samples_per_s']:.0f}",
-            f"{r['others_cpu_s']:.1f}",
+            "—" if r["rollout_cpu_use"] is None else f"{r['rollout_cpu_use']:.2f}", f"{r['others_cpu_s']:.1f}",
         )
-    Console(width=180).print(table)
+    Console(width=200).print(table)
     for r in results:
         per_iter = ", ".join(f"{s / max(ro, 1e-9):.0f}" for s, ro, _ in r["history"])
         print(f"{r['label']}: rollout samples/s per iteration {per_iter}")
