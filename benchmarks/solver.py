@@ -39,10 +39,10 @@ import numpy as np
 
 import rfc_gym  # noqa: F401  (registers the env ids)
 from rfc_gym.mocap.humanoid import SOLVERS
+from rfc_gym.sb3.policy import PAPER_ACTION_STD
 
 STATE = mujoco.mjtState.mjSTATE_INTEGRATION
 ENV_ID = "RFCHumanoid-Implicit-v0"
-ACTION_STD = 0.1  # the paper's fixed policy std: an untrained policy's actions
 
 
 def _state(m: mujoco.MjModel, d: mujoco.MjData) -> np.ndarray:
@@ -57,7 +57,7 @@ def training_states(clip: str, count: int, seed: int) -> tuple[mujoco.MjModel, l
     env.reset(seed=seed)
     states = []
     while len(states) < count:
-        _, _, term, trunc, _ = env.step(rng.normal(0.0, ACTION_STD, env.action_space.shape))
+        _, _, term, trunc, _ = env.step(rng.normal(0.0, PAPER_ACTION_STD, env.action_space.shape))
         states.append(_state(env.sim.model, env.sim.data))
         if term or trunc:
             env.reset()

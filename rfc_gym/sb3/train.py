@@ -584,13 +584,6 @@ def train(cfg: TrainConfig) -> TrainResult:
         model.set_random_seed(run_seed)
         model.tensorboard_log = tb_dir
         model.verbose = cfg.verbose
-        saved_dtype = getattr(model.policy, "compute_dtype", "float32")
-        if cfg.compute_dtype is not None and cfg.compute_dtype != saved_dtype:
-            venv.close()
-            raise CheckpointError(
-                f"{run_dir} was trained with compute_dtype={saved_dtype}; --resume cannot switch it to "
-                f"{cfg.compute_dtype} (the policy would change). Drop --compute-dtype or start a new run."
-            )
     else:
         ppo_kwargs = dict(hp.ppo_kwargs)
         if cfg.compute_dtype is not None:
@@ -601,6 +594,14 @@ def train(cfg: TrainConfig) -> TrainResult:
                 )
             ppo_kwargs["policy_kwargs"] = {**(ppo_kwargs.get("policy_kwargs") or {}), "compute_dtype": cfg.compute_dtype}
         model = PPO(hp.policy, venv, seed=seed, device=cfg.device, tensorboard_log=tb_dir, verbose=cfg.verbose, **ppo_kwargs)
+    # Policies other than RFCPolicy (a YAML may name SB3's own) multiply in float32.
+    compute_dtype = getattr(model.policy, "compute_dtype", "float32")
+    if cfg.compute_dtype is not None and cfg.compute_dtype != compute_dtype:  # only on resume
+        venv.close()
+        raise CheckpointError(
+            f"{run_dir} was trained with compute_dtype={compute_dtype}; --resume cannot switch it to "
+            f"{cfg.compute_dtype} (the policy would change). Drop --compute-dtype or start a new run."
+        )
 
     meta = {
         "env_id": env_id,
@@ -618,7 +619,7 @@ def train(cfg: TrainConfig) -> TrainResult:
         "hyperparams": _json_safe(hp.raw),
         "hyperparams_entry": hp.entry,
         "vec_env": type(base).__name__,
-        "compute_dtype": getattr(model.policy, "compute_dtype", "float32"),
+        "compute_dtype": compute_dtype,
         "rfc_gym_version": rfc_gym.__version__,
     }
 
