@@ -58,11 +58,40 @@ def _default_passive() -> dict[str, float | None]:
     p: dict[str, float | None] = {}
     for side in "lr":
         p[f"{side}hipjoint"] = 0.07
-        p[f"{side}toes"] = 0.03
+        p[f"{side}toes"] = None  # inside the foot's sole box (FootSpec)
         p[f"{side}hand"] = 0.035
         p[f"{side}fingers"] = None
         p[f"{side}thumb"] = None
     return p
+
+
+@dataclass(frozen=True)
+class FootSpec:
+    """The foot's collision shape: one box ("sole") from heel to toe tip, flat in the rest pose.
+
+    A capsule foot has no heel and rolls; the shank's capsule reached below it, so the humanoid
+    stood on the end of its shin (issue 11). The box is axis-aligned in the foot body's frame,
+    which is the world frame in the rest pose (a standing pose: the sole is then level). Lengths
+    in metres, measured from the ankle (the foot body's origin) along the rest-pose forward (+x),
+    lateral (±y, centred on the foot bone) and up (+z) axes. The original RFC's box foot reached
+    3.6 cm below the ankle and extended behind it.
+
+    :ivar heel: how far the sole extends behind the ankle.
+    :ivar toe: how far it extends beyond the end of the toes bone.
+    :ivar half_width: half the sole's width.
+    :ivar depth: how far the sole's bottom is below the ankle.
+    :ivar top: height of the box's top above the ankle.
+    :ivar shank_clearance: the shank (tibia) capsule's lower cap ends this far above the ankle:
+        its axis is shortened by its radius plus this, so the shank can never reach below the
+        ankle, let alone the sole ``depth`` below it.
+    """
+
+    heel: float = 0.06
+    toe: float = 0.02
+    half_width: float = 0.045
+    depth: float = 0.05
+    top: float = 0.01
+    shank_clearance: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -82,6 +111,7 @@ class HumanoidConfig:
         them routinely (the 8 clips on skeleton 08: 9% of hinge values outside the ASF limits,
         2% still more than 45° outside after taking equivalent angles), so the humanoid's range
         is the ASF range widened by this margin (capped at ±π) and the reference is clipped to it.
+    :ivar foot: the sole boxes of the feet (``None``: the old capsule feet, kept only to compare).
     :ivar friction: sliding friction of the ground and the humanoid's geoms.
     :ivar self_collision: let non-adjacent body parts collide (pairs that already overlap in the
         rest pose, or that are within two links of each other, are excluded).
@@ -102,6 +132,7 @@ class HumanoidConfig:
     timestep: float = 1.0 / 450.0
     extra_hinge_range: float = math.radians(60.0)
     range_margin: float = math.radians(45.0)
+    foot: FootSpec | None = field(default_factory=FootSpec)
     friction: float = 1.0
     self_collision: bool = True
     root_radius: float = 0.07

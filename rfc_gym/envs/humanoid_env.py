@@ -18,7 +18,10 @@ data_dir                  None             extra CMU data root (see ``rfc-gym da
 reward                    None             "world" (DeepMimic) or "local" (EgoPose); None: the
                                            clip's registry default
 residual                  (set by the id)  "implicit", "explicit" or "none"
-residual_scale            100.0            wrench = action × scale (N, N·m)
+residual_scale            1000.0           wrench = action × scale (N, N·m); 1000 so that |a| = 1
+                                           holds 1.7× the body's weight (578 N), as the paper's
+                                           unclipped ×100 output could; the regulariser scores
+                                           the wrench in the paper's units (N / 100) regardless
 residual_bodies           None             Explicit: body names (default: every body)
 contact_scale             1.0              Explicit: contact point = action × scale (m, body frame)
 frame_skip                15               physics steps (1/450 s) per env step (30 Hz)
@@ -94,7 +97,7 @@ class RFCHumanoidEnv(gym.Env):
         data_dir: str | None = None,
         reward: str | None = None,
         residual: str = "implicit",
-        residual_scale: float = 100.0,
+        residual_scale: float = 1000.0,
         residual_bodies: list[str] | tuple[str, ...] | None = None,
         contact_scale: float = 1.0,
         frame_skip: int = 15,
@@ -146,6 +149,7 @@ class RFCHumanoidEnv(gym.Env):
         self.obs_frame = obs_frame
         self.obs_include_phase = bool(obs_include_phase)
         self.residual_mode = residual
+        self.residual_scale = float(residual_scale)
         self.num_joint_actions = self.sim.nj
         self.residual_body_names = list(self.sim.residual_body_names)
         self.dt = self.sim.model.opt.timestep * frame_skip

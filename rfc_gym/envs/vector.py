@@ -168,6 +168,10 @@ class RFCHumanoidVectorEnv(gym.vector.VectorEnv):
         return self._proto.residual_body_names
 
     @property
+    def residual_scale(self) -> float:
+        return self._proto.residual_scale
+
+    @property
     def dt(self) -> float:
         return self._proto.dt
 

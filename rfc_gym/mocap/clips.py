@@ -6,7 +6,13 @@ A *clip spec* is what a user types (``gym.make(..., clip=SPEC)``, ``rfc-gym data
 * any CMU motion id, ``SUBJECT_TRIAL`` exactly as the CMU file names spell it: two-digit,
   zero-padded subjects below 100 (``"05_06"``, ``"90_02"``) and three-digit subjects from 100 on
   (``"124_03"``); the trial is two digits (``"05_06"``, not ``"5_6"``);
-* a path to an existing ``.amc`` file.
+* a path to an existing ``.amc`` file;
+* any of these followed by a segment in slice notation over the clip's 30 Hz frames,
+  ``"90_02[66:151]"`` (frames 66 … 150; ``"cartwheel[:]"`` is the whole file).
+
+A registry name means the *segment* the original RFC results were measured on (``"cartwheel"`` is
+90_02's 30 Hz frames 66–150), sampled at the clip's capture rate; a CMU id or a path means the
+whole file at :data:`CMU_FPS` unless told otherwise (``frames=``, ``capture_fps=``).
 
 :func:`resolve_clip` turns a spec into a :class:`ClipSource`; :func:`resolve_skeleton` picks the
 ``.asf`` skeleton that drives it. Finding files on disk (and downloading them) is
@@ -15,9 +21,12 @@ A *clip spec* is what a user types (``gym.make(..., clip=SPEC)``, ``rfc-gym data
 
 from __future__ import annotations
 
+import difflib
 import os
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+
+import numpy as np
 from pathlib import Path
 from typing import Literal
 
@@ -38,12 +47,23 @@ class ClipInfo:
     :ivar cmu_id: CMU motion id ``SUBJECT_TRIAL``, e.g. ``"90_02"``.
     :ivar subject: CMU subject id, e.g. ``"90"`` (the performer whose ``SS.asf`` matches the clip).
     :ivar reward_kind: ``"world"`` (DeepMimic) or ``"local"`` (EgoPose), see :data:`REWARD_KINDS`.
+    :ivar capture_fps: frame rate of the AMC file, Hz. CMU motions are not all 120 fps: 88_01,
+        90_08 and 90_11 are 60 fps captures (read at 120 their flight phases fall at ≈ 4 g).
+    :ivar segment: (first, last) 30 Hz frame indices, both inclusive, of the part the original RFC
+        trained and evaluated on; frame k of the 30 Hz clip is AMC frame k · capture_fps / 30.
     """
 
     name: str
     cmu_id: str
     subject: str
     reward_kind: RewardKind
+    capture_fps: float
+    segment: tuple[int, int]
+
+    @property
+    def num_frames(self) -> int:
+        """Frames (30 Hz) of the default segment."""
+        return self.segment[1] - self.segment[0] + 1
 
     @property
     def amc_relpath(self) -> str:
@@ -51,40 +71,83 @@ class ClipInfo:
         return amc_relpath(self.cmu_id)
 
 
-def _clip(name: str, cmu_id: str, reward_kind: RewardKind) -> ClipInfo:
-    return ClipInfo(name=name, cmu_id=cmu_id, subject=cmu_id.split("_")[0], reward_kind=reward_kind)
+def _clip(name: str, cmu_id: str, reward_kind: RewardKind, fps: float, first: int, last: int) -> ClipInfo:
+    return ClipInfo(
+        name=name, cmu_id=cmu_id, subject=cmu_id.split("_")[0], reward_kind=reward_kind,
+        capture_fps=float(fps), segment=(first, last),
+    )
 
 
 #: The clips of the RFC paper. The acrobatics are scored with the world-frame DeepMimic reward
 #: (the paper's choice for them); the ballet clips with the heading-invariant EgoPose reward.
+#: Capture rates and segments are those of the original RFC release's data conversion, so our
+#: numbers compare with its results (issue 11).
 CLIPS: dict[str, ClipInfo] = {
     c.name: c
     for c in (
-        _clip("ballet1", "05_06", "local"),
-        _clip("ballet2", "05_07", "local"),
-        _clip("ballet3", "05_13", "local"),
-        _clip("backflip", "88_01", "world"),
-        _clip("cartwheel", "90_02", "world"),
-        _clip("jump_kick", "90_05", "world"),
-        _clip("side_flip", "90_08", "world"),
-        _clip("handspring", "90_11", "world"),
+        _clip("ballet1", "05_06", "local", 120, 0, 175),
+        _clip("ballet2", "05_07", "local", 120, 0, 297),
+        _clip("ballet3", "05_13", "local", 120, 68, 249),
+        _clip("backflip", "88_01", "world", 60, 0, 100),
+        _clip("cartwheel", "90_02", "world", 120, 66, 150),
+        _clip("jump_kick", "90_05", "world", 120, 20, 128),
+        _clip("side_flip", "90_08", "world", 60, 75, 150),
+        _clip("handspring", "90_11", "world", 60, 0, 89),
     )
 }
 
-#: Frame rate of CMU AMC files, Hz.
+#: Default frame rate of CMU AMC files, Hz (most motions; see :attr:`ClipInfo.capture_fps`).
 CMU_FPS = 120
 #: Frame rate of the reference motions and of the env's control step, Hz.
 REFERENCE_FPS = 30
-#: The reference keeps every ``CMU_FPS // REFERENCE_FPS``-th AMC frame, starting at frame 0.
-REFERENCE_STRIDE = CMU_FPS // REFERENCE_FPS
 
 
-def num_reference_frames(num_frames_120hz: int) -> int:
-    """Reference frames (30 Hz) from an AMC of ``num_frames_120hz`` frames: frames 0, 4, 8, ...
-    are kept, so ``(n - 1) // 4 + 1`` of them (0 for an empty motion)."""
-    if num_frames_120hz <= 0:
+def reference_stride(capture_fps: float, fps: float = REFERENCE_FPS) -> int:
+    """AMC frames per reference frame (``capture_fps / fps``, which must be a whole number: Euler
+    angles are never interpolated).
+
+    :raises ValueError: the rates are not finite and positive, or ``fps`` does not divide
+        ``capture_fps``.
+    """
+    ok = all(isinstance(v, (int, float)) and not isinstance(v, bool) and v == v and 0 < v < float("inf")
+             for v in (capture_fps, fps))
+    ratio = capture_fps / fps if ok else float("nan")
+    stride = int(round(ratio)) if ok else 0
+    if not ok or stride < 1 or abs(ratio - stride) > 1e-9:
+        raise ValueError(
+            f"capture fps {capture_fps!r} is not a positive whole multiple of the reference rate "
+            f"{fps!r} Hz (no Euler interpolation is done); CMU motions are 120 fps (a few are 60): "
+            "pass capture_fps=120, 60 or 30"
+        )
+    return stride
+
+
+def num_reference_frames(num_amc_frames: int, capture_fps: float = CMU_FPS) -> int:
+    """Reference frames (30 Hz) of a whole AMC of ``num_amc_frames`` frames at ``capture_fps``:
+    AMC frames 0, s, 2s, … are kept (s = capture_fps / 30), so ``(n - 1) // s + 1`` of them (0 for
+    an empty motion)."""
+    if num_amc_frames <= 0:
         return 0
-    return (num_frames_120hz - 1) // REFERENCE_STRIDE + 1
+    return (num_amc_frames - 1) // reference_stride(capture_fps) + 1
+
+
+_SEGMENT_RE = re.compile(r"^(?P<base>.*?)\[\s*(?P<start>\d*)\s*:\s*(?P<stop>\d*)\s*\]$")
+
+
+def parse_segment_spec(text: str) -> tuple[str, tuple[int | None, int | None] | None]:
+    """Split ``"90_02[66:151]"`` into ``("90_02", (66, 151))`` (a half-open slice of 30 Hz
+    frames; either bound may be empty); text without a trailing ``[a:b]`` gives ``(text, None)``."""
+    m = _SEGMENT_RE.match(text)
+    if m is None:
+        if text.endswith("]") and "[" in text:
+            raise ValueError(
+                f"clip {text!r}: a segment is written in slice notation over 30 Hz frames, e.g. "
+                "'90_02[66:151]' (frames 66 to 150), '90_02[:100]' or 'cartwheel[:]' (whole file)"
+            )
+        return text, None
+    start = int(m["start"]) if m["start"] else None
+    stop = int(m["stop"]) if m["stop"] else None
+    return m["base"].strip(), (start, stop)
 
 
 #: Registry clips by CMU id, for the reverse look-up.
@@ -158,6 +221,11 @@ class ClipSource:
     :ivar reward_kind: the registry's reward kind; :data:`UNKNOWN_CLIP_REWARD_KIND` otherwise.
     :ivar subject: CMU subject id (``"90"``), or ``None`` when the clip is a file with a non-CMU
         name (then the skeleton falls back to :data:`DEFAULT_SKELETON`).
+    :ivar capture_fps: frame rate of the AMC file, Hz (the registry's, else :data:`CMU_FPS`, or
+        what the caller said).
+    :ivar frames: ``(first, last)`` 30 Hz frames (inclusive) of the file to use; ``None`` = the
+        whole file; ``last`` may be ``None`` ("to the end"). Checked against the file when the
+        reference is built.
     """
 
     name: str
@@ -166,6 +234,8 @@ class ClipSource:
     amc_path: Path | None
     reward_kind: RewardKind
     subject: str | None
+    capture_fps: float = CMU_FPS
+    frames: tuple[int, int | None] | None = None
 
     @property
     def in_registry(self) -> bool:
@@ -191,28 +261,31 @@ def _from_cmu_id(cmu_id: str, data_dir: str | os.PathLike | None) -> ClipSource:
     info = CLIPS_BY_ID.get(cmu_id)
     rel = amc_relpath(cmu_id)
     return ClipSource(
-        name=info.name if info else cmu_id,
+        name=cmu_id,
         cmu_id=cmu_id,
         amc_relpath=rel,
         amc_path=find_local_file(rel, data_dir=data_dir),
         reward_kind=info.reward_kind if info else UNKNOWN_CLIP_REWARD_KIND,
         subject=subject,
+        # A registry motion keeps its known capture rate even when asked for by id or path.
+        capture_fps=info.capture_fps if info else CMU_FPS,
     )
 
 
 def _from_path(path: Path) -> ClipSource:
     stem = path.stem
     if is_cmu_id(stem):
-        # A CMU file kept somewhere else: still the same motion, so it keeps its registry name
-        # and reward kind (a reference cache keyed on content tells edited copies apart).
+        # A CMU file kept somewhere else: still the same motion, so it keeps its reward kind and
+        # capture rate (a reference cache keyed on content tells edited copies apart).
         info = CLIPS_BY_ID.get(stem)
         return ClipSource(
-            name=info.name if info else stem,
+            name=stem,
             cmu_id=stem,
             amc_relpath=None,
             amc_path=path,
             reward_kind=info.reward_kind if info else UNKNOWN_CLIP_REWARD_KIND,
             subject=stem.split("_")[0],
+            capture_fps=info.capture_fps if info else CMU_FPS,
         )
     return ClipSource(
         name=stem,
@@ -224,27 +297,96 @@ def _from_path(path: Path) -> ClipSource:
     )
 
 
+def _segment_name(base: str, frames: tuple[int, int | None] | None) -> str:
+    if frames is None:
+        return base
+    stop = "" if frames[1] is None else str(frames[1] + 1)
+    return f"{base}[{frames[0]}:{stop}]"
+
+
+def _check_frames(frames, spec: str) -> tuple[int, int | None] | None:
+    if frames is None:
+        return None
+    try:
+        first, last = frames
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"frames for clip {spec!r} must be (first, last) 30 Hz frame indices, both inclusive, "
+            f"e.g. (66, 150); got {frames!r}"
+        ) from None
+    for v in (first, last):
+        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0):
+            raise ValueError(
+                f"frames for clip {spec!r} must be non-negative integers (first, last), both "
+                f"inclusive, e.g. (66, 150); got {frames!r}"
+            )
+    if last is not None and last <= first:
+        raise ValueError(f"frames for clip {spec!r}: last ({last}) must be greater than first ({first}); need ≥ 2 frames")
+    return int(first), None if last is None else int(last)
+
+
+def _close_names(key: str) -> list[str]:
+    """Registry names a mistyped ``key`` probably meant: close spellings (``cartweel``), the
+    name without its underscore (``jumpkick``) or a prefix of several (``ballet``)."""
+    squashed = {n.replace("_", ""): n for n in CLIPS}
+    if key.replace("_", "") in squashed:
+        return [squashed[key.replace("_", "")]]
+    prefixed = [n for n in CLIPS if key and n.startswith(key)]
+    if prefixed:
+        return prefixed
+    return difflib.get_close_matches(key, list(CLIPS), n=2, cutoff=0.7)
+
+
 def resolve_clip(
-    spec: str | os.PathLike | ClipSource, data_dir: str | os.PathLike | None = None
+    spec: str | os.PathLike | ClipSource,
+    data_dir: str | os.PathLike | None = None,
+    *,
+    frames: tuple[int, int | None] | None = None,
+    capture_fps: float | None = None,
 ) -> ClipSource:
-    """Resolve a clip spec (registry name, CMU id or ``.amc`` path; see the module docstring).
+    """Resolve a clip spec (registry name, CMU id or ``.amc`` path, optionally ``[a:b]``; see the
+    module docstring).
 
-    Registry names are matched case-insensitively, with ``-`` read as ``_``. Nothing is
-    downloaded: :attr:`ClipSource.amc_path` is set when a data root already holds the file.
+    Registry names are matched case-insensitively, with ``-`` read as ``_``, and mean their
+    default segment. Nothing is downloaded: :attr:`ClipSource.amc_path` is set when a data root
+    already holds the file.
 
-    :param spec: the spec, or an already resolved :class:`ClipSource` (returned unchanged).
+    :param spec: the spec, or an already resolved :class:`ClipSource` (returned unchanged unless
+        ``frames`` or ``capture_fps`` are given).
     :param data_dir: extra data root searched first (see :func:`rfc_gym.mocap.data.data_roots`).
-    :raises ValueError: ``spec`` is none of the accepted forms; the message lists the clip names.
+    :param frames: ``(first, last)`` 30 Hz frames, both inclusive, overriding the segment of the
+        spec (``None``: the spec's own, i.e. the registry segment or the whole file).
+    :param capture_fps: the AMC's frame rate (Hz) for files the registry does not know (a
+        registry motion's own rate is used otherwise); must be a multiple of 30.
+    :raises ValueError: ``spec`` is none of the accepted forms (the message lists the clip
+        names), or ``frames`` / ``capture_fps`` are malformed.
     :raises FileNotFoundError: ``spec`` names an ``.amc`` path that does not exist.
     """
+    if capture_fps is not None:
+        reference_stride(capture_fps)  # validates it
     if isinstance(spec, ClipSource):
-        return spec
-    text = os.fspath(spec).strip()
+        source = spec
+        if frames is None and capture_fps is None:
+            return source
+        return _with_segment(source, source.name.split("[")[0], frames if frames is not None else source.frames, capture_fps)
+    raw = os.fspath(spec).strip()
+    text, sliced = (raw, None) if Path(raw).expanduser().is_file() else parse_segment_spec(raw)
+    if frames is None and sliced is not None:
+        start, stop = sliced
+        if stop is not None and stop - (start or 0) < 2:
+            raise ValueError(f"clip {raw!r}: the segment [{start or ''}:{stop}] has fewer than 2 frames")
+        frames = (start or 0, None if stop is None else stop - 1)
+        if frames == (0, None):
+            frames = ()  # "[:]": the whole file, explicitly
     key = text.lower().replace("-", "_")
     if key in CLIPS:
-        return _from_cmu_id(CLIPS[key].cmu_id, data_dir)
+        info = CLIPS[key]
+        source = _from_cmu_id(info.cmu_id, data_dir)
+        if frames is None:
+            return _with_segment(source, info.name, info.segment, capture_fps, registry_default=True)
+        return _with_segment(source, info.name if frames != () else info.cmu_id, frames, capture_fps)
     if is_cmu_id(text):
-        return _from_cmu_id(text, data_dir)
+        return _with_segment(_from_cmu_id(text, data_dir), text, frames, capture_fps)
 
     path = Path(text).expanduser()
     if path.suffix.lower() == ".amc":
@@ -253,7 +395,8 @@ def resolve_clip(
                 f"clip file {str(path)!r} does not exist (resolved: {path.resolve()}); "
                 f"pass an existing .amc file or one of: {', '.join(CLIPS)}"
             )
-        return _from_path(path.resolve())
+        source = _from_path(path.resolve())
+        return _with_segment(source, source.name, frames, capture_fps)
     if path.is_file():
         raise ValueError(f"clip file {text!r} is not an .amc motion file; expected {_ACCEPTED_FORMS}")
 
@@ -262,10 +405,23 @@ def resolve_clip(
     if loose:
         subject, trial = int(loose.group(1)), int(loose.group(2))
         hint = f" (did you mean '{subject:02d}_{trial:02d}'?)"
+    else:
+        close = _close_names(key)
+        if close:
+            hint = f" (did you mean {' or '.join(repr(c) for c in close)}?)"
     raise ValueError(
         f"unknown clip {text!r}{hint}. Known clips: {', '.join(CLIPS)}. "
         f"A clip is {_ACCEPTED_FORMS}."
     )
+
+
+def _with_segment(
+    source: ClipSource, base: str, frames, capture_fps: float | None, registry_default: bool = False
+) -> ClipSource:
+    frames = None if frames == () else _check_frames(frames, base)
+    fps = source.capture_fps if capture_fps is None else float(capture_fps)
+    name = base if registry_default else _segment_name(base, frames)
+    return replace(source, name=name, frames=frames, capture_fps=fps)
 
 
 def resolve_skeleton(

@@ -32,6 +32,9 @@ ROOT_BODY = "root"
 # End effectors used by the imitation rewards and metrics: feet, hands (wrists), head.
 END_EFFECTORS = ("lfoot", "rfoot", "lwrist", "rwrist", "head")
 FOOT_BODIES = ("lfoot", "rfoot")
+SHANK_BODIES = ("ltibia", "rtibia")
+# The foot's welded child bones, covered by its sole box.
+_TOE_BONES = {"lfoot": "ltoes", "rfoot": "rtoes"}
 # HumanoidConfig.solver names → MuJoCo's constraint solvers.
 SOLVERS = {"pgs": mujoco.mjtSolver.mjSOL_PGS, "newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
 
@@ -188,11 +191,18 @@ def build_humanoid(
             owner_of_bone[name] = parent_owner
             radius = config.passive_radius.get(name)
         owner = owner_of_bone[name]
+        if config.foot is not None and name in FOOT_BODIES:
+            _add_sole(body_of_bone[owner], name, start, end, skeleton, config, body_bits)
+            continue
         if radius is not None and bone.length > 0:
             g = body_of_bone[owner].add_geom()
             g.name = f"{name}_geom"
             g.type = mujoco.mjtGeom.mjGEOM_CAPSULE
             a, b = start[name] - start[owner], end[name] - start[owner]
+            if config.foot is not None and name in SHANK_BODIES:
+                # Pull the shank's lower cap up so it can never reach below the ankle (the sole).
+                u = (a - b) / np.linalg.norm(a - b)
+                b = b + u * (radius + config.foot.shank_clearance)
             g.fromto = np.concatenate([a, b])
             g.size = [radius, 0.0, 0.0]
             g.density = config.density
@@ -226,6 +236,26 @@ def build_humanoid(
     if config.self_collision:
         _exclude_overlapping_pairs(hum)
     return hum
+
+
+def _add_sole(body, name: str, start, end, skeleton: Skeleton, config: HumanoidConfig, bits) -> None:
+    """The foot's sole box (see :class:`rfc_gym.config.FootSpec`), in the foot body's frame."""
+    f = config.foot
+    ankle = start[name]
+    toes = _TOE_BONES.get(name)
+    tip = end[toes] if toes in skeleton.bones else end[name]
+    length_fwd = float(tip[0] - ankle[0]) + f.toe
+    lateral = 0.5 * float(tip[1] - ankle[1])
+    g = body.add_geom()
+    g.name = f"{name}_sole"
+    g.type = mujoco.mjtGeom.mjGEOM_BOX
+    half = np.array([0.5 * (length_fwd + f.heel), f.half_width, 0.5 * (f.depth + f.top)])
+    g.size = half
+    g.pos = [0.5 * (length_fwd - f.heel), lateral, 0.5 * (f.top - f.depth)]
+    g.density = config.density
+    g.friction = [config.friction, 0.005, 0.0001]
+    g.contype, g.conaffinity = bits
+    g.rgba = [0.85, 0.6, 0.45, 1.0]
 
 
 def _add_hinges(body, skeleton: Skeleton, name: str, js, config: HumanoidConfig) -> list[HingeInfo]:

@@ -40,8 +40,10 @@ from rfc_gym.config import DEFAULT_HUMANOID, HumanoidConfig
 from rfc_gym.math3d import make_continuous, mat_to_quat
 from rfc_gym.mocap.amc import read_amc
 from rfc_gym.mocap.asf import Skeleton, euler_matrix, read_asf
-from rfc_gym.mocap.clips import REFERENCE_FPS, ClipSource, resolve_clip, resolve_skeleton
+from rfc_gym.mocap.clips import REFERENCE_FPS, ClipSource, reference_stride, resolve_clip, resolve_skeleton
 from rfc_gym.mocap.data import cache_root, sha256_file
+from rfc_gym.mocap.supports import place_on_supports
+from rfc_gym.mocap.spikes import repair_spikes
 from rfc_gym.mocap.humanoid import (
     ASF_TO_MUJOCO,
     END_EFFECTORS,
@@ -53,7 +55,7 @@ from rfc_gym.mocap.humanoid import (
 # Bump to invalidate every cache by hand; the cache key also hashes the source of the modules
 # that compute a reference (see _code_hash), so an edited parser never serves a stale cache.
 REFERENCE_VERSION = 1
-_CODE_MODULES = ("asf.py", "amc.py", "humanoid.py", "reference.py")
+_CODE_MODULES = ("asf.py", "amc.py", "humanoid.py", "reference.py", "spikes.py", "supports.py", "clips.py")
 # Half-width (frames at 30 Hz) of the smoothing of the per-frame floor-penetration lift.
 LIFT_WINDOW = 5
 # Penetrations shallower than this are normal soft contact and not lifted (metres).
@@ -113,12 +115,11 @@ class ReferenceMotion:
 # AMC values → qpos
 
 
-def amc_to_qpos(skeleton: Skeleton, motion, humanoid: Humanoid, stride: int) -> tuple[np.ndarray, dict]:
-    """Raw AMC values (every ``stride``-th frame) → (T, nq) qpos before vertical placement.
+def amc_to_qpos(skeleton: Skeleton, motion, humanoid: Humanoid, frames: np.ndarray) -> tuple[np.ndarray, dict]:
+    """Raw AMC values of the AMC frames ``frames`` (indices) → (T, nq) qpos before vertical placement.
 
     :returns: qpos and the angle-repair statistics.
     """
-    frames = np.arange(0, motion.num_frames, stride)
     T = len(frames)
     to_rad = np.pi / 180.0 if motion.degrees else 1.0
     qpos = np.zeros((T, humanoid.model.nq))
@@ -312,13 +313,32 @@ def _code_hash() -> str:
     return h.hexdigest()
 
 
-def _cache_key(asf: Path, amc: Path, config: HumanoidConfig, fps: float) -> str:
+def _cache_key(source: ClipSource, asf: Path, amc: Path, config: HumanoidConfig, fps: float) -> str:
     h = hashlib.sha256()
-    h.update(f"v{REFERENCE_VERSION}|{fps}|{_code_hash()}|".encode())
+    h.update(f"v{REFERENCE_VERSION}|{fps}|{source.capture_fps}|{source.frames}|{_code_hash()}|".encode())
     h.update(sha256_file(asf).encode())
     h.update(sha256_file(amc).encode())
     h.update(repr(dataclasses.asdict(config)).encode())
     return h.hexdigest()[:32]
+
+
+def segment_amc_frames(source: ClipSource, num_amc_frames: int, stride: int) -> np.ndarray:
+    """AMC frame indices of ``source``'s segment: 30 Hz frames ``first … last`` of the file, i.e.
+    AMC frames ``first·stride, (first+1)·stride, …``.
+
+    :raises ValueError: the segment is outside the file; names the clip, its frame count and the
+        allowed range.
+    """
+    total = (num_amc_frames - 1) // stride + 1 if num_amc_frames > 0 else 0
+    first, last = source.frames if source.frames is not None else (0, None)
+    last = total - 1 if last is None else last
+    if not (0 <= first < last <= total - 1):
+        raise ValueError(
+            f"clip {source.name!r}: frames ({first}, {last}) are outside the file, which has {total} "
+            f"frames at {REFERENCE_FPS} Hz ({num_amc_frames} AMC frames at {source.capture_fps:g} fps); "
+            f"choose 0 ≤ first < last ≤ {total - 1}"
+        )
+    return np.arange(first, last + 1) * stride
 
 
 def compute_reference(
@@ -327,17 +347,21 @@ def compute_reference(
     """Compute a reference without touching the cache."""
     skeleton = read_asf(skeleton_path)
     motion = read_amc(amc_path, skeleton)
-    ratio = motion.frame_rate / fps
-    stride = int(round(ratio))
-    if abs(ratio - stride) > 1e-9 or stride < 1:
-        raise ValueError(
-            f"reference fps {fps} must divide the AMC frame rate {motion.frame_rate} (no Euler "
-            "interpolation is done); use 30, 40, 60 or 120"
-        )
+    stride = reference_stride(source.capture_fps, fps)
+    amc_frames = segment_amc_frames(source, motion.num_frames, stride)
     hum = build_humanoid(skeleton, config)
     model = hum.model
-    qpos, angle_report = amc_to_qpos(skeleton, motion, hum, stride)
-    qpos, ground_report = place_on_ground(model, qpos)
+    # Glitches are found at the capture rate, on the whole file (a segment's edge may cut one).
+    values, spike_report = repair_spikes(
+        motion.values, source.capture_fps, {b: skeleton.bones[b].dofs for b in motion.values if b in skeleton.bones},
+        bones=set(config.joints),
+    )
+    motion = dataclasses.replace(motion, values=values)
+    qpos, angle_report = amc_to_qpos(skeleton, motion, hum, amc_frames)
+    if config.foot is not None:
+        qpos, ground_report = place_on_supports(model, qpos, fps)
+    else:  # the old capsule feet: only a vertical placement
+        qpos, ground_report = place_on_ground(model, qpos)
     qvel = finite_difference_qvel(model, qpos, 1.0 / fps)
     pos, quat, com, _ = forward_kinematics(model, qpos)
     ee_idx = [hum.bodies.index(b) for b in END_EFFECTORS]
@@ -355,7 +379,10 @@ def compute_reference(
         skeleton_path=str(skeleton_path),
         amc_path=str(amc_path),
         reward_kind=source.reward_kind,
-        report={"angles": angle_report, "ground": ground_report, "frames_120hz": motion.num_frames},
+        report={
+            "angles": angle_report, "ground": ground_report, "spikes": spike_report, "amc_frames": motion.num_frames,
+            "capture_fps": source.capture_fps, "segment": [int(amc_frames[0]) // stride, int(amc_frames[-1]) // stride],
+        },
     )
 
 
@@ -369,16 +396,26 @@ def load_reference(
     config: HumanoidConfig = DEFAULT_HUMANOID,
     fps: float = REFERENCE_FPS,
     use_cache: bool = True,
+    *,
+    frames: tuple[int, int | None] | None = None,
+    capture_fps: float | None = None,
 ) -> ReferenceMotion:
-    """The reference motion of ``clip`` (registry name, CMU id or ``.amc`` path) on ``skeleton``
-    (``.asf`` path or subject id; default: see :func:`rfc_gym.mocap.clips.resolve_skeleton`)."""
-    source = resolve_clip(clip, data_dir=data_dir)
+    """The reference motion of ``clip`` (registry name, CMU id or ``.amc`` path, optionally with a
+    ``[a:b]`` segment) on ``skeleton`` (``.asf`` path or subject id; default: see
+    :func:`rfc_gym.mocap.clips.resolve_skeleton`).
+
+    :param frames: ``(first, last)`` 30 Hz frames of the file, both inclusive (default: the
+        registry segment, or the whole file for a CMU id or path).
+    :param capture_fps: the AMC's frame rate for files the registry does not know (default 120).
+    """
+    source = resolve_clip(clip, data_dir=data_dir, frames=frames, capture_fps=capture_fps)
     amc_path = source.find_amc(data_dir=data_dir)
     skel_path = resolve_skeleton(skeleton, clip=source, data_dir=data_dir)
     if not use_cache:
         return compute_reference(source, skel_path, amc_path, config, fps)
-    key = _cache_key(skel_path, amc_path, config, fps)
-    path = reference_cache_dir() / f"{source.name}-{key}.npz"
+    key = _cache_key(source, skel_path, amc_path, config, fps)
+    safe = "".join(c if c.isalnum() or c in "_-" else "_" for c in source.name)
+    path = reference_cache_dir() / f"{safe}-{key}.npz"
     if path.is_file():
         try:
             with np.load(path, allow_pickle=False) as z:

@@ -20,6 +20,7 @@ from rfc_gym.wrappers.residual_regularizer import (
     DEFAULT_K_F,
     DEFAULT_K_R,
     DEFAULT_W_REG,
+    PAPER_WRENCH_UNIT,
     check_regularizer_setup,
     INFO_KEY,
     residual_regularizer_from_action,
@@ -55,6 +56,20 @@ def residual_layout(venv: VecEnv) -> tuple[str, int, int]:
     return str(values["residual_mode"]), int(values["num_joint_actions"]), len(values["residual_body_names"])
 
 
+def _residual_scale(venv: VecEnv) -> float:
+    """The sub-envs' ``residual_scale`` (N per action unit): on the vector env or what it wraps,
+    else sub-env 0's through ``get_attr``; the paper's 100 if no env says."""
+    obj: Any = venv
+    while obj is not None:
+        if "residual_scale" in getattr(obj, "__dict__", {}) or hasattr(type(obj), "residual_scale"):
+            return float(obj.residual_scale)
+        obj = getattr(obj, "venv", None)
+    try:
+        return float(venv.get_attr("residual_scale", indices=[0])[0])
+    except (AttributeError, NotImplementedError):
+        return PAPER_WRENCH_UNIT
+
+
 class VecResidualRegularizer(VecEnvWrapper):
     """Adds ``w_reg · r_reg`` to every sub-env's reward (RFC-Implicit or RFC-Explicit).
 
@@ -72,6 +87,7 @@ class VecResidualRegularizer(VecEnvWrapper):
         k_cp: float = DEFAULT_K_CP,
         k_r: float = DEFAULT_K_R,
         layout: tuple[str, int, int] | None = None,
+        residual_scale: float | None = None,
     ) -> None:
         super().__init__(venv)
         mode, num_joint, num_bodies = layout if layout is not None else residual_layout(venv)
@@ -81,6 +97,9 @@ class VecResidualRegularizer(VecEnvWrapper):
         )
         self.residual_mode, self.num_joint_actions, self.num_residual_bodies = mode, num_joint, num_bodies
         self.w_reg, self.k_f, self.k_cp, self.k_r = float(w_reg), float(k_f), float(k_cp), float(k_r)
+        if residual_scale is None:
+            residual_scale = _residual_scale(venv)
+        self.wrench_unit = float(residual_scale) / PAPER_WRENCH_UNIT
         self._actions: np.ndarray | None = None
 
     def regularizer(self, actions: np.ndarray) -> np.ndarray:
@@ -90,7 +109,7 @@ class VecResidualRegularizer(VecEnvWrapper):
         clipped = np.clip(np.asarray(actions, dtype=np.float64), space.low, space.high)
         return residual_regularizer_from_action(
             clipped, self.residual_mode, self.num_joint_actions, self.num_residual_bodies,
-            self.k_f, self.k_cp, self.k_r,
+            self.k_f, self.k_cp, self.k_r, self.wrench_unit,
         )
 
     def step_async(self, actions: np.ndarray) -> None:

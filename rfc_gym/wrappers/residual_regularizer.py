@@ -8,8 +8,12 @@ The RFC paper adds to the imitation reward r_im a term that keeps the residual f
   body j, ξ_j = (f_j, τ_j) the 6-D residual wrench and e_j the contact point (body frame);
 * RFC-Implicit: ``r_reg = exp(−k_r ‖η_r‖²)`` with η_r the 6-D residual wrench at the root.
 
-All quantities are the policy's **normalised** action components (the env multiplies the wrench
-by its force scale *after* this), i.e. dimensionless numbers in [-1, 1]. The env clips the
+ξ_j and η_r are in the paper's units, newtons (and N·m) / 100: the paper's policy outputs them
+and the env multiplies by 100 (Supplement). Our env's wrench is ``action × residual_scale``
+(default 1000 N, so that |a| = 1 can hold the body's weight, which the paper's unclipped output
+could), so the regulariser scores ``action × residual_scale / 100``: the same penalty for the
+same physical force whatever the action scale (with ``residual_scale=100`` this is exactly the
+action). Contact points e_j are the normalised action components (``contact_scale`` 1 m). The env clips the
 action to its ``action_space`` before applying it, so the regulariser is computed on the clipped
 action: it penalises what was applied, and an out-of-range policy mean cannot earn an
 arbitrarily small (or large) penalty for components that had no effect beyond the bound.
@@ -30,6 +34,7 @@ __all__ = [
     "DEFAULT_K_F",
     "DEFAULT_K_CP",
     "DEFAULT_K_R",
+    "PAPER_WRENCH_UNIT",
     "IMPLICIT_RESIDUAL_SIZE",
     "EXPLICIT_RESIDUAL_SIZE_PER_BODY",
     "check_regularizer_setup",
@@ -48,6 +53,8 @@ DEFAULT_K_F: float = 1.0
 DEFAULT_K_CP: float = 4.0
 #: Implicit mode: weight of the squared root wrench norm ‖η_r‖².
 DEFAULT_K_R: float = 1.0
+#: Newtons (N·m) per unit of the paper's residual output (its policy's wrench is scaled by 100).
+PAPER_WRENCH_UNIT: float = 100.0
 
 #: Implicit residual action: [force (3), torque (3)].
 # The env's action layout (rfc_gym.envs.residual), re-exported under the names used here.
@@ -103,11 +110,15 @@ def residual_regularizer_from_action(
     k_f: float = DEFAULT_K_F,
     k_cp: float = DEFAULT_K_CP,
     k_r: float = DEFAULT_K_R,
+    wrench_unit: float = 1.0,
 ) -> np.ndarray:
     """r_reg from full (already clipped) actions ``(..., num_joint_actions + residual)``.
 
     Splits the residual part by the env layout (see the module docstring) and applies
     :func:`explicit_regularizer` or :func:`implicit_regularizer`. Batched over leading axes.
+
+    :param wrench_unit: paper wrench units per action unit (``residual_scale / 100``); the
+        wrench components are multiplied by it, contact points are not.
     """
     action = np.asarray(action, dtype=np.float64)
     residual = action[..., num_joint_actions:]
@@ -117,7 +128,7 @@ def residual_regularizer_from_action(
                 f"implicit residual must have {IMPLICIT_RESIDUAL_SIZE} components after the "
                 f"{num_joint_actions} joint actions; the action has {residual.shape[-1]}."
             )
-        return implicit_regularizer(residual, k_r)
+        return implicit_regularizer(residual * wrench_unit, k_r)
     if residual_mode == "explicit":
         expected = EXPLICIT_RESIDUAL_SIZE_PER_BODY * num_residual_bodies
         if residual.shape[-1] != expected:
@@ -126,7 +137,7 @@ def residual_regularizer_from_action(
                 f"after the {num_joint_actions} joint actions; the action has {residual.shape[-1]}."
             )
         per_body = residual.reshape(residual.shape[:-1] + (num_residual_bodies, EXPLICIT_RESIDUAL_SIZE_PER_BODY))
-        return explicit_regularizer(per_body[..., :_POINT_SIZE], per_body[..., _POINT_SIZE:], k_f, k_cp)
+        return explicit_regularizer(per_body[..., :_POINT_SIZE], per_body[..., _POINT_SIZE:] * wrench_unit, k_f, k_cp)
     raise ValueError(f"residual_mode must be 'implicit' or 'explicit' to regularise; got {residual_mode!r}.")
 
 
@@ -198,6 +209,7 @@ class ResidualRegularizer(gym.Wrapper):
             self.num_residual_bodies, env.action_space, "drop the ResidualRegularizer wrapper",
         )
         self.w_reg, self.k_f, self.k_cp, self.k_r = float(w_reg), float(k_f), float(k_cp), float(k_r)
+        self.wrench_unit = float(getattr(base, "residual_scale", PAPER_WRENCH_UNIT)) / PAPER_WRENCH_UNIT
 
     def regularizer(self, action: np.ndarray) -> float:
         """Unweighted r_reg of one action (clipped to the action space first)."""
@@ -206,7 +218,7 @@ class ResidualRegularizer(gym.Wrapper):
         return float(
             residual_regularizer_from_action(
                 clipped, self.residual_mode, self.num_joint_actions, self.num_residual_bodies,
-                self.k_f, self.k_cp, self.k_r,
+                self.k_f, self.k_cp, self.k_r, self.wrench_unit,
             )
         )
 
