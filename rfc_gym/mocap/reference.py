@@ -42,7 +42,8 @@ from rfc_gym.mocap.amc import read_amc
 from rfc_gym.mocap.asf import Skeleton, euler_matrix, read_asf
 from rfc_gym.mocap.clips import REFERENCE_FPS, ClipSource, reference_stride, resolve_clip, resolve_skeleton
 from rfc_gym.mocap.data import cache_root, sha256_file
-from rfc_gym.mocap.supports import place_on_supports
+from rfc_gym.mocap.retarget import retarget
+from rfc_gym.mocap.supports import check_supports, detect_supports, place_on_supports
 from rfc_gym.mocap.spikes import repair_spikes
 from rfc_gym.mocap.humanoid import (
     ASF_TO_MUJOCO,
@@ -55,7 +56,7 @@ from rfc_gym.mocap.humanoid import (
 # Bump to invalidate every cache by hand; the cache key also hashes the source of the modules
 # that compute a reference (see _code_hash), so an edited parser never serves a stale cache.
 REFERENCE_VERSION = 1
-_CODE_MODULES = ("asf.py", "amc.py", "humanoid.py", "reference.py", "spikes.py", "supports.py", "clips.py")
+_CODE_MODULES = ("asf.py", "amc.py", "humanoid.py", "reference.py", "spikes.py", "supports.py", "retarget.py", "clips.py")
 # Half-width (frames at 30 Hz) of the smoothing of the per-frame floor-penetration lift.
 LIFT_WINDOW = 5
 # Penetrations shallower than this are normal soft contact and not lifted (metres).
@@ -360,6 +361,11 @@ def compute_reference(
     qpos, angle_report = amc_to_qpos(skeleton, motion, hum, amc_frames)
     if config.foot is not None:
         qpos, ground_report = place_on_supports(model, qpos, fps)
+        qpos, retarget_report, flat = retarget(model, qpos, fps, sole_depth=config.foot.depth)
+        ground_report.update(retarget_report)
+        # How the supports sit after retargeting: flat soles on the floor, COM over them.
+        sup = detect_supports(model, qpos, fps)
+        ground_report.update(check_supports(model, qpos, flat, sup["com_speed"]))
     else:  # the old capsule feet: only a vertical placement
         qpos, ground_report = place_on_ground(model, qpos)
     qvel = finite_difference_qvel(model, qpos, 1.0 / fps)

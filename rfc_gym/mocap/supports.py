@@ -51,7 +51,7 @@ FEET = ("lfoot", "rfoot")
 HANDS = ("lwrist", "rwrist")
 
 
-class _Geoms:
+class SupportGeoms:
     """Geom ids and their lowest surface points (world) in the current kinematic state."""
 
     def __init__(self, model: mujoco.MjModel):
@@ -87,7 +87,7 @@ def _geoms_of(model: mujoco.MjModel, body_name: str, geom_type) -> list[int]:
     return [int(i) for i in ids]
 
 
-def _clean_runs(flags: np.ndarray) -> np.ndarray:
+def clean_runs(flags: np.ndarray) -> np.ndarray:
     """Fill gaps ≤ MAX_GAP frames, then drop runs shorter than MIN_RUN (1-D bool)."""
     f = flags.copy()
     n = len(f)
@@ -114,14 +114,16 @@ def detect_supports(model: mujoco.MjModel, qpos: np.ndarray, fps: float) -> dict
     """Support flags and per-frame measures of a pose sequence (see the module docstring).
 
     :returns: ``{"flags": {name: (T,) bool}, "low": {name: (T,) m} (lowest point),
-        "body_low": (T,) m, "com": (T, 3), "com_speed": (T,) m/s}`` for the feet and hands.
+        "body_low": (T,) m, "com": (T, 3), "com_speed": (T,) m/s, "tilt": {foot: (T,) degrees}}``
+        for the feet and hands (tilt: of the sole from level).
     """
-    geoms = _Geoms(model)
+    geoms = SupportGeoms(model)
     data = mujoco.MjData(model)
     T = len(qpos)
     names = list(FEET) + list(HANDS)
     low = {n: np.empty(T) for n in names}
     origin = {n: np.empty((T, 3)) for n in names}
+    tilt = {f: np.empty(T) for f in FEET}
     body_low = np.empty(T)
     com = np.empty((T, 3))
     bid = {n: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n) for n in names}
@@ -135,6 +137,8 @@ def detect_supports(model: mujoco.MjModel, qpos: np.ndarray, fps: float) -> dict
             ids = geoms.sole[n] if n in FEET else geoms.hand[n]
             low[n][t] = min(lows[g] for g in ids)
             origin[n][t] = data.xpos[bid[n]]
+        for f in FEET:
+            tilt[f][t] = np.degrees(np.arccos(np.clip(data.geom_xmat[geoms.sole[f][0], 8], -1.0, 1.0)))
         com[t] = data.subtree_com[1]
     dt = 1.0 / fps
     com_speed = np.linalg.norm(np.gradient(com, dt, axis=0), axis=1) if T > 1 else np.zeros(T)
@@ -142,8 +146,8 @@ def detect_supports(model: mujoco.MjModel, qpos: np.ndarray, fps: float) -> dict
     for n in names:
         speed = np.linalg.norm(np.gradient(origin[n], dt, axis=0), axis=1) if T > 1 else np.zeros(T)
         raw = (speed < SUPPORT_SPEED) & (low[n] - body_low < SUPPORT_GAP) & (low[n] < SUPPORT_MAX_HEIGHT)
-        flags[n] = _clean_runs(raw)
-    return {"flags": flags, "low": low, "body_low": body_low, "com": com, "com_speed": com_speed}
+        flags[n] = clean_runs(raw)
+    return {"flags": flags, "low": low, "body_low": body_low, "com": com, "com_speed": com_speed, "tilt": tilt}
 
 
 def _vertical_offsets(sup: dict) -> np.ndarray:
@@ -160,24 +164,25 @@ def _vertical_offsets(sup: dict) -> np.ndarray:
     if not ok.any():
         return np.zeros(T)
     t = np.arange(T)
-    return _gaussian_smooth(np.interp(t, t[ok], -need[ok]), OFFSET_SIGMA)
+    return gaussian_smooth(np.interp(t, t[ok], -need[ok]), OFFSET_SIGMA)
 
 
-def _gaussian_smooth(x: np.ndarray, sigma: float) -> np.ndarray:
-    """Gaussian smoothing along axis 0 with edge padding (``sigma`` in frames)."""
+def gaussian_smooth(x: np.ndarray, sigma: float) -> np.ndarray:
+    """Gaussian smoothing along axis 0 (1-D or 2-D ``x``) with edge padding (``sigma`` in frames)."""
     if sigma <= 0 or len(x) < 2:
         return x
     r = int(np.ceil(3 * sigma))
     k = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma) ** 2)
     k /= k.sum()
-    return np.convolve(np.pad(x, r, mode="edge"), k, mode="valid")
+    pad = np.pad(x, [(r, r)] + [(0, 0)] * (x.ndim - 1), mode="edge")
+    return np.apply_along_axis(lambda c: np.convolve(c, k, mode="valid"), 0, pad)
 
 
-def _lift_out_of_floor(model: mujoco.MjModel, qpos: np.ndarray) -> tuple[np.ndarray, dict]:
+def lift_out_of_floor(model: mujoco.MjModel, qpos: np.ndarray) -> tuple[np.ndarray, dict]:
     """Raise frames where a geom is still below the floor by a smooth local bump that is never
     below the needed lift (running max over ±LIFT_WINDOW frames, then a moving average of the same
     width, which is ≥ the centre value)."""
-    geoms = _Geoms(model)
+    geoms = SupportGeoms(model)
     data = mujoco.MjData(model)
     depth = np.zeros(len(qpos))
     for t in range(len(qpos)):
@@ -209,7 +214,7 @@ def place_on_supports(model: mujoco.MjModel, qpos: np.ndarray, fps: float) -> tu
     sup = detect_supports(model, qpos, fps)
     offsets = _vertical_offsets(sup)
     qpos[:, 2] += offsets
-    qpos, lift = _lift_out_of_floor(model, qpos)
+    qpos, lift = lift_out_of_floor(model, qpos)
     report = {
         "ground_shift_m": round(float(shift), 4),
         "support_frames": {n: int(f.sum()) for n, f in sup["flags"].items()},
@@ -225,7 +230,7 @@ def check_supports(model: mujoco.MjModel, qpos: np.ndarray, flags: dict[str, np.
     |lowest sole point| and sole tilt over foot-support frames, the deepest floor penetration,
     and the largest horizontal distance of the COM from the centre of the supporting soles in
     still frames (COM speed under :data:`STILL_SPEED`). Metres, degrees."""
-    geoms = _Geoms(model)
+    geoms = SupportGeoms(model)
     data = mujoco.MjData(model)
     sole_h, tilt, pen, com_off = 0.0, 0.0, 0.0, 0.0
     for t in range(len(qpos)):
