@@ -71,6 +71,7 @@ model = PPO(
     gamma=hp["gamma"],
     gae_lambda=hp["gae_lambda"],
     clip_range=hp["clip_range"],
+    max_grad_norm=hp["max_grad_norm"],  # SB3's joint clip off: RFCPolicy clips the actor's norm at 40
     ent_coef=hp["ent_coef"],
     seed=args.seed,
     device="cpu",

@@ -18,7 +18,7 @@ import torch as th
 from stable_baselines3 import PPO
 from torch import nn
 
-from rfc_gym.sb3.policy import LRScaledAdam, RFCPolicy
+from rfc_gym.sb3.policy import GradClipMixin, LRScaledAdam, LRScaleMixin, RFCPolicy
 
 ACTOR_LR = 5e-5  # the paper's policy learning rate
 CRITIC_LR = 3e-4  # the paper's value learning rate
@@ -285,3 +285,111 @@ def test_rl_zoo_builds_the_policy_from_yaml(tmp_path):
     )
     assert policy.action_std == pytest.approx(0.1, rel=1e-6)
     model.env.close()
+
+
+# ----------------------------------------------------------------- actor-only gradient clipping
+# The original RFC clipped the policy network's gradient norm at 40 and never the critic's. The
+# checks below set gradients of known norm by hand and compare the optimizer's update with an
+# independent one: torch.nn.utils.clip_grad_norm_ applied by hand to a copy, then a plain torch
+# optimizer with the same per-network learning rates.
+
+CLIP_NORM = 40.0
+
+
+class ClippedSGD(GradClipMixin, LRScaleMixin, th.optim.SGD):
+    """SGD honouring the same per-group keys: its update is lr * g, so any change of the
+    gradient's scale shows up one to one (Adam's first step would hide it: lr * sign(g))."""
+
+
+def _policy(**kwargs) -> RFCPolicy:
+    env = gym.make("Pendulum-v1")
+    return RFCPolicy(env.observation_space, env.action_space, lambda _: ACTOR_LR, **kwargs)
+
+
+def _known_gradients(params: list[th.Tensor], norm: float, generator: th.Generator) -> list[th.Tensor]:
+    """Random gradients for ``params`` whose joint L2 norm is exactly ``norm``."""
+    grads = [th.randn(p.shape, generator=generator) for p in params]
+    total = math.sqrt(sum(float((g**2).sum()) for g in grads))
+    return [g * (norm / total) for g in grads]
+
+
+def _named(policy: RFCPolicy, prefixes: tuple[str, ...]) -> list[tuple[str, th.Tensor]]:
+    return [(n, p) for n, p in policy.named_parameters() if n.startswith(prefixes) and p.requires_grad]
+
+
+@pytest.mark.parametrize("optimizer", ["sgd", "adam"])
+def test_actor_gradient_clipped_at_40_critic_untouched(optimizer: str):
+    """Two steps with hand-set gradients (norms 100 then 10 on both networks, so the first is
+    clipped for the actor and the second is not) against a manual clip_grad_norm_ + torch
+    optimizer on a copy of the parameters."""
+    kwargs = dict(optimizer_class=ClippedSGD, optimizer_kwargs={}) if optimizer == "sgd" else {}
+    policy = _policy(**kwargs)
+    assert policy.actor_max_grad_norm == CLIP_NORM and policy.critic_max_grad_norm is None
+    actor = _named(policy, ("pi_features_extractor.",) + ACTOR_PREFIXES)
+    critic = _named(policy, ("vf_features_extractor.",) + CRITIC_PREFIXES)
+    # The reference: independent copies of the tensors and a stock torch optimizer.
+    ref_actor = [p.detach().clone().requires_grad_(True) for _, p in actor]
+    ref_critic = [p.detach().clone().requires_grad_(True) for _, p in critic]
+    if optimizer == "sgd":
+        ref_opt = th.optim.SGD([{"params": ref_actor, "lr": ACTOR_LR}, {"params": ref_critic, "lr": CRITIC_LR}])
+    else:
+        ref_opt = th.optim.Adam(
+            [{"params": ref_actor, "lr": ACTOR_LR}, {"params": ref_critic, "lr": CRITIC_LR}], eps=1e-5
+        )
+    gen = th.Generator().manual_seed(0)
+    for norm in (100.0, 10.0):
+        ga = _known_gradients([p for _, p in actor], norm, gen)
+        gc = _known_gradients([p for _, p in critic], norm, gen)
+        policy.optimizer.zero_grad()
+        for (_, p), g in zip(actor + critic, ga + gc):
+            p.grad = g.clone()
+        for p, g in zip(ref_actor + ref_critic, ga + gc):
+            p.grad = g.clone()
+        th.nn.utils.clip_grad_norm_(ref_actor, CLIP_NORM)  # the actor only
+        before = [p.detach().clone() for _, p in actor + critic]
+        policy.optimizer.step()
+        ref_opt.step()
+        for (name, p), ref in zip(actor + critic, ref_actor + ref_critic):
+            th.testing.assert_close(p.detach(), ref.detach(), rtol=1e-5, atol=1e-9, msg=name)
+        if optimizer == "sgd":
+            # By hand: SGD moves by lr * g, with the actor's g scaled to norm min(norm, 40).
+            moved_actor = math.sqrt(sum(float(((p.detach() - b) ** 2).sum()) for (_, p), b in zip(actor, before)))
+            moved_critic = math.sqrt(
+                sum(float(((p.detach() - b) ** 2).sum()) for (_, p), b in zip(critic, before[len(actor):]))
+            )
+            assert moved_actor == pytest.approx(ACTOR_LR * min(norm, CLIP_NORM), rel=1e-4)
+            assert moved_critic == pytest.approx(CRITIC_LR * norm, rel=1e-4)
+    stats = policy.optimizer.pop_grad_norm_stats()
+    assert set(stats) == {"actor"}  # the critic is never clipped, so not measured either
+    assert stats["actor"]["mean_norm"] == pytest.approx(55.0, rel=1e-4)  # (100 + 10) / 2
+    assert stats["actor"]["clip_fraction"] == 0.5 and stats["actor"]["steps"] == 2
+    assert policy.optimizer.pop_grad_norm_stats() == {}
+
+
+def test_clip_norm_is_configurable_saved_and_kept_over_a_checkpoint(tmp_path):
+    model = make_model(actor_max_grad_norm=2.5, critic_max_grad_norm=7.0)
+    groups = {g["name"]: g["max_grad_norm"] for g in model.policy.optimizer.param_groups}
+    assert groups == {"actor": 2.5, "critic": 7.0}
+    model.learn(total_timesteps=64)
+    stats = model.policy.optimizer.pop_grad_norm_stats()
+    assert set(stats) == {"actor", "critic"} and stats["actor"]["steps"] == 1
+    model.save(tmp_path / "m.zip")
+    loaded = PPO.load(tmp_path / "m.zip", device="cpu")
+    assert (loaded.policy.actor_max_grad_norm, loaded.policy.critic_max_grad_norm) == (2.5, 7.0)
+    # A policy built with other limits keeps its own when it loads the optimizer state.
+    other = make_model(actor_max_grad_norm=None)
+    other.policy.optimizer.load_state_dict(model.policy.optimizer.state_dict())
+    assert [g["max_grad_norm"] for g in other.policy.optimizer.param_groups] == [None, None]
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(actor_max_grad_norm=0.0), "actor_max_grad_norm"),
+        (dict(critic_max_grad_norm=float("inf")), "critic_max_grad_norm"),
+        (dict(optimizer_class=type("NoClip", (LRScaleMixin, th.optim.Adam), {})), "max_grad_norm"),
+    ],
+)
+def test_bad_clip_arguments_are_refused(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        make_model(eps=None, **kwargs)

@@ -31,7 +31,9 @@ def test_yaml_has_the_paper_hyperparameters(env_id: str):
     assert float(entry["n_timesteps"]) == 2000 * 50_000  # 2000 iterations
     assert isinstance(entry["learning_rate"], float) and entry["learning_rate"] == 5e-5
     assert entry["policy"] == "rfc_gym.sb3.policy.RFCPolicy"
-    assert eval(entry["policy_kwargs"]) == {"value_lr_ratio": 6.0}  # 3e-4 / 5e-5
+    # critic lr 3e-4 / actor lr 5e-5; the original clipped only the actor's gradient norm, at 40
+    assert eval(entry["policy_kwargs"]) == {"value_lr_ratio": 6.0, "actor_max_grad_norm": 40.0}
+    assert entry["max_grad_norm"] >= 1e9  # SB3's joint actor+critic clip never binds
     assert eval(entry["normalize"]) == {"norm_obs": True, "norm_reward": False}
     assert entry["env_wrapper"] == (None if env_id.endswith("NoResidual-v0") else REGULARIZER)
 
@@ -41,7 +43,8 @@ def test_rfc_gym_train_reads_the_same_file():
     hp = load_hyperparams("RFCHumanoid-Explicit-v0", overrides={"n_envs": 4, "n_steps": 100})
     assert (hp.n_envs, hp.ppo_kwargs["n_steps"], hp.samples_per_iteration) == (4, 100, 400)
     assert hp.ppo_kwargs["learning_rate"] == 5e-5 and hp.ppo_kwargs["gamma"] == 0.95
-    assert hp.ppo_kwargs["policy_kwargs"] == {"value_lr_ratio": 6.0}
+    assert hp.ppo_kwargs["policy_kwargs"] == {"value_lr_ratio": 6.0, "actor_max_grad_norm": 40.0}
+    assert hp.ppo_kwargs["max_grad_norm"] == 1e10
     assert hp.normalize_kwargs == {"norm_obs": True, "norm_reward": False, "gamma": 0.95}
     assert hp.wrappers == [(REGULARIZER, {})]
     assert load_hyperparams("RFCHumanoid-NoResidual-v0").wrappers == []

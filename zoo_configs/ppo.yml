@@ -20,12 +20,17 @@
 # On CPUs with AMX / AVX512-BF16, policy_kwargs "dict(value_lr_ratio=6.0, compute_dtype='bfloat16')"
 # (or rfc-gym train --compute-dtype bfloat16) makes the policy's layers multiply in bfloat16,
 # about halving the PPO update; float32, the default, is the paper's setting.
+# Gradient clipping as the original RFC: only the actor's (policy network's) gradient norm is
+# clipped, at 40 (RFCPolicy's actor_max_grad_norm, inside its optimizer step; the critic's is
+# never clipped). SB3's own max_grad_norm clips actor and critic TOGETHER (default 0.5, which
+# here scales every gradient by ~0.035), so it is set to 1e10, far above any gradient norm of
+# this policy: torch's clip_grad_norm_ then multiplies each gradient by exactly 1.
 # NB: floats in exponent notation need !!float (PyYAML reads a bare 5e-5 as a string).
 
 RFCHumanoid-Implicit-v0: &rfc_ppo
   n_timesteps: !!float 1e8
   policy: 'rfc_gym.sb3.policy.RFCPolicy'
-  policy_kwargs: "dict(value_lr_ratio=6.0)"
+  policy_kwargs: "dict(value_lr_ratio=6.0, actor_max_grad_norm=40.0)"
   learning_rate: !!float 5e-5
   n_envs: 50
   n_steps: 1000
@@ -34,6 +39,7 @@ RFCHumanoid-Implicit-v0: &rfc_ppo
   gamma: 0.95
   gae_lambda: 0.95
   clip_range: 0.2
+  max_grad_norm: !!float 1e10   # SB3's joint clip off; RFCPolicy clips the actor at 40
   ent_coef: 0.0
   normalize: "dict(norm_obs=True, norm_reward=False)"
   env_wrapper: rfc_gym.wrappers.residual_regularizer.ResidualRegularizer

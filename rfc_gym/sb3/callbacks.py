@@ -182,7 +182,12 @@ class RFCTensorboardCallback(BaseCallback):
       ``scale × action`` wrenches, and a rotation keeps the norm;
     * ``rfc/unstable_rate``: fraction of steps flagged ``info["unstable"]``;
     * ``rfc/samples_per_s``: samples of the previous iteration / its wall time (rollout +
-      update), and ``rfc/rollout_s``, ``rfc/update_s`` (seconds).
+      update), and ``rfc/rollout_s``, ``rfc/update_s`` (seconds);
+    * ``train/<group>_grad_norm`` (mean pre-clip L2 norm over the previous update's optimizer
+      steps), ``train/<group>_grad_norm_max`` and ``train/<group>_clip_fraction`` (share of
+      steps clipped) for every param group the optimizer clips (RFCPolicy: the actor, at 40;
+      :class:`~rfc_gym.sb3.policy.GradClipMixin`). Recorded with SB3's own ``train/*`` values of
+      that update, which SB3 also dumps at the end of the next rollout.
     """
 
     def __init__(
@@ -251,6 +256,13 @@ class RFCTensorboardCallback(BaseCallback):
             self.logger.record(f"{TB_NAMESPACE}/samples_per_s", samples / max(rollout_s + update_s, 1e-9))
             self.logger.record(f"{TB_NAMESPACE}/rollout_s", rollout_s)
             self.logger.record(f"{TB_NAMESPACE}/update_s", update_s)
+        pop = getattr(getattr(self.model, "policy", None), "optimizer", None)
+        pop = getattr(pop, "pop_grad_norm_stats", None)
+        if pop is not None:
+            for name, stats in pop().items():
+                self.logger.record(f"train/{name}_grad_norm", stats["mean_norm"])
+                self.logger.record(f"train/{name}_grad_norm_max", stats["max_norm"])
+                self.logger.record(f"train/{name}_clip_fraction", stats["clip_fraction"])
 
 
 class PeriodicCheckpointCallback(BaseCallback):

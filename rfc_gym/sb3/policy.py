@@ -28,6 +28,18 @@ What the paper specifies, and how each point is realised here:
   training); the ratio is then ``value_lr / learning_rate(progress_remaining=1)`` and a schedule
   scales both alike.
 
+* **Gradient-norm clipping of the actor only, at 40** (the original RFC code clipped the policy
+  network's gradient norm at 40 and never the critic's). Every param group may carry a
+  ``max_grad_norm``; :class:`GradClipMixin` clips each such group's gradient (its own L2 norm,
+  ``torch.nn.utils.clip_grad_norm_``) inside ``step()``, before the update. The actor group gets
+  ``actor_max_grad_norm`` (default 40, :data:`PAPER_ACTOR_MAX_GRAD_NORM`), the critic group
+  ``critic_max_grad_norm`` (default None: never clipped). SB3's PPO clips the norm of *all*
+  parameters together at ``max_grad_norm`` (default 0.5) before calling ``step()``; with
+  0.5 every gradient here is scaled by ~0.035, so the recipe (``zoo_configs/ppo.yml``) sets
+  ``max_grad_norm`` to a value that never binds and leaves clipping to the policy's optimizer.
+  The pre-clip norms of each group are kept (:meth:`GradClipMixin.pop_grad_norm_stats`) and
+  logged per update as ``train/actor_grad_norm`` and ``train/actor_clip_fraction``.
+
 * **Optional bfloat16 matrix products** (``compute_dtype="bfloat16"``, not the default): every
   network evaluation (rollout, update, ``predict``) runs under ``torch.autocast`` with bfloat16,
   so the linear layers multiply in bfloat16 (fp32 accumulation, fp32 weights, fp32 optimizer);
@@ -44,7 +56,8 @@ RL Zoo (rl_zoo3 2.9) imports a policy given as a dotted path and ``eval``\\ s a
     RFCHumanoid-Explicit-v0:
       policy: 'rfc_gym.sb3.policy.RFCPolicy'
       learning_rate: !!float 5e-5          # actor lr; critic = value_lr_ratio x this
-      policy_kwargs: "dict(value_lr_ratio=6.0)"
+      policy_kwargs: "dict(value_lr_ratio=6.0, actor_max_grad_norm=40.0)"
+      max_grad_norm: !!float 1e10          # SB3's joint clip off (see above)
 """
 
 from __future__ import annotations
@@ -65,7 +78,9 @@ __all__ = [
     "PAPER_ACTION_STD",
     "PAPER_NET_ARCH",
     "COMPUTE_DTYPES",
+    "PAPER_ACTOR_MAX_GRAD_NORM",
     "LRScaleMixin",
+    "GradClipMixin",
     "LRScaledAdam",
     "RFCPolicy",
     "gaussian_log_prob",
@@ -79,6 +94,9 @@ PAPER_VALUE_LR: float = 3e-4
 PAPER_ACTION_STD: float = 0.1
 #: Hidden layer sizes of the separate actor and critic MLPs.
 PAPER_NET_ARCH: dict[str, list[int]] = {"pi": [512, 256], "vf": [512, 256]}
+#: Gradient-norm limit of the actor (policy) network in the original RFC code; the critic's
+#: gradient was never clipped there.
+PAPER_ACTOR_MAX_GRAD_NORM: float = 40.0
 #: Adam epsilon SB3 uses for its own default Adam (it only applies it to ``th.optim.Adam``
 #: itself, so we apply it to our subclass explicitly to keep SB3's numerics).
 SB3_ADAM_EPS: float = 1e-5
@@ -88,6 +106,8 @@ COMPUTE_DTYPES: dict[str, th.dtype] = {"float32": th.float32, "bfloat16": th.bfl
 
 #: Name of the per-param-group multiplier honoured by :class:`LRScaleMixin`.
 LR_SCALE_KEY = "lr_scale"
+#: Name of the per-param-group gradient-norm limit honoured by :class:`GradClipMixin`.
+MAX_GRAD_NORM_KEY = "max_grad_norm"
 #: Names given to the two param groups (stored in the group dict for inspection / logging).
 ACTOR_GROUP = "actor"
 CRITIC_GROUP = "critic"
@@ -135,8 +155,60 @@ class LRScaleMixin:
             group[LR_SCALE_KEY] = scale
 
 
-class LRScaledAdam(LRScaleMixin, th.optim.Adam):
-    """``torch.optim.Adam`` whose param groups honour an ``lr_scale`` multiplier."""
+class GradClipMixin:
+    """Optimizer mixin: each param group with a ``max_grad_norm`` (not None) has its gradient
+    clipped to that L2 norm (the group's own norm, :func:`torch.nn.utils.clip_grad_norm_`) at the
+    start of :meth:`step`; groups without one are stepped with their gradient as it is.
+
+    Clipping inside ``step()`` (rather than in the algorithm's train loop) keeps SB3's PPO
+    unmodified: it calls ``zero_grad``, ``backward``, its own all-parameter clip, then ``step``.
+    Per clipped group (``name`` = the group's ``"name"``, else its index) the pre-clip norms are
+    summarised (sum, max, steps clipped, steps) until :meth:`pop_grad_norm_stats` collects them.
+    """
+
+    param_groups: list[dict[str, Any]]
+
+    def step(self, closure: Any = None) -> Any:  # type: ignore[override]
+        stats: dict[Any, list[float]] = self.__dict__.setdefault("_grad_norm_stats", {})
+        for index, group in enumerate(self.param_groups):
+            limit = group.get(MAX_GRAD_NORM_KEY)
+            if limit is None:
+                continue
+            grads = [p for p in group["params"] if p.grad is not None]
+            if not grads:
+                continue
+            norm = float(th.nn.utils.clip_grad_norm_(grads, float(limit)))
+            entry = stats.setdefault(group.get("name", index), [0.0, 0.0, 0.0, 0.0])
+            entry[0] += norm
+            entry[1] = max(entry[1], norm)
+            entry[2] += float(norm > float(limit))
+            entry[3] += 1.0
+        return super().step(closure)  # type: ignore[misc]
+
+    def pop_grad_norm_stats(self) -> dict[Any, dict[str, float]]:
+        """Per clipped group since the last call: ``mean_norm`` and ``max_norm`` (pre-clip L2
+        norms), ``clip_fraction`` (share of steps whose norm exceeded the limit) and ``steps``;
+        then starts over."""
+        stats: dict[Any, list[float]] = self.__dict__.get("_grad_norm_stats", {})
+        out = {
+            name: {"mean_norm": total / steps, "max_norm": peak, "clip_fraction": clipped / steps, "steps": steps}
+            for name, (total, peak, clipped, steps) in stats.items()
+        }
+        self.__dict__["_grad_norm_stats"] = {}
+        return out
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        """Load moments and hyper-parameters, but keep the ``max_grad_norm`` set at construction
+        (the policy's ``actor_max_grad_norm`` / ``critic_max_grad_norm``, not the checkpoint's)."""
+        limits = [group.get(MAX_GRAD_NORM_KEY) for group in self.param_groups]
+        super().load_state_dict(state_dict)  # type: ignore[misc]
+        for group, limit in zip(self.param_groups, limits):
+            group[MAX_GRAD_NORM_KEY] = limit
+
+
+class LRScaledAdam(GradClipMixin, LRScaleMixin, th.optim.Adam):
+    """``torch.optim.Adam`` whose param groups honour an ``lr_scale`` multiplier and a
+    ``max_grad_norm`` limit (clipped first, then stepped at the scaled lr)."""
 
 
 class RFCPolicy(ActorCriticPolicy):
@@ -159,8 +231,13 @@ class RFCPolicy(ActorCriticPolicy):
     :param share_features_extractor: default False (actor and critic share nothing).
     :param compute_dtype: ``"float32"`` (default) or ``"bfloat16"``: the dtype the actor's and
         critic's layers multiply in (``torch.autocast``); see the module docstring.
-    :param optimizer_class: must honour ``lr_scale`` (subclass :class:`LRScaleMixin`);
-        default :class:`LRScaledAdam`.
+    :param actor_max_grad_norm: L2 limit on the actor's gradient, applied in every optimizer
+        step (default 40, the original RFC's); None: not clipped.
+    :param critic_max_grad_norm: the same for the critic (default None: never clipped, as in the
+        original).
+    :param optimizer_class: must honour ``lr_scale`` (subclass :class:`LRScaleMixin`) and, when a
+        gradient limit is set, ``max_grad_norm`` (:class:`GradClipMixin`); default
+        :class:`LRScaledAdam`.
     Other arguments are those of ``ActorCriticPolicy``; gSDE (``use_sde=True``) is refused because
     its std is state dependent, not fixed.
     """
@@ -178,6 +255,8 @@ class RFCPolicy(ActorCriticPolicy):
         log_std_init: float = math.log(PAPER_ACTION_STD),
         share_features_extractor: bool = False,
         compute_dtype: str = "float32",
+        actor_max_grad_norm: float | None = PAPER_ACTOR_MAX_GRAD_NORM,
+        critic_max_grad_norm: float | None = None,
         use_sde: bool = False,
         optimizer_class: type[th.optim.Optimizer] = LRScaledAdam,
         optimizer_kwargs: dict[str, Any] | None = None,
@@ -199,6 +278,19 @@ class RFCPolicy(ActorCriticPolicy):
                 "critic would train at the actor's learning rate. Use "
                 "rfc_gym.sb3.policy.LRScaledAdam, or a class deriving from LRScaleMixin."
             )
+        for name, limit in (("actor_max_grad_norm", actor_max_grad_norm), ("critic_max_grad_norm", critic_max_grad_norm)):
+            if limit is not None and not (float(limit) > 0.0 and math.isfinite(float(limit))):
+                raise ValueError(f"{name} must be a positive finite gradient norm or None (no clipping), got {limit!r}.")
+        if (actor_max_grad_norm is not None or critic_max_grad_norm is not None) and not issubclass(
+            optimizer_class, GradClipMixin
+        ):
+            raise ValueError(
+                f"optimizer_class={optimizer_class!r} does not honour per-group 'max_grad_norm', so "
+                "actor_max_grad_norm / critic_max_grad_norm would be ignored. Use "
+                "rfc_gym.sb3.policy.LRScaledAdam, derive from GradClipMixin, or set both to None."
+            )
+        self.actor_max_grad_norm = None if actor_max_grad_norm is None else float(actor_max_grad_norm)
+        self.critic_max_grad_norm = None if critic_max_grad_norm is None else float(critic_max_grad_norm)
         if compute_dtype not in COMPUTE_DTYPES:
             raise ValueError(f"compute_dtype must be one of {', '.join(COMPUTE_DTYPES)}, got {compute_dtype!r}.")
         self.compute_dtype = compute_dtype
@@ -278,8 +370,11 @@ class RFCPolicy(ActorCriticPolicy):
                 f"{stray}. Add them to RFCPolicy._param_groups."
             )
         return [
-            {"params": actor, LR_SCALE_KEY: 1.0, "name": ACTOR_GROUP},
-            {"params": critic, LR_SCALE_KEY: self.value_lr_ratio, "name": CRITIC_GROUP},
+            {"params": actor, LR_SCALE_KEY: 1.0, MAX_GRAD_NORM_KEY: self.actor_max_grad_norm, "name": ACTOR_GROUP},
+            {
+                "params": critic, LR_SCALE_KEY: self.value_lr_ratio,
+                MAX_GRAD_NORM_KEY: self.critic_max_grad_norm, "name": CRITIC_GROUP,
+            },
         ]
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
@@ -290,6 +385,8 @@ class RFCPolicy(ActorCriticPolicy):
             value_lr_ratio=self.value_lr_ratio,
             share_features_extractor=self.share_features_extractor,
             compute_dtype=self.compute_dtype,
+            actor_max_grad_norm=self.actor_max_grad_norm,
+            critic_max_grad_norm=self.critic_max_grad_norm,
         )
         return data
 
