@@ -2,7 +2,13 @@
 
 * ``rfc-gym train --env ID --clip NAME [--cvae DIR] [--timesteps N] [--n-envs N] [--n-steps N]
   [--batch-size N] [--out DIR] [--resume] [--seed S] [--checkpoint-every K] [--threads T]
-  [--update-threads T] [--config YAML]``
+  [--update-threads T] [--config YAML] [--preset NAME] [--eval-every K] [--eval-random-starts N]
+  [--eval-targets CLIP|KEY=VALUE,…]``
+
+``--preset NAME`` trains with the YAML entry ``<ENV_ID>-<NAME>`` (e.g. ``RFCHumanoid-Implicit-v0-fast``)
+instead of the paper's ``<ENV_ID>``. ``--eval-every K`` evaluates the policy from frame 0 every K
+iterations (default 5; 0: never) into ``OUT/evaluations.jsonl``, ``OUT/imitation.json`` and
+TensorBoard ``eval/*``, with the first samples / wall-clock at which each imitation target was met.
 
 ``--cvae DIR`` trains the extended motion synthesis: ``--env RFCHumanoid-Implicit-v0 --cvae DIR``
 trains ``RFCHumanoidSynthesis-Implicit-v0`` with ``cvae_model=<DIR, absolute>`` (likewise
@@ -57,6 +63,13 @@ def _positive(text: str) -> int:
     return value
 
 
+def _non_negative(text: str) -> int:
+    value = int(float(text))
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
+    return value
+
+
 def _env_kwarg(text: str) -> tuple[str, Any]:
     key, sep, value = text.partition("=")
     if not sep or not key:
@@ -100,6 +113,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    "the PPO update on CPUs with AMX/AVX512-BF16 and is slower elsewhere)")
     p.add_argument("--config", type=Path, default=None, help="hyper-parameter YAML (default: $RFC_GYM_PPO_CONFIG, else the source tree's "
                    "zoo_configs/ppo.yml, else the installed <prefix>/share/rfc_gym/ppo.yml)")
+    p.add_argument("--preset", default=None, metavar="NAME",
+                   help="use the YAML entry <ENV_ID>-<NAME> (e.g. RFCHumanoid-Implicit-v0-fast) instead of the paper's "
+                   "<ENV_ID>; on --resume default: the run's own")
+    p.add_argument("--eval-every", type=_non_negative, default=None, metavar="K",
+                   help="evaluate from frame 0 every K iterations (default: the YAML callback's, else 5; 0: never) "
+                   "into OUT/evaluations.jsonl, OUT/imitation.json and TensorBoard eval/*")
+    p.add_argument("--eval-random-starts", type=_non_negative, default=0, metavar="N",
+                   help="also N episodes from fixed random frames per evaluation (default 0)")
+    p.add_argument("--eval-targets", default=None, metavar="CLIP|KEY=VALUE,...",
+                   help="imitation thresholds: a clip name (cartwheel: 60 mm / 223 mm / 20.6 N, backflip: 71 / 101 / "
+                   "15.4) or root_relative_mm=..,global_mm=..,residual_force_n=.. (default: the clip's, else the cartwheel's)")
     p.add_argument("--env-kwarg", type=_env_kwarg, action="append", default=[], metavar="KEY=VALUE",
                    help="extra env constructor argument (repeatable), e.g. init_noise=0.01")
     p.add_argument("--vec-env", choices=_VEC_ENV_KINDS, default="auto", help="rollout vector env (default: fast if available)")
@@ -132,17 +156,33 @@ def cmd_train(args: argparse.Namespace) -> int:
         env_id=args.env, clip=args.clip, out_dir=out, timesteps=args.timesteps, n_envs=args.n_envs,
         n_steps=args.n_steps, batch_size=args.batch_size, seed=args.seed, checkpoint_every=args.checkpoint_every,
         resume=args.resume, threads=args.threads, update_threads=args.update_threads,
-        compute_dtype=args.compute_dtype, cvae=args.cvae,
+        compute_dtype=args.compute_dtype, cvae=args.cvae, preset=args.preset, eval_every=args.eval_every,
+        eval_random_starts=args.eval_random_starts, eval_targets=_targets(args.eval_targets),
         config=args.config, env_kwargs=dict(args.env_kwarg),
         vec_env=args.vec_env, progress_bar=not args.no_progress, verbose=0 if args.quiet else 1,
     )
     result = train(cfg)
     m = result.checkpoint.manifest
+    crossed = (m.get("evaluation") or {}).get("first_crossed") or {}
+    for key, when in crossed.items():
+        if when is not None:
+            print(f"imitation target {key!r} first met at {when['samples']} samples, {when['wall_s']:.0f} s")
     print(
         f"run {result.run_dir} ({m['env_id']}): {m['num_timesteps']} samples, iteration {m['iteration']}, "
         f"checkpoint {result.run_dir / 'checkpoint.json'}"
     )
     return 0
+
+
+def _targets(text: str | None) -> Any:
+    if text is None:
+        return None
+    from rfc_gym.sb3.eval_callback import parse_targets  # noqa: PLC0415
+
+    try:
+        return parse_targets(text)
+    except ValueError as exc:
+        raise SystemExit(f"rfc-gym train: --eval-targets: {exc}") from None
 
 
 def format_value(value: Any) -> str:

@@ -12,7 +12,12 @@ Env stack (innermost first)::
     VecNormalize              running observation normalisation only (norm_reward=False)
 
 Run folder: ``checkpoint.json`` + ``checkpoints/`` (see :mod:`rfc_gym.sb3.checkpoint`),
-``tensorboard/`` (SB3 scalars + ``rfc/*`` from :class:`~rfc_gym.sb3.callbacks.RFCTensorboardCallback`).
+``tensorboard/`` (SB3 scalars + ``rfc/*`` from :class:`~rfc_gym.sb3.callbacks.RFCTensorboardCallback`
++ ``eval/*``), ``evaluations.jsonl`` and ``imitation.json`` (periodic evaluation from frame 0,
+:mod:`rfc_gym.sb3.eval_callback`; the manifest copies the summary and ``train_wall_s``).
+
+Presets: the YAML entry ``<ENV_ID>-<PRESET>`` (e.g. ``RFCHumanoid-Implicit-v0-fast``) is a second
+recipe for the same env, selected with ``preset="fast"`` (``rfc-gym train --preset fast``).
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ import importlib
 import inspect
 import json
 import os
+import re
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -51,6 +57,7 @@ from rfc_gym.sb3.checkpoint import (
     read_checkpoint,
     save_checkpoint,
 )
+from rfc_gym.sb3.eval_callback import ImitationEvalCallback, ImitationTargets, RunClock
 from rfc_gym.sb3.policy import RFCPolicy
 from rfc_gym.sb3.vec_regularizer import VecResidualRegularizer, residual_layout
 
@@ -94,7 +101,13 @@ REGULARIZER_WRAPPER = "rfc_gym.wrappers.residual_regularizer.ResidualRegularizer
 #: TensorBoard run name (SB3 appends _1, _2…; a resumed run continues the latest one).
 TB_LOG_NAME = "PPO"
 #: Zoo keys that describe the run rather than PPO's constructor.
-_ZOO_RUN_KEYS = {"n_timesteps", "n_envs", "policy", "policy_kwargs", "normalize", "env_wrapper", "env_kwargs"}
+_ZOO_RUN_KEYS = {"n_timesteps", "n_envs", "policy", "policy_kwargs", "normalize", "env_wrapper", "env_kwargs", "callback"}
+#: The only YAML ``callback`` rfc-gym train understands (it builds its own from --eval-every).
+EVAL_CALLBACK = "rfc_gym.sb3.eval_callback.ImitationEvalCallback"
+#: A preset name: the suffix of a YAML entry ``<ENV_ID>-<PRESET>``.
+_PRESET_RE = re.compile(r"^[A-Za-z0-9_]+$")
+#: Default number of iterations between periodic evaluations (``--eval-every``).
+DEFAULT_EVAL_EVERY = 5
 #: PPO constructor keys a YAML entry may set.
 _PPO_KEYS = {
     "learning_rate", "n_steps", "batch_size", "n_epochs", "gamma", "gae_lambda", "clip_range",
@@ -138,6 +151,9 @@ class ZooHyperparams:
     :ivar wrappers: ``(class path, kwargs)`` of the YAML's ``env_wrapper`` entries, in order.
     :ivar env_kwargs: env kwargs given in the YAML (the CLI's ``--clip`` etc. are added on top).
     :ivar entry: the YAML entry read (``env_id`` itself, or its fallback: :func:`hyperparams_entry`).
+    :ivar preset: the preset asked for (None: the env's own entry).
+    :ivar eval_callback_kwargs: kwargs of the entry's ``callback`` :data:`EVAL_CALLBACK` (RL Zoo
+        form), or None when it names none.
     """
 
     raw: dict[str, Any]
@@ -149,6 +165,8 @@ class ZooHyperparams:
     wrappers: list[tuple[str, dict[str, Any]]]
     env_kwargs: dict[str, Any]
     entry: str = ""
+    preset: str | None = None
+    eval_callback_kwargs: dict[str, Any] | None = None
 
     @property
     def samples_per_iteration(self) -> int:
@@ -197,17 +215,35 @@ def base_env_id(env_id: str) -> str:
     return _same_mode_id(env_id, rfc_gym.ENV_IDS)
 
 
-def hyperparams_entry(env_id: str, entries: Any) -> str | None:
-    """The YAML entry that configures ``env_id``: its own, else, for a synthesis id, the entry of
-    the RFC id with the same residual mode (the synthesis trains the same policy with the same
-    PPO; that entry also has the right ``env_wrapper``: the regulariser for a residual, none for
-    NoResidual, which the Implicit synthesis entry would get wrong). None if neither exists."""
+def preset_entry(env_id: str, preset: str | None) -> str:
+    """The YAML entry name of ``env_id``'s ``preset``: ``<ENV_ID>-<PRESET>`` (None: ``env_id``)."""
+    if preset is None:
+        return env_id
+    if not _PRESET_RE.match(str(preset)):
+        raise ValueError(f"preset {preset!r} must be letters, digits or '_' (the YAML entry is <ENV_ID>-<PRESET>).")
+    return f"{env_id}-{preset}"
+
+
+def presets_of(env_id: str, entries: Any) -> list[str]:
+    """The presets the YAML ``entries`` define for ``env_id`` (entries ``<ENV_ID>-<PRESET>``)."""
+    if not isinstance(entries, dict):
+        return []
+    prefix = f"{env_id}-"
+    return sorted(k[len(prefix):] for k in entries if isinstance(k, str) and k.startswith(prefix) and _PRESET_RE.match(k[len(prefix):]))
+
+
+def hyperparams_entry(env_id: str, entries: Any, preset: str | None = None) -> str | None:
+    """The YAML entry that configures ``env_id`` (with ``preset``: ``<ENV_ID>-<PRESET>``): its
+    own, else, for a synthesis id, the entry of the RFC id with the same residual mode (the
+    synthesis trains the same policy with the same PPO; that entry also has the right
+    ``env_wrapper``: the regulariser for a residual, none for NoResidual, which the Implicit
+    synthesis entry would get wrong). None if neither exists."""
     if not isinstance(entries, dict):
         return None
-    if env_id in entries:
-        return env_id
-    if env_id in SYNTHESIS_ENV_IDS and base_env_id(env_id) in entries:
-        return base_env_id(env_id)
+    if preset_entry(env_id, preset) in entries:
+        return preset_entry(env_id, preset)
+    if env_id in SYNTHESIS_ENV_IDS and preset_entry(base_env_id(env_id), preset) in entries:
+        return preset_entry(base_env_id(env_id), preset)
     return None
 
 
@@ -257,17 +293,27 @@ def _wrapper_entries(value: Any) -> list[tuple[str, dict[str, Any]]]:
 
 
 def load_hyperparams(
-    env_id: str, config: str | os.PathLike | None = None, overrides: dict[str, int | None] | None = None
+    env_id: str,
+    config: str | os.PathLike | None = None,
+    overrides: dict[str, int | None] | None = None,
+    preset: str | None = None,
 ) -> ZooHyperparams:
-    """Read ``env_id``'s entry of the YAML (or its fallback, :func:`hyperparams_entry`) and apply
-    size overrides (None values are ignored).
+    """Read ``env_id``'s entry of the YAML (``<ENV_ID>-<PRESET>`` with ``preset``; or the
+    fallback of :func:`hyperparams_entry`) and apply size overrides (None values are ignored).
 
-    :raises ValueError: unknown env id, an override of a non-size key, or a key we do not support.
+    :raises ValueError: unknown env id or preset, an override of a non-size key, or a key we do
+        not support.
     """
     path = find_config(config)
     with open(path) as fh:
         table = yaml.safe_load(fh)
-    entry = hyperparams_entry(env_id, table)
+    entry = hyperparams_entry(env_id, table, preset)
+    if entry is None and preset is not None:
+        known = presets_of(env_id, table) or (presets_of(base_env_id(env_id), table) if env_id in SYNTHESIS_ENV_IDS else [])
+        raise ValueError(
+            f"{path} has no entry {preset_entry(env_id, preset)!r} for preset {preset!r}; presets of {env_id}: "
+            f"{', '.join(known) or 'none'}. Add the entry, fix --preset, or drop it for the paper's recipe."
+        )
     if entry is None:
         known = ", ".join(sorted(table)) if isinstance(table, dict) else "none"
         raise ValueError(f"{path} has no entry for {env_id!r}; entries: {known}. Add one or fix --env.")
@@ -285,6 +331,17 @@ def load_hyperparams(
             f"{path} entry {entry!r} has keys rfc-gym train does not support: {sorted(unknown)}; "
             f"supported: {sorted(_ZOO_RUN_KEYS | _PPO_KEYS)}. Remove them or train with RL Zoo."
         )
+    eval_callback_kwargs = None
+    for name, kwargs in _wrapper_entries(raw.get("callback")):
+        eval_callback_kwargs = kwargs
+        if name != EVAL_CALLBACK:
+            raise ValueError(
+                f"{path} entry {entry!r} names callback {name!r}; rfc-gym train runs only its own "
+                f"({EVAL_CALLBACK}, set with --eval-every). Remove it or train with RL Zoo."
+            )
+    env_kwargs = raw.get("env_kwargs") or {}
+    if not isinstance(env_kwargs, dict):
+        raise ValueError(f"{path} entry {entry!r}: env_kwargs must be a mapping (KEY: VALUE), got {env_kwargs!r}.")
     ppo_kwargs = {k: raw[k] for k in _PPO_KEYS if k in raw}
     for key in ("learning_rate", "clip_range", "clip_range_vf"):
         if key in ppo_kwargs:
@@ -318,8 +375,10 @@ def load_hyperparams(
         ppo_kwargs=ppo_kwargs,
         normalize_kwargs=normalize_kwargs,
         wrappers=_wrapper_entries(raw.get("env_wrapper")),
-        env_kwargs=dict(raw.get("env_kwargs") or {}),
+        env_kwargs=dict(env_kwargs),
         entry=entry,
+        preset=preset,
+        eval_callback_kwargs=eval_callback_kwargs,
     )
 
 
@@ -436,6 +495,16 @@ class TrainConfig:
     :ivar cvae: a CVAE (``rfc-gym cvae train`` output directory or its ``cvae.pt``): train the
         extended motion synthesis, i.e. ``env_id``'s synthesis id (:func:`synthesis_env_id`)
         with ``cvae_model`` = this path, resolved. On ``resume`` None means the run's own CVAE.
+    :ivar preset: train with the YAML entry ``<ENV_ID>-<PRESET>`` instead of ``<ENV_ID>``
+        (None: the paper's entry; on ``resume`` the run's own, and another one is refused).
+    :ivar eval_every: evaluate the policy from frame 0 every K iterations
+        (:class:`~rfc_gym.sb3.eval_callback.ImitationEvalCallback`; also before the first and after
+        the last iteration); None: the YAML entry's ``callback`` ``every``, else
+        :data:`DEFAULT_EVAL_EVERY`; 0: never. Only the RFC (mocap) ids are evaluated.
+    :ivar eval_random_starts: episodes from fixed random frames per evaluation, besides frame 0.
+    :ivar eval_targets: imitation thresholds (an :class:`ImitationTargets`, a clip name or
+        ``"root_relative_mm=…,global_mm=…,residual_force_n=…"``); None: the clip's own
+        (:func:`~rfc_gym.sb3.eval_callback.targets_for_clip`).
     """
 
     env_id: str
@@ -452,6 +521,10 @@ class TrainConfig:
     update_threads: int | None = None
     compute_dtype: str | None = None
     cvae: Path | None = None
+    preset: str | None = None
+    eval_every: int | None = None
+    eval_random_starts: int = 0
+    eval_targets: ImitationTargets | str | None = None
     config: Path | None = None
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     vec_env: str = "auto"
@@ -517,8 +590,37 @@ def phase_threads_callback(cfg: TrainConfig) -> TorchThreadsPerPhase | None:
     return TorchThreadsPerPhase(rollout_threads=int(cfg.threads), update_threads=cfg.update_threads)
 
 
+def eval_callback(
+    cfg: TrainConfig, hp: ZooHyperparams, env_id: str, env_kwargs: dict[str, Any], run_dir: Path, seed: int,
+    clock: RunClock,
+) -> ImitationEvalCallback | None:
+    """The periodic frame-0 evaluation of a run (None: off, or a synthesis id, whose episodes
+    follow CVAE motion for 30 s rather than a clip)."""
+    # The YAML's callback entry (RL Zoo form) may set every / random_starts / targets / seed /
+    # evaluate_at_start; the run fixes the env, the folder and the clock itself; flags win.
+    yaml_kwargs = {
+        k: v for k, v in (hp.eval_callback_kwargs or {}).items() if k not in ("env_id", "env_kwargs", "log_dir", "clock")
+    }
+    every = int(yaml_kwargs.pop("every", DEFAULT_EVAL_EVERY))
+    if cfg.eval_every is not None:
+        every = int(cfg.eval_every)
+    if every < 0:
+        raise ValueError(f"eval_every must be >= 0 iterations (0: no evaluation), got {every}.")
+    if every == 0 or env_id not in ENV_IDS:
+        return None
+    kwargs: dict[str, Any] = {"seed": seed, "verbose": 0, **yaml_kwargs}
+    if cfg.eval_targets is not None:
+        kwargs["targets"] = cfg.eval_targets
+    if cfg.eval_random_starts:
+        kwargs["random_starts"] = int(cfg.eval_random_starts)
+    return ImitationEvalCallback(
+        every=int(every), env_id=env_id, env_kwargs=env_kwargs, log_dir=run_dir, clock=clock, **kwargs
+    )
+
+
 def train(cfg: TrainConfig) -> TrainResult:
     """Train (or resume) one run; returns the model and the final checkpoint."""
+    clock = RunClock()  # the run's wall-clock starts here (env construction included)
     if cfg.env_id not in TRAIN_ENV_IDS:
         raise ValueError(f"unknown env id {cfg.env_id!r}; valid: {', '.join(TRAIN_ENV_IDS)}.")
     threads_cb = phase_threads_callback(cfg)
@@ -527,19 +629,24 @@ def train(cfg: TrainConfig) -> TrainResult:
     run_dir = Path(cfg.out_dir)
     ckpt: Checkpoint | None = None
     cvae = cfg.cvae
+    preset = cfg.preset
     if cfg.resume:
         ckpt = read_checkpoint(run_dir)
         if cvae is None and CVAE_KWARG not in cfg.env_kwargs:
             cvae = ckpt.manifest.get("cvae")  # the run's own CVAE (an absolute path)
+        stored_preset = ckpt.manifest.get("preset")
+        if preset is not None and preset != stored_preset:
+            raise CheckpointError(
+                f"{run_dir} was trained with preset {stored_preset!r}; --resume cannot switch it to {preset!r}. "
+                "Drop --preset or start a new run (another --out)."
+            )
+        preset = stored_preset
+        clock.offset_s = float(ckpt.manifest.get("train_wall_s") or 0.0)
     env_id, env_kwargs = resolve_env(cfg.env_id, cvae, {**cfg.env_kwargs, "clip": cfg.clip})
     cvae_path = env_kwargs.get(CVAE_KWARG) if isinstance(env_kwargs.get(CVAE_KWARG), str) else None
     if ckpt is not None:
         manifest_path = run_dir / "checkpoint.json"
-        check_manifest_fields(
-            ckpt.manifest,
-            {"env_id": env_id, "clip": cfg.clip, "cvae": cvae_path, "env_kwargs": _json_safe(env_kwargs)},
-            manifest_path,
-        )
+        check_manifest_fields(ckpt.manifest, {"env_id": env_id, "clip": cfg.clip, "cvae": cvae_path}, manifest_path)
         _check_resume_sizes(cfg, ckpt.manifest, manifest_path)
         sizes = {k: ckpt.manifest[k] for k in ("n_envs", "n_steps", "batch_size")}
         target = int(cfg.timesteps) if cfg.timesteps is not None else int(ckpt.manifest["total_timesteps"])
@@ -553,13 +660,17 @@ def train(cfg: TrainConfig) -> TrainResult:
         sizes = {"n_envs": cfg.n_envs, "n_steps": cfg.n_steps, "batch_size": cfg.batch_size}
         target = None if cfg.timesteps is None else int(cfg.timesteps)
         seed = int(cfg.seed)
-    hp = load_hyperparams(env_id, cfg.config, {**sizes, "n_timesteps": target})
+    hp = load_hyperparams(env_id, cfg.config, {**sizes, "n_timesteps": target}, preset=preset)
     if env_id.endswith("NoResidual-v0") and any(n == REGULARIZER_WRAPPER for n, _ in hp.wrappers):
         raise ValueError(
             f"the YAML entry {hp.entry} applies {REGULARIZER_WRAPPER} to {env_id}, which has no residual; "
             "set env_wrapper: null."
         )
+    # The YAML entry's env_kwargs, then the caller's (--env-kwarg, --clip) on top; the manifest
+    # stores the merged dict, which rfc-gym eval rebuilds the env from.
     env_kwargs = {**hp.env_kwargs, **env_kwargs}
+    if ckpt is not None:
+        check_manifest_fields(ckpt.manifest, {"env_kwargs": _json_safe(env_kwargs)}, run_dir / "checkpoint.json")
     # A resumed run reseeds with seed + samples done, so it does not replay the random start
     # frames (and sampling noise) of the run's beginning; a fresh run uses the seed itself.
     run_seed = seed + (ckpt.num_timesteps if ckpt is not None else 0)
@@ -618,18 +729,25 @@ def train(cfg: TrainConfig) -> TrainResult:
         "action_shape": action_shape,
         "hyperparams": _json_safe(hp.raw),
         "hyperparams_entry": hp.entry,
+        "preset": preset,
         "vec_env": type(base).__name__,
         "compute_dtype": compute_dtype,
         "rfc_gym_version": rfc_gym.__version__,
     }
 
+    evaluation = eval_callback(cfg, hp, env_id, env_kwargs, run_dir, seed, clock)
+
     def save(m: PPO, iteration: int) -> None:
-        save_checkpoint(run_dir, m, m.get_vec_normalize_env(), iteration, meta)
+        run_meta = {**meta, "train_wall_s": clock(), "evaluation": evaluation.summary() if evaluation else None}
+        save_checkpoint(run_dir, m, m.get_vec_normalize_env(), iteration, run_meta)
 
     timer = IterationTimer()
     checkpoints = PeriodicCheckpointCallback(save, cfg.checkpoint_every, hp.samples_per_iteration)
     tb = RFCTensorboardCallback(timer, residual=residual_action_layout(base, env_kwargs))
-    callbacks = CallbackList([cb for cb in (threads_cb, timer, tb, checkpoints) if cb is not None] + list(cfg.extra_callbacks))
+    # The evaluation runs before the checkpoint at the same rollout start, so the manifest holds it.
+    callbacks = CallbackList(
+        [cb for cb in (threads_cb, timer, tb, evaluation, checkpoints) if cb is not None] + list(cfg.extra_callbacks)
+    )
     remaining = hp.n_timesteps - model.num_timesteps
     try:
         if remaining > 0:

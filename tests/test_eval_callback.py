@@ -1,0 +1,283 @@
+"""Periodic imitation evaluation during training (``rfc_gym.sb3.eval_callback``).
+
+Tiny real PPO runs on the cartwheel (2 envs × 16 steps = 32 samples per iteration). The logged
+numbers are checked against ``rfc-gym eval``'s own evaluation of the saved checkpoint (an
+independent load from disk), the TensorBoard event files are read back with TensorBoard's own
+reader, and the target logic is checked on hand-made metric dicts. Nothing here depends on the
+clip's length or on today's metric values.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import pickle
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+
+pytest.importorskip("stable_baselines3")
+
+from stable_baselines3 import PPO  # noqa: E402
+from stable_baselines3.common.callbacks import BaseCallback  # noqa: E402
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize  # noqa: E402
+
+from rfc_gym.sb3.checkpoint import read_checkpoint  # noqa: E402
+from rfc_gym.sb3.eval_callback import (  # noqa: E402
+    CLIP_TARGETS,
+    EVALUATIONS_NAME,
+    SUMMARY_NAME,
+    ImitationEvalCallback,
+    ImitationTargets,
+    first_crossings,
+    parse_targets,
+    read_evaluations,
+    targets_for_clip,
+    targets_met,
+)
+from rfc_gym.sb3.evaluate import evaluate  # noqa: E402
+from rfc_gym.sb3.train import TrainConfig, train  # noqa: E402
+
+ENV_ID = "RFCHumanoid-Implicit-v0"
+CLIP = "cartwheel"
+N_ENVS, N_STEPS, BATCH = 2, 16, 32
+PER_ITER = N_ENVS * N_STEPS
+
+
+def tiny(out: Path, **kw) -> TrainConfig:
+    base = dict(
+        env_id=ENV_ID, clip=CLIP, out_dir=out, n_envs=N_ENVS, n_steps=N_STEPS, batch_size=BATCH,
+        checkpoint_every=1, progress_bar=False, tensorboard=False, verbose=0, threads=1, update_threads=1,
+        vec_env="dummy",
+    )
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+# ------------------------------------------------------------------ targets, by hand
+
+
+def test_issue_targets_by_clip_name():
+    assert (CLIP_TARGETS["cartwheel"].root_relative_mm, CLIP_TARGETS["cartwheel"].global_mm,
+            CLIP_TARGETS["cartwheel"].residual_force_n) == (60.0, 223.0, 20.6)
+    assert (CLIP_TARGETS["backflip"].root_relative_mm, CLIP_TARGETS["backflip"].global_mm,
+            CLIP_TARGETS["backflip"].residual_force_n) == (71.0, 101.0, 15.4)
+    assert targets_for_clip("backflip") == CLIP_TARGETS["backflip"]
+    assert targets_for_clip("ballet1") == CLIP_TARGETS["cartwheel"]  # the documented default
+    assert parse_targets("backflip") == CLIP_TARGETS["backflip"]
+    custom = parse_targets("root_relative_mm=50, residual_force_n=none")
+    assert (custom.root_relative_mm, custom.global_mm, custom.residual_force_n) == (50.0, 223.0, None)
+    with pytest.raises(ValueError, match="KEY=VALUE"):
+        parse_targets("mpjpe=3")
+    with pytest.raises(ValueError, match="not a number"):
+        parse_targets("global_mm=far")
+    with pytest.raises(ValueError, match="positive"):
+        ImitationTargets(-1.0, None, None)
+
+
+T = ImitationTargets(60.0, 223.0, 20.6)
+
+
+def metrics(completed: bool, rr: float, g: float, force: float) -> dict:
+    return {"completed": completed, "mpjpe_root_relative_mm": rr, "mpjpe_global_mm": g, "residual_force_mean_n": force}
+
+
+@pytest.mark.parametrize(
+    "m, expect",
+    [
+        # A fall: nothing counts, however small the error over the frames it lasted.
+        (metrics(False, 10.0, 10.0, 1.0), dict(completes=False, root_relative=False, **{"global": False}, residual=False, all=False)),
+        (metrics(True, 84.0, 541.0, 67.0), dict(completes=True, root_relative=False, **{"global": False}, residual=False, all=False)),
+        (metrics(True, 59.0, 268.0, 79.0), dict(completes=True, root_relative=True, **{"global": False}, residual=False, all=False)),
+        (metrics(True, 60.0, 223.0, 20.6), dict(completes=True, root_relative=True, **{"global": True}, residual=True, all=True)),
+        (metrics(True, 59.0, 200.0, math.nan), dict(completes=True, root_relative=True, **{"global": True}, residual=False, all=False)),
+    ],
+)
+def test_targets_met_by_hand(m: dict, expect: dict):
+    assert targets_met(m, T) == expect
+
+
+def test_first_crossings_are_the_first_records_that_met_each_target():
+    records = [
+        {"samples": 0, "wall_s": 1.0, "iteration": 0, "targets_met": targets_met(metrics(False, 0, 0, 0), T)},
+        {"samples": 100, "wall_s": 10.0, "iteration": 2, "targets_met": targets_met(metrics(True, 90, 500, 30), T)},
+        {"samples": 150, "wall_s": 15.0, "iteration": 3, "targets_met": targets_met(metrics(False, 10, 10, 1), T)},
+        {"samples": 200, "wall_s": 20.0, "iteration": 4, "targets_met": targets_met(metrics(True, 50, 300, 30), T)},
+        {"samples": 300, "wall_s": 30.0, "iteration": 6, "targets_met": targets_met(metrics(True, 55, 200, 10), T)},
+    ]
+    first = first_crossings(records)
+    assert first["completes"] == {"samples": 100, "wall_s": 10.0, "iteration": 2}
+    assert first["root_relative"] == {"samples": 200, "wall_s": 20.0, "iteration": 4}
+    assert first["global"]["samples"] == first["residual"]["samples"] == first["all"]["samples"] == 300
+    assert first_crossings(records[:2])["all"] is None
+
+
+# ------------------------------------------------------------------ during training
+
+
+@pytest.fixture(scope="module")
+def evaluated_run(tmp_path_factory, cmu_env) -> Path:
+    """3 iterations, evaluated every iteration, 2 random starts, TensorBoard on."""
+    out = tmp_path_factory.mktemp("eval") / "run"
+    train(tiny(out, timesteps=3 * PER_ITER, eval_every=1, eval_random_starts=2, tensorboard=True))
+    return out
+
+
+def test_records_at_every_iteration_and_the_summary(evaluated_run: Path):
+    records = read_evaluations(evaluated_run)
+    # Before training, then after each of the 3 updates.
+    assert [r["samples"] for r in records] == [0, PER_ITER, 2 * PER_ITER, 3 * PER_ITER]
+    assert [r["iteration"] for r in records] == [0, 1, 2, 3]
+    walls = [r["wall_s"] for r in records]
+    assert all(b > a > 0 for a, b in zip(walls, walls[1:]))
+    for r in records:
+        f = r["frame0"]
+        assert f["start_frame"] == 0 and 0 < f["completion"] <= 1
+        assert f["num_frames"] == round(f["completion"] * f["clip_length"])
+        assert r["random"]["num_episodes"] == 2
+        assert r["targets_met"]["all"] == (r["targets_met"]["completes"] and r["targets_met"]["residual"]
+                                           and r["targets_met"]["root_relative"] and r["targets_met"]["global"])
+    summary = json.loads((evaluated_run / SUMMARY_NAME).read_text())
+    assert summary["targets"]["root_relative_mm"] == 60.0  # the cartwheel's
+    assert summary["latest"] == records[-1] and summary["evaluations"] == 4
+    manifest = read_checkpoint(evaluated_run).manifest
+    assert manifest["evaluation"] == summary
+    assert manifest["train_wall_s"] >= records[-1]["wall_s"]
+
+
+def test_final_record_equals_rfc_gym_eval_of_the_checkpoint(evaluated_run: Path):
+    """The last evaluation used the final policy and the then-current statistics: the saved
+    checkpoint, loaded from disk by rfc-gym eval, must give the very same frame-0 episode."""
+    record = read_evaluations(evaluated_run)[-1]
+    report = evaluate(evaluated_run, clip=CLIP, episodes=1, seed=0, start_modes=["frame0"])
+    episode = report["results"]["frame0"]["episodes"][0]
+    for key in ("num_frames", "completed", "mpjpe_global_mm", "mpjpe_root_relative_mm", "residual_force_mean_n"):
+        assert record["frame0"][key] == pytest.approx(episode[key], rel=1e-9), key
+
+
+def test_tensorboard_has_eval_scalars_at_the_samples_trained(evaluated_run: Path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    records = read_evaluations(evaluated_run)
+    (run,) = (evaluated_run / "tensorboard").iterdir()
+    acc = EventAccumulator(str(run))
+    acc.Reload()
+    for tag, key in (("eval/completion", "completion"), ("eval/mpjpe_root_relative_mm", "mpjpe_root_relative_mm"),
+                     ("eval/residual_force_n", "residual_force_mean_n")):
+        events = acc.Scalars(tag)
+        assert [e.step for e in events] == [r["samples"] for r in records]
+        assert [e.value for e in events] == pytest.approx([r["frame0"][key] for r in records], rel=1e-5)
+    assert [e.value for e in acc.Scalars("eval_random/completion")] == pytest.approx(
+        [r["random"]["completion"] for r in records], rel=1e-5
+    )
+    assert "train/actor_grad_norm" in acc.Tags()["scalars"]
+
+
+def test_evaluation_does_not_change_training(tmp_path: Path, cmu_env):
+    """Same seed with and without the periodic evaluation: identical parameters and statistics."""
+    runs = {}
+    for every in (0, 1):
+        out = tmp_path / f"every{every}"
+        result = train(tiny(out, timesteps=2 * PER_ITER, eval_every=every, eval_random_starts=1))
+        runs[every] = (result.model.policy.state_dict(), read_checkpoint(out))
+    assert not (tmp_path / "every0" / EVALUATIONS_NAME).exists()
+    for name, value in runs[0][0].items():
+        assert th.equal(value, runs[1][0][name]), name
+    with open(runs[0][1].vec_normalize_path, "rb") as a, open(runs[1][1].vec_normalize_path, "rb") as b:
+        assert np.array_equal(pickle.load(a).obs_rms.mean, pickle.load(b).obs_rms.mean)
+
+
+class KillAfterFirstCheckpoint(BaseCallback):
+    def _on_rollout_start(self) -> None:
+        if self.model.num_timesteps >= PER_ITER:
+            raise KeyboardInterrupt("simulated kill")
+
+    def _on_step(self) -> bool:
+        return True
+
+
+def test_resume_keeps_earlier_records_and_continues_the_clock(tmp_path: Path, cmu_env):
+    out = tmp_path / "run"
+    with pytest.raises(KeyboardInterrupt):
+        train(tiny(out, timesteps=3 * PER_ITER, eval_every=1, extra_callbacks=[KillAfterFirstCheckpoint()]))
+    before = read_evaluations(out)
+    assert [r["samples"] for r in before] == [0, PER_ITER]
+    # A record past the checkpoint (as a kill between an evaluation and its checkpoint leaves).
+    stale = dict(before[-1], samples=2 * PER_ITER, iteration=2)
+    (out / EVALUATIONS_NAME).write_text("".join(json.dumps(r) + "\n" for r in before + [stale]))
+    wall_at_checkpoint = read_checkpoint(out).manifest["train_wall_s"]
+    train(tiny(out, resume=True, eval_every=1))
+    after = read_evaluations(out)
+    assert [r["samples"] for r in after] == [0, PER_ITER, 2 * PER_ITER, 3 * PER_ITER]
+    assert after[:2] == before and after[2] != stale
+    # The resumed session's clock starts where the checkpoint's left off.
+    assert after[2]["wall_s"] > wall_at_checkpoint
+
+
+def test_frozen_statistics_are_a_copy(tmp_path: Path, cmu_env):
+    env = DummyVecEnv([lambda: gym.make(ENV_ID, clip=CLIP)])
+    venv = VecNormalize(env, norm_reward=False)
+    model = PPO("MlpPolicy", venv, n_steps=16, batch_size=16, n_epochs=1, device="cpu",
+                policy_kwargs={"net_arch": [8]})
+    cb = ImitationEvalCallback(every=1, log_dir=tmp_path)
+    cb.init_callback(model)
+    rng = np.random.default_rng(0)
+    venv.obs_rms.mean = rng.normal(size=venv.obs_rms.mean.shape)
+    venv.obs_rms.var = rng.uniform(0.5, 2.0, size=venv.obs_rms.var.shape)
+    frozen = cb._frozen_policy()
+    obs = rng.normal(size=(1, *venv.observation_space.shape)).astype(np.float32)
+    # By hand: SB3's normalisation (x - mean) / sqrt(var + eps), clipped at 10.
+    expect = np.clip((obs - venv.obs_rms.mean) / np.sqrt(venv.obs_rms.var + venv.epsilon), -10, 10)
+    np.testing.assert_allclose(frozen.normalize(obs), expect, rtol=1e-5)
+    np.testing.assert_array_equal(frozen.normalize(obs), venv.normalize_obs(obs))
+    venv.obs_rms.mean += 1.0  # training goes on
+    assert not np.array_equal(frozen.normalize(obs), venv.normalize_obs(obs))
+    venv.close()
+
+
+def test_gym_make_training_env_as_rl_zoo_builds_it(tmp_path: Path, cmu_env):
+    """No env id given: the callback reads it (and the clip) from the training env's spec."""
+    from rfc_gym.wrappers.residual_regularizer import ResidualRegularizer
+
+    venv = VecNormalize(DummyVecEnv([lambda: ResidualRegularizer(gym.make(ENV_ID, clip=CLIP))]), norm_reward=False)
+    model = PPO("MlpPolicy", venv, n_steps=16, batch_size=16, n_epochs=1, device="cpu", seed=0,
+                policy_kwargs={"net_arch": [8]})
+    cb = ImitationEvalCallback(every=1, log_dir=tmp_path, targets="backflip")
+    model.learn(32, callback=cb)
+    assert cb.env_id == ENV_ID and cb.env_kwargs["clip"] == CLIP
+    assert [r["samples"] for r in read_evaluations(tmp_path)] == [0, 16, 32]
+    assert json.loads((tmp_path / SUMMARY_NAME).read_text())["targets"]["residual_force_n"] == 15.4
+
+
+def test_rl_zoo_yaml_callback_entry(tmp_path: Path, cmu_env):
+    """The callback is usable from the RL Zoo YAML (``callback:``), and rfc-gym train reads its
+    ``every`` from the same entry."""
+    exp_manager = pytest.importorskip("rl_zoo3.exp_manager")
+    import argparse
+
+    import yaml
+
+    from rfc_gym.sb3.train import find_config, load_hyperparams
+
+    table = yaml.safe_load(find_config().read_text())
+    entry = dict(table[ENV_ID], n_timesteps=32, n_envs=1, n_steps=16, batch_size=16,
+                 callback=[{"rfc_gym.sb3.eval_callback.ImitationEvalCallback": {"every": 3}}])
+    config = tmp_path / "ppo.yml"
+    config.write_text(yaml.safe_dump({ENV_ID: entry}))
+    manager = exp_manager.ExperimentManager(
+        argparse.Namespace(), "ppo", ENV_ID, str(tmp_path / "logs"), config=str(config), verbose=0,
+        device="cpu", env_kwargs={"clip": CLIP},
+    )
+    model, _ = manager.setup_experiment()
+    (cb,) = [c for c in manager.callbacks if isinstance(c, ImitationEvalCallback)]
+    assert cb.every == 3
+    model.env.close()
+    hp = load_hyperparams(ENV_ID, config)
+    assert hp.eval_callback_kwargs == {"every": 3}
+    bad = dict(entry, callback="stable_baselines3.common.callbacks.CheckpointCallback")
+    config.write_text(yaml.safe_dump({ENV_ID: bad}))
+    with pytest.raises(ValueError, match="runs only its own"):
+        load_hyperparams(ENV_ID, config)
