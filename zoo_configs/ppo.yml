@@ -25,6 +25,19 @@
 # never clipped). SB3's own max_grad_norm clips actor and critic TOGETHER (default 0.5, which
 # here scales every gradient by ~0.035), so it is set to 1e10, far above any gradient norm of
 # this policy: torch's clip_grad_norm_ then multiplies each gradient by exactly 1.
+# Recipe presets: an entry named <ENV_ID>-<PRESET> (e.g. RFCHumanoid-Implicit-v0-fast) is a second
+# recipe for that env, in the same RL Zoo format (env_kwargs, policy_kwargs, n_envs, n_steps,
+# batch_size, learning_rate, n_epochs, normalize, ...; `<<: *rfc_ppo` then the keys it changes).
+# `rfc-gym train --preset fast` trains with it; without --preset the paper's <ENV_ID> entry is
+# used. The entry's env_kwargs reach the env (the CLI's --clip / --env-kwarg on top) and are stored
+# in the run's manifest, from which `rfc-gym eval RUN` rebuilds the same env. RL Zoo reads only the
+# entry named exactly like --env: to train a preset there, copy it into a file of its own under
+# the env id (-conf that file). No preset is defined here until one is measured.
+# Periodic evaluation (frame 0, completion, MPJPE, residual; OUT/evaluations.jsonl): rfc-gym
+# train runs it every 5 iterations (--eval-every). With RL Zoo add to an entry
+#   callback:
+#     - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
+# (it reads the env id and clip from the training env; its log goes to the TensorBoard folder).
 # NB: floats in exponent notation need !!float (PyYAML reads a bare 5e-5 as a string).
 
 RFCHumanoid-Implicit-v0: &rfc_ppo

@@ -1,0 +1,132 @@
+"""Recipe presets: a second YAML entry ``<ENV_ID>-<PRESET>`` selected by ``rfc-gym train --preset``,
+its ``env_kwargs`` reaching the env and the manifest, and ``rfc-gym eval`` rebuilding that env.
+
+The YAML here is a temporary file written by the test (the real fast recipe is measured by the
+lead); tiny real runs (2 envs × 16 steps).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import gymnasium as gym
+import pytest
+import yaml
+
+pytest.importorskip("stable_baselines3")
+
+from stable_baselines3.common.callbacks import BaseCallback  # noqa: E402
+
+from rfc_gym.sb3.checkpoint import CheckpointError, read_checkpoint  # noqa: E402
+from rfc_gym.sb3.evaluate import load_policy  # noqa: E402
+from rfc_gym.sb3.train import TrainConfig, find_config, load_hyperparams, presets_of, train  # noqa: E402
+
+ENV_ID = "RFCHumanoid-Implicit-v0"
+CLIP = "cartwheel"
+N_ENVS, N_STEPS, BATCH = 2, 16, 32
+PER_ITER = N_ENVS * N_STEPS
+FAST_LR = 1.0e-4
+FAST_SCALE = 432.0  # a residual range no default has
+FAST_MARGIN = 0.25
+
+
+@pytest.fixture()
+def config(tmp_path: Path) -> Path:
+    """The project's YAML plus a "fast" entry for the Implicit id."""
+    table = yaml.safe_load(find_config().read_text())
+    table[f"{ENV_ID}-fast"] = {
+        **table[ENV_ID],
+        "learning_rate": FAST_LR,
+        "n_epochs": 2,
+        "env_kwargs": {"residual_scale": FAST_SCALE, "termination_margin": FAST_MARGIN},
+    }
+    path = tmp_path / "ppo.yml"
+    path.write_text(yaml.safe_dump(table))
+    return path
+
+
+def tiny(out: Path, config: Path, **kw) -> TrainConfig:
+    base = dict(
+        env_id=ENV_ID, clip=CLIP, out_dir=out, n_envs=N_ENVS, n_steps=N_STEPS, batch_size=BATCH,
+        checkpoint_every=1, progress_bar=False, tensorboard=False, verbose=0, threads=1, update_threads=1,
+        config=config, eval_every=0,
+    )
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+class SeeEnv(BaseCallback):
+    """Records what the training env was built with (sub-env 0's simulation options)."""
+
+    def _on_training_start(self) -> None:
+        sim = self.training_env.get_attr("sim", indices=[0])[0]
+        self.residual_scale = float(sim.options.residual_scale)
+
+    def _on_step(self) -> bool:
+        return True
+
+
+def test_load_hyperparams_picks_the_preset_entry(config: Path):
+    assert presets_of(ENV_ID, yaml.safe_load(config.read_text())) == ["fast"]
+    hp = load_hyperparams(ENV_ID, config, preset="fast")
+    assert hp.entry == f"{ENV_ID}-fast" and hp.preset == "fast"
+    assert hp.ppo_kwargs["learning_rate"] == FAST_LR and hp.ppo_kwargs["n_epochs"] == 2
+    assert hp.env_kwargs == {"residual_scale": FAST_SCALE, "termination_margin": FAST_MARGIN}
+    paper = load_hyperparams(ENV_ID, config)
+    assert paper.entry == ENV_ID and paper.ppo_kwargs["learning_rate"] == 5e-5 and paper.env_kwargs == {}
+    with pytest.raises(ValueError, match="presets of RFCHumanoid-Implicit-v0: fast"):
+        load_hyperparams(ENV_ID, config, preset="turbo")
+    with pytest.raises(ValueError, match="presets of RFCHumanoid-Explicit-v0: none"):
+        load_hyperparams("RFCHumanoid-Explicit-v0", config, preset="fast")
+    with pytest.raises(ValueError, match="letters, digits"):
+        load_hyperparams(ENV_ID, config, preset="fa st")
+
+
+@pytest.mark.parametrize("vec_env", ["fast", "dummy"])
+def test_preset_env_kwargs_reach_the_env_manifest_and_eval(tmp_path: Path, config: Path, cmu_env, vec_env: str):
+    seen = SeeEnv()
+    out = tmp_path / "run"
+    result = train(tiny(out, config, preset="fast", timesteps=PER_ITER, vec_env=vec_env, extra_callbacks=[seen]))
+    assert seen.residual_scale == FAST_SCALE
+    assert result.model.learning_rate == FAST_LR and result.model.n_epochs == 2
+    m = read_checkpoint(out).manifest
+    assert (m["preset"], m["hyperparams_entry"]) == ("fast", f"{ENV_ID}-fast")
+    assert m["env_kwargs"] == {"residual_scale": FAST_SCALE, "termination_margin": FAST_MARGIN, "clip": CLIP}
+    # rfc-gym eval's loader rebuilds the same env from the manifest.
+    policy = load_policy(out)
+    env = gym.make(policy.env_id, **{**policy.env_kwargs, "clip": CLIP})
+    assert env.unwrapped.sim.options.residual_scale == FAST_SCALE
+    env.close()
+
+
+def test_resume_keeps_the_runs_preset(tmp_path: Path, config: Path, cmu_env):
+    out = tmp_path / "run"
+    train(tiny(out, config, preset="fast", timesteps=PER_ITER, vec_env="dummy"))
+    with pytest.raises(CheckpointError, match="preset 'fast'"):
+        train(tiny(out, config, preset="other", resume=True, timesteps=2 * PER_ITER, vec_env="dummy"))
+    seen = SeeEnv()
+    result = train(tiny(out, config, resume=True, timesteps=2 * PER_ITER, vec_env="dummy", extra_callbacks=[seen]))
+    assert seen.residual_scale == FAST_SCALE and result.checkpoint.num_timesteps == 2 * PER_ITER
+    assert result.checkpoint.manifest["preset"] == "fast"
+    # The CLI's --env-kwarg still wins over the entry's, and a changed value is refused on resume.
+    with pytest.raises(CheckpointError, match="env_kwargs"):
+        train(tiny(out, config, resume=True, timesteps=3 * PER_ITER, vec_env="dummy",
+                   env_kwargs={"residual_scale": 100.0}))
+
+
+def test_cli_preset_flag(tmp_path: Path, config: Path, cmu_env, capsys):
+    from rfc_gym.cli import train_cmd
+
+    parser = argparse.ArgumentParser(prog="rfc-gym")
+    train_cmd.register(parser.add_subparsers(dest="command", required=True))
+    out = tmp_path / "cli"
+    args = parser.parse_args([
+        "train", "--env", ENV_ID, "--clip", CLIP, "--out", str(out), "--config", str(config), "--preset", "fast",
+        "--timesteps", str(PER_ITER), "--n-envs", str(N_ENVS), "--n-steps", str(N_STEPS), "--batch-size", str(BATCH),
+        "--eval-every", "1", "--eval-targets", "backflip", "--no-progress", "--quiet",
+    ])
+    assert args.func(args) == 0
+    m = read_checkpoint(out).manifest
+    assert m["preset"] == "fast" and m["env_kwargs"]["residual_scale"] == FAST_SCALE
+    assert m["evaluation"]["targets"]["root_relative_mm"] == 71.0 and m["evaluation"]["evaluations"] == 2
