@@ -37,7 +37,8 @@
 # train runs it every 5 iterations (--eval-every). With RL Zoo add to an entry
 #   callback:
 #     - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
-# (it reads the env id and clip from the training env; its log goes to the TensorBoard folder).
+# (it reads the env id and clip from the training env; evaluations.jsonl goes to the TensorBoard
+# run folder, or to log_dir: DIR given among its kwargs).
 # NB: floats in exponent notation need !!float (PyYAML reads a bare 5e-5 as a string).
 
 RFCHumanoid-Implicit-v0: &rfc_ppo
