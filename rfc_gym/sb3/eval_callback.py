@@ -17,8 +17,10 @@ Each evaluation is
   ‖F‖ over steps and residual bodies, N), ``eval/residual_torque_nm`` (N·m), ``eval/frames``,
   ``eval/wall_clock_s`` …, and ``eval_random/*`` (means over the random starts);
 * appended to ``LOG_DIR/evaluations.jsonl`` (one JSON object per evaluation: ``samples``,
-  ``iteration``, ``wall_s`` = training wall-clock seconds since the run started, continued over
-  ``--resume``; ``eval_s``; ``train_episode_length``; ``frame0`` metrics; ``random`` aggregate;
+  ``iteration``, ``wall_s`` = training wall-clock seconds since the run started (``rfc-gym
+  train`` entry, env construction included; on ``--resume`` it continues from the checkpoint's
+  ``train_wall_s``, so time spent after the last checkpoint of a killed session is not counted);
+  ``eval_s`` (this evaluation's own seconds, included in ``wall_s``); ``train_episode_length``; ``frame0`` metrics; ``random`` aggregate;
   ``targets_met``), the whole file rewritten atomically each time;
 * summarised in ``LOG_DIR/imitation.json`` (:meth:`ImitationEvalCallback.summary`): the targets,
   the first ``samples`` / ``wall_s`` / ``iteration`` at which each target was met, and the
