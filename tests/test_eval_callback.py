@@ -281,3 +281,26 @@ def test_rl_zoo_yaml_callback_entry(tmp_path: Path, cmu_env):
     config.write_text(yaml.safe_dump({ENV_ID: bad}))
     with pytest.raises(ValueError, match="runs only its own"):
         load_hyperparams(ENV_ID, config)
+
+
+def test_rfc_gym_eval_prints_when_targets_were_first_met(evaluated_run: Path, tmp_path: Path, capsys):
+    import argparse
+    import shutil
+
+    from rfc_gym.cli import train_cmd
+
+    run = tmp_path / "run"
+    shutil.copytree(evaluated_run, run)
+    # Mark the second evaluation as the first that completed, as if the policy had got there.
+    records = read_evaluations(run)
+    summary = json.loads((run / SUMMARY_NAME).read_text())
+    summary["first_crossed"]["completes"] = {k: records[1][k] for k in ("samples", "wall_s", "iteration")}
+    (run / SUMMARY_NAME).write_text(json.dumps(summary))
+    parser = argparse.ArgumentParser(prog="rfc-gym")
+    train_cmd.register(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(["eval", str(run), "--episodes", "1"])
+    assert args.func(args) == 0
+    lines = capsys.readouterr().out.splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith("during training (4 evaluations"))
+    assert lines[start + 1] == f"  completes: first met at {PER_ITER} samples, {records[1]['wall_s'] / 60:.1f} min"
+    assert lines[start + 2:start + 6] == [f"  {k}: not yet met" for k in ("root_relative", "global", "residual", "all")]

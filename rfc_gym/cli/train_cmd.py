@@ -219,4 +219,27 @@ def cmd_eval(args: argparse.Namespace) -> int:
         print(json.dumps(finite_or_none(report), indent=2))
     else:
         Console().print(eval_table(report))
+        print_first_crossings(args.model)
     return 0
+
+
+def print_first_crossings(run: Path) -> None:
+    """For a run folder with a periodic-evaluation summary (``imitation.json``): when each
+    imitation target was first met during training (samples, training wall-clock)."""
+    path = Path(run) / "imitation.json"
+    if not path.is_file():
+        return
+    summary = json.loads(path.read_text())
+    targets = summary.get("targets") or {}
+    print(
+        f"during training ({summary.get('evaluations')} evaluations from frame 0; targets {targets.get('name')}: "
+        f"root-relative {targets.get('root_relative_mm')} mm, global {targets.get('global_mm')} mm, "
+        f"residual {targets.get('residual_force_n')} N):"
+    )
+    from rfc_gym.sb3.eval_callback import TARGET_KEYS  # noqa: PLC0415
+
+    crossed = summary.get("first_crossed") or {}
+    for key in [k for k in TARGET_KEYS if k in crossed]:
+        when = crossed[key]
+        text = "not yet met" if when is None else f"first met at {when['samples']} samples, {when['wall_s'] / 60:.1f} min"
+        print(f"  {key}: {text}")

@@ -384,6 +384,8 @@ class ImitationEvalCallback(BaseCallback):
         """Targets, first crossings and the latest record (what ``imitation.json`` holds)."""
         return {
             "targets": asdict(self.targets) if self.targets is not None else None,
+            "every": self.every,
+            "random_starts": self.random_starts,
             "first_crossed": first_crossings(self.records),
             "evaluations": len(self.records),
             "latest": self.records[-1] if self.records else None,
