@@ -2,11 +2,13 @@
 
 Action mapping (joint part, per hinge i, a_i ∈ [-1, 1]):
 
-* ``target_mode="range"`` (default, the paper's policy outputs target angles):
-  u_i = c_i + a_i · s_i with c_i the centre and s_i the half-width of the hinge's range (rad), so
-  the action spans the joint's range;
-* ``target_mode="reference"``: u_i = q̂_i(t+1) + a_i · ``reference_target_scale`` (rad), a residual
-  over the next reference frame (easier to learn, not the paper's).
+* ``target_mode="reference"`` (default): u_i = q̂_i(t+1) + a_i · ``reference_target_scale`` (rad),
+  a residual over the next reference frame. Not the paper's mapping, but the zero action then
+  tracks the clip, and it learned far faster (issue 12's probe: the 196-frame cartwheel completed
+  after 2 M samples, against 35 frames after 5 M with "range").
+* ``target_mode="range"`` (the policy outputs absolute target angles): u_i = c_i + a_i · s_i with
+  c_i the centre and s_i the half-width of the hinge's range (rad), so the action spans the
+  joint's range (its zero action is a crouch).
 
 Controllers:
 

@@ -36,8 +36,10 @@ controller                "native"         "native" (MuJoCo position servos, imp
                                            "stable_pd" (the original's stable PD); native is the
                                            default because it measured faster (BENCHMARKS.md)
                                            with the same implicit damping
-target_mode               "range"          joint action → target: "range" (span each joint's
-                                           range) or "reference" (next reference angle + offset)
+target_mode               "reference"      joint action → target: "reference" (next reference
+                                           angle + action × reference_target_scale; measured to
+                                           learn far faster, issue 12) or "range" (span each
+                                           joint's range: the policy outputs absolute targets)
 reference_target_scale    0.5              rad per unit action in target_mode="reference"
 config                    DEFAULT_HUMANOID the humanoid's physical table (rfc_gym.config)
 ========================  ===============  ===================================================
@@ -108,7 +110,7 @@ class RFCHumanoidEnv(gym.Env):
         obs_frame: str = "heading",
         obs_include_phase: bool = True,
         controller: str = "native",
-        target_mode: str = "range",
+        target_mode: str = "reference",
         reference_target_scale: float = 0.5,
         config: HumanoidConfig = DEFAULT_HUMANOID,
         render_mode: str | None = None,

@@ -73,7 +73,7 @@ class SimOptions:
     controller: str = "native"
     frame_skip: int = 15
     gain_multiplier: float = 1.0
-    target_mode: str = "range"
+    target_mode: str = "reference"
     reference_target_scale: float = 0.5
 
 
