@@ -27,6 +27,14 @@ CLIP_IDS = {
     "cartwheel": "90_02", "jump_kick": "90_05", "side_flip": "90_08", "handspring": "90_11",
 }
 
+#: Capture rate (fps) and the original RFC segment (first, last 30 Hz frames, both inclusive) of
+#: each clip, written out from issue 11 (the original release's data conversion).
+SEGMENTS = {
+    "ballet1": (120, 0, 175), "ballet2": (120, 0, 297), "ballet3": (120, 68, 249),
+    "backflip": (60, 0, 100), "cartwheel": (120, 66, 150), "jump_kick": (120, 20, 128),
+    "side_flip": (60, 75, 150), "handspring": (60, 0, 89),
+}
+
 #: ASF length unit: one file unit is 1/0.45 inch (CMU's ``:units length 0.45``).
 INCH_M = 0.0254
 CMU_LENGTH_UNIT = 0.45
@@ -228,7 +236,7 @@ def acclaim():
     return SimpleNamespace(
         parse_asf=mini_parse_asf, parse_amc=mini_parse_amc, fk=acclaim_fk, euler_xyz=euler_xyz,
         to_mujoco=to_mujoco, rot_to_mujoco=rot_to_mujoco, amc_path=amc_path,
-        clip_ids=CLIP_IDS, skeleton_08=SKELETON_08, shared=SHARED,
+        clip_ids=CLIP_IDS, skeleton_08=SKELETON_08, shared=SHARED, segments=SEGMENTS,
     )
 
 

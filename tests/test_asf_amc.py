@@ -94,11 +94,14 @@ def test_amc_frame_counts_and_values(acclaim, clip):
             np.testing.assert_array_equal(motion.values[bone][fi], vals)
 
 
-def test_reference_frame_count_is_every_fourth(references, acclaim):
+# Segment lengths (30 Hz frames) of the original RFC results, from issue 11.
+SEGMENT_FRAMES = {"ballet1": 176, "ballet2": 298, "ballet3": 182, "backflip": 101, "cartwheel": 85,
+                  "jump_kick": 109, "side_flip": 76, "handspring": 90}
+
+
+def test_reference_frame_counts_are_the_original_segments(references):
     for clip, ref in references.items():
-        text = acclaim.amc_path(acclaim.clip_ids[clip]).read_text()
-        n120 = sum(1 for line in text.splitlines() if line.split()[:1] == ["root"])
-        assert ref.num_frames == (n120 - 1) // 4 + 1, clip
+        assert ref.num_frames == SEGMENT_FRAMES[clip], clip
         assert ref.fps == 30
 
 

@@ -11,6 +11,7 @@ import pytest
 from rfc_gym.mocap import clips
 from rfc_gym.mocap.clips import CLIPS, DEFAULT_SKELETON, num_reference_frames, resolve_clip, resolve_skeleton
 from rfc_gym.mocap.errors import DataNotFoundError
+from conftest import SEGMENTS
 
 SHARED = Path("/work/shared/cmu_mocap")
 needs_shared = pytest.mark.skipif(not SHARED.is_dir(), reason="CMU files of /work/shared not available")
@@ -26,6 +27,7 @@ EXPECTED = {
     "side_flip": ("90_08", "world"),
     "handspring": ("90_11", "world"),
 }
+EXPECTED_SEGMENT = SEGMENTS
 EXPECTED_SUBJECT = {"05_06": "05", "05_07": "05", "05_13": "05", "88_01": "88",
                     "90_02": "90", "90_05": "90", "90_08": "90", "90_11": "90"}
 
@@ -57,11 +59,49 @@ def test_name_and_id_round_trip(name):
     cmu_id, kind = EXPECTED[name]
     by_name = resolve_clip(name)
     by_id = resolve_clip(cmu_id)
-    assert by_name == by_id
+    fps, first, last = EXPECTED_SEGMENT[name]
+    # The name is the original segment; the id the whole file, both at the motion's capture rate.
+    assert (by_name.frames, by_name.capture_fps) == ((first, last), fps)
+    assert (by_id.frames, by_id.capture_fps, by_id.name) == (None, fps, cmu_id)
+    assert resolve_clip(f"{cmu_id}[{first}:{last + 1}]").frames == by_name.frames
     assert (by_name.name, by_name.cmu_id, by_name.reward_kind) == (name, cmu_id, kind)
+    assert by_id.reward_kind == kind
     assert by_name.subject == EXPECTED_SUBJECT[cmu_id]
     assert by_name.amc_relpath == f"subjects/{cmu_id[:2]}/{cmu_id}.amc"
     assert by_name.amc_path is None  # no data root holds it in this isolated environment
+
+
+def test_registry_records_capture_rate_and_segment():
+    for name, (fps, first, last) in EXPECTED_SEGMENT.items():
+        info = CLIPS[name]
+        assert (info.capture_fps, info.segment, info.num_frames) == (fps, (first, last), last - first + 1)
+
+
+def test_segment_forms():
+    assert resolve_clip("90_02[66:151]").frames == (66, 150)
+    assert resolve_clip("90_02", frames=(66, 150)).frames == (66, 150)
+    assert resolve_clip("cartwheel[:]").frames is None  # the whole file
+    assert resolve_clip("90_02[:100]").frames == (0, 99)
+    assert resolve_clip("90_02[100:]").frames == (100, None)
+    assert resolve_clip("124_03", capture_fps=60).capture_fps == 60
+    for bad, match in [("90_02[5:6]", "fewer than 2"), ("90_02[a:b]", "slice notation"),
+                       ("90_02[-3:9]", "slice notation")]:
+        with pytest.raises(ValueError, match=match):
+            resolve_clip(bad)
+    with pytest.raises(ValueError, match="multiple of the reference rate"):
+        resolve_clip("124_03", capture_fps=50)
+    with pytest.raises(ValueError, match="last .* greater than first"):
+        resolve_clip("90_02", frames=(10, 10))
+    with pytest.raises(ValueError, match="non-negative integers"):
+        resolve_clip("90_02", frames=(-1, 10))
+
+
+@pytest.mark.parametrize("typo, meant", [("cartweel", "cartwheel"), ("jumpkick", "jump_kick"),
+                                          ("ballet", "ballet1"), ("handsprng", "handspring")])
+def test_unknown_clip_suggests_the_nearest_names(typo, meant):
+    with pytest.raises(ValueError, match=f"did you mean.*'{meant}'") as err:
+        resolve_clip(typo)
+    assert "Known clips: ballet1" in str(err.value)
 
 
 def test_name_spelling_variants():
@@ -119,7 +159,9 @@ def test_explicit_path_with_custom_name(tmp_path):
 @needs_shared
 def test_explicit_path_to_cmu_file_keeps_registry_identity():
     src = resolve_clip(SHARED / "subjects/90/90_02.amc")
-    assert (src.name, src.cmu_id, src.subject, src.reward_kind) == ("cartwheel", "90_02", "90", "world")
+    assert (src.name, src.cmu_id, src.subject, src.reward_kind) == ("90_02", "90_02", "90", "world")
+    assert (src.frames, src.capture_fps) == (None, 120)
+    assert resolve_clip(SHARED / "subjects/88/88_01.amc").capture_fps == 60
     assert src.amc_path == (SHARED / "subjects/90/90_02.amc").resolve()
 
 

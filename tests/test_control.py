@@ -37,7 +37,7 @@ def test_stable_pd_matches_dense_solve():
 
 def test_native_position_actuator_force_is_pd():
     """Native controller: actuator force = clip(kp (u − q) − kd q̇) per hinge, from MuJoCo."""
-    env = gym.make("RFCHumanoid-NoResidual-v0", clip="cartwheel", controller="native").unwrapped
+    env = gym.make("RFCHumanoid-NoResidual-v0", clip="cartwheel", controller="native", target_mode="range").unwrapped
     env.reset(seed=2)
     m, d = env.model, env.data
     action = np.random.default_rng(3).uniform(-1, 1, env.action_space.shape)

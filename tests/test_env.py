@@ -24,7 +24,7 @@ def _data(cmu_env):
 
 
 def _make(env_id="RFCHumanoid-Implicit-v0", **kw):
-    return gym.make(env_id, clip=CLIP, **kw)
+    return gym.make(env_id, **{"clip": CLIP, **kw})
 
 
 # ------------------------------------------------------------------ API conformance
@@ -96,7 +96,7 @@ def test_different_seeds_different_start_frames():
 # ------------------------------------------------------------------ initialisation
 
 
-@pytest.mark.parametrize("frame", [0, 37, 120])
+@pytest.mark.parametrize("frame", [0, 37, 80])
 def test_reset_puts_the_humanoid_in_the_reference_state(frame):
     env = _make(start_frame=frame)
     obs, info = env.reset(seed=0)
@@ -251,10 +251,12 @@ def _standing_still_frame(ref, steps: int = 6) -> int:
 
 @pytest.mark.parametrize("controller", ["native", "stable_pd"])
 def test_controllers_hold_the_reference(controller):
-    env = _make("RFCHumanoid-NoResidual-v0", controller=controller, target_mode="reference", reward="world")
+    # The jump kick's whole file starts with a second of standing still (the cartwheel segment
+    # starts moving at once).
+    env = _make("RFCHumanoid-NoResidual-v0", clip="90_05", controller=controller, target_mode="reference", reward="world")
     ref = env.unwrapped.reference
     frame = _standing_still_frame(ref)
-    assert ref.qpos[frame, 2] > 0.8 * ref.qpos[:, 2].max()  # upright
+    assert ref.qpos[frame, 2] > 0.95 * ref.qpos[0, 2]  # upright, as at the (standing) start
     env.reset(seed=0, options={"start_frame": frame})
     zero = np.zeros(env.action_space.shape)
     for _ in range(5):
@@ -266,7 +268,7 @@ def test_controllers_hold_the_reference(controller):
 
 def test_zero_gain_does_not_hold_the_reference():
     """The counterpart of the test above: without PD the pose drifts (so that test can fail)."""
-    env = _make("RFCHumanoid-NoResidual-v0", gain_multiplier=0.0, target_mode="reference", reward="world")
+    env = _make("RFCHumanoid-NoResidual-v0", clip="90_05", gain_multiplier=0.0, target_mode="reference", reward="world")
     env.reset(seed=0, options={"start_frame": _standing_still_frame(env.unwrapped.reference)})
     zero = np.zeros(env.action_space.shape)
     poses = []

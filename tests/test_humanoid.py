@@ -125,11 +125,54 @@ def test_rest_pose_geometry(humanoid08, mini_asf08, acclaim):
         np.testing.assert_allclose(d.xpos[i], acclaim.to_mujoco(start[name]) + lift, atol=1e-9)
         np.testing.assert_allclose(d.xmat[i].reshape(3, 3), np.eye(3), atol=1e-12)
     for g in range(1, m.ngeom):
-        bone = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g).removesuffix("_geom")
+        name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g)
+        if name.endswith("_sole") or name in ("ltibia_geom", "rtibia_geom"):
+            continue  # test_feet_have_soles
+        bone = name.removesuffix("_geom")
         mid = acclaim.to_mujoco((start[bone] + end[bone]) / 2) + lift
         np.testing.assert_allclose(d.geom_xpos[g], mid, atol=1e-9)
         half = np.linalg.norm(end[bone] - start[bone]) / 2
         assert m.geom_size[g, 1] == pytest.approx(half)
+
+
+def test_feet_have_soles(humanoid08, mini_asf08, acclaim):
+    """Each foot is one box from heel to toe tip, flat in the rest pose, reaching FootSpec.depth
+    below the ankle and FootSpec.heel behind it; the shank ends at the ankle, so in the rest
+    pose (a standing pose) the lowest points of the body are the soles."""
+    from rfc_gym.config import DEFAULT_HUMANOID
+
+    foot = DEFAULT_HUMANOID.foot
+    m = humanoid08.model
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    start, end, _ = acclaim.fk(mini_asf08, [0.0] * 6, {})
+    lift = np.array([0.0, 0.0, 1.0])
+    lowest = {}
+    for g in range(1, m.ngeom):
+        name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g)
+        ground = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "ground")
+        fromto = np.zeros(6)
+        mujoco.mj_geomDistance(m, d, g, ground, 5.0, fromto)
+        lowest[name] = fromto[2]  # the geom's point nearest the floor
+    for s in "lr":
+        g = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"{s}foot_sole")
+        assert m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX
+        ankle = acclaim.to_mujoco(start[f"{s}foot"]) + lift
+        tip = acclaim.to_mujoco(end[f"{s}toes"]) + lift
+        c, h = d.geom_xpos[g], m.geom_size[g]
+        np.testing.assert_allclose(d.geom_xmat[g].reshape(3, 3), np.eye(3), atol=1e-12)  # level
+        assert c[2] - h[2] == pytest.approx(ankle[2] - foot.depth)  # bottom below the ankle
+        assert c[0] - h[0] == pytest.approx(ankle[0] - foot.heel)  # a heel behind the ankle
+        assert c[0] + h[0] == pytest.approx(tip[0] + foot.toe)  # to beyond the toes
+        assert h[1] == pytest.approx(foot.half_width)
+        assert lowest[f"{s}foot_sole"] == pytest.approx(ankle[2] - foot.depth, abs=1e-9)
+        # The shank's cap is pulled up by its radius along the (tilted) shank: its lowest point
+        # is within a few millimetres of the ankle, centimetres above the sole.
+        assert lowest[f"{s}tibia_geom"] >= ankle[2] - 0.005
+        assert lowest[f"{s}tibia_geom"] >= lowest[f"{s}foot_sole"] + 0.04
+    soles = max(lowest["lfoot_sole"], lowest["rfoot_sole"])
+    others = min(z for n, z in lowest.items() if not n.endswith("_sole"))
+    assert others > soles + 0.02, f"lowest non-sole point {others:.3f} vs soles {soles:.3f}"
 
 
 def test_rest_pose_no_self_penetration(humanoid08):
@@ -187,9 +230,11 @@ def test_total_mass(humanoid08):
     total = humanoid08.total_mass
     assert 50.0 <= total <= 90.0
     assert total == pytest.approx(float(mujoco.mj_getTotalmass(humanoid08.model)))
-    # Water-density capsules: the mass of every geom is ρ·(π r² L + 4/3 π r³).
+    # Water density: a capsule's mass is ρ·(π r² L + 4/3 π r³), a box's ρ·8·hx·hy·hz.
     m = humanoid08.model
-    vol = sum(math.pi * m.geom_size[g, 0] ** 2 * 2 * m.geom_size[g, 1] + 4 / 3 * math.pi * m.geom_size[g, 0] ** 3
+    box = mujoco.mjtGeom.mjGEOM_BOX
+    vol = sum(8 * np.prod(m.geom_size[g]) if m.geom_type[g] == box else
+              math.pi * m.geom_size[g, 0] ** 2 * 2 * m.geom_size[g, 1] + 4 / 3 * math.pi * m.geom_size[g, 0] ** 3
               for g in range(1, m.ngeom))
     assert total == pytest.approx(1000.0 * vol, rel=1e-6)
 
@@ -207,7 +252,7 @@ def test_model_export_cli(tmp_path, capsys, monkeypatch, humanoid08):
     np.testing.assert_allclose(loaded.jnt_range, ref.jnt_range, atol=1e-5)
     np.testing.assert_allclose(loaded.jnt_axis, ref.jnt_axis, atol=1e-5)
     text = capsys.readouterr().out
-    for word in ("lfemur_rz", "ltibia_rx", "added", "58.93", "collide", "ground", "thorax"):
+    for word in ("lfemur_rz", "ltibia_rx", "added", "59.03", "collide", "ground", "thorax"):
         assert word in text, word
     assert [p.name for p in out.parent.iterdir()] == ["humanoid.xml"]  # no temp file left behind
 

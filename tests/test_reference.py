@@ -29,19 +29,30 @@ def _quat_to_mat(q: np.ndarray) -> np.ndarray:
     ])
 
 
+#: Retargeting may move the pelvis horizontally (balance where the performer stood still).
+MAX_ROOT_SHIFT_M = 0.2
+
+
 @pytest.fixture(scope="module")
 def raw_frames(acclaim):
-    """Clip → its AMC frames at 30 Hz (every 4th of 120 Hz), read by the independent reader."""
-    return {c: acclaim.parse_amc(acclaim.amc_path(acclaim.clip_ids[c]).read_text())[::4] for c in CLIPS}
+    """Clip → its segment's AMC frames at 30 Hz (every 2nd of 60 fps, every 4th of 120 fps),
+    read by the independent reader."""
+    out = {}
+    for c in CLIPS:
+        fps, first, last = acclaim.segments[c]
+        stride = fps // 30
+        out[c] = acclaim.parse_amc(acclaim.amc_path(acclaim.clip_ids[c]).read_text())[first * stride : last * stride + 1 : stride]
+    return out
 
 
 def _vertical_offset(acclaim, mini_asf, ref, t: int, root_line: list[float]) -> np.ndarray:
-    """qpos root position − raw root position (MuJoCo frame): only a vertical shift is allowed."""
+    """qpos root position − raw root position (MuJoCo frame): a vertical placement and, where
+    the retargeting balanced a still frame, a horizontal shift of at most MAX_ROOT_SHIFT_M."""
     rv = dict(zip(mini_asf.root_order, root_line))
     raw = acclaim.to_mujoco(np.array([rv["tx"], rv["ty"], rv["tz"]]) * mini_asf.to_m)
     off = ref.qpos[t, :3] - raw
-    np.testing.assert_allclose(off[:2], 0.0, atol=1e-9)
-    return np.array([0.0, 0.0, off[2]])
+    assert np.linalg.norm(off[:2]) <= MAX_ROOT_SHIFT_M, f"{ref.clip_name} frame {t}: root moved {off[:2]}"
+    return off
 
 
 def _check_pose(acclaim, mini_asf, hum, ref, t, root_line, angles, geoms: bool, data):
@@ -54,14 +65,22 @@ def _check_pose(acclaim, mini_asf, hum, ref, t, root_line, angles, geoms: bool, 
         np.testing.assert_allclose(_quat_to_mat(ref.body_quat[t, i]), acclaim.rot_to_mujoco(w[name]), atol=1e-8,
                                    err_msg=f"{ref.clip_name} frame {t} body {name} orientation")
     if geoms:
-        # Capsules span their bones, welded bones (hip offsets, toes, hands) included.
+        # Capsules span their bones, welded bones (hip offsets, hands) included; the sole boxes
+        # are checked by test_humanoid.
         data.qpos[:] = ref.qpos[t]
         mujoco.mj_kinematics(hum.model, data)
         for g in range(1, hum.model.ngeom):
+            if hum.model.geom_type[g] != mujoco.mjtGeom.mjGEOM_CAPSULE or g in _shortened_shanks(hum):
+                continue
             bone = mujoco.mj_id2name(hum.model, mujoco.mjtObj.mjOBJ_GEOM, g).removesuffix("_geom")
             mid = acclaim.to_mujoco((start[bone] + end[bone]) / 2) + off
             np.testing.assert_allclose(data.geom_xpos[g], mid, atol=FK_ATOL_M,
                                        err_msg=f"{ref.clip_name} frame {t} geom {bone}")
+
+
+def _shortened_shanks(hum) -> set[int]:
+    """The shank capsules, shortened at the ankle so they cannot reach below the sole."""
+    return {mujoco.mj_name2id(hum.model, mujoco.mjtObj.mjOBJ_GEOM, f"{s}tibia_geom") for s in "lr"}
 
 
 @pytest.mark.parametrize("clip", CLIPS)
@@ -80,13 +99,20 @@ def test_fk_with_repaired_angles(clip, references, raw_frames, humanoid08, mini_
         _check_pose(acclaim, mini_asf08, humanoid08, ref, t, frames[t]["root"], angles, True, data)
 
 
+#: Bones the retargeting re-solves in support frames (soles flat, balance), so their raw angles
+#: are not the reference's there.
+LEG_BONES = {f"{s}{b}" for s in "lr" for b in ("femur", "tibia", "foot")}
+
+
 def _in_range_frames(frames, hum, mini_asf) -> list[int]:
-    """30 Hz frames whose raw AMC hinge values all lie within the humanoid's joint ranges (so the
-    reference did not have to repair any of them)."""
+    """30 Hz frames whose raw AMC hinge values (legs aside) all lie within the humanoid's joint
+    ranges (so the reference did not have to repair any of them)."""
     ok = []
     for t, fr in enumerate(frames):
         good = True
         for h in hum.hinges:
+            if h.bone in LEG_BONES:
+                continue
             dofs = mini_asf.bones[h.bone].dofs
             v = math.radians(fr[h.bone][dofs.index(h.dof)]) if h.dof in dofs else 0.0
             good &= h.range[0] <= v <= h.range[1]
@@ -97,12 +123,16 @@ def _in_range_frames(frames, hum, mini_asf) -> list[int]:
 
 @pytest.mark.parametrize("clip", CLIPS)
 def test_fk_with_raw_angles(clip, references, raw_frames, humanoid08, mini_asf08, acclaim):
-    """(b) Where no angle needed repair, bodies and orientations equal the Acclaim chain fed with
-    the raw AMC values of every bone that has a joint (welded bones have no joint, so their raw
-    values cannot show and their capsules are not compared)."""
+    """(b) Where no angle needed repair, bodies and orientations of the upper body equal the
+    Acclaim chain fed with the raw AMC values of every bone that has a joint (welded bones have
+    no joint, so their raw values cannot show and their capsules are not compared; legs are
+    retargeted; frames near a repaired spike are skipped)."""
     ref = references[clip]
     frames = raw_frames[clip]
-    ok = _in_range_frames(frames, humanoid08, mini_asf08)
+    stride = {120: 4, 60: 2}[acclaim.segments[clip][0]]
+    first = acclaim.segments[clip][1]
+    spiky = {t for s in ref.report["spikes"]["spikes"] for t in range(s["first"] // stride - first - 1, s["last"] // stride - first + 2)}
+    ok = [t for t in _in_range_frames(frames, humanoid08, mini_asf08) if t not in spiky]
     if not ok:
         pytest.skip(f"{clip}: every frame has a raw angle outside the joint ranges")
     data = mujoco.MjData(humanoid08.model)
@@ -110,8 +140,11 @@ def test_fk_with_raw_angles(clip, references, raw_frames, humanoid08, mini_asf08
     for t in [ok[k] for k in np.linspace(0, len(ok) - 1, min(N_SAMPLES, len(ok))).astype(int)]:
         angles = {
             bone: {d: math.radians(v) for d, v in zip(mini_asf08.bones[bone].dofs, vals)}
-            for bone, vals in frames[t].items() if bone in actuated
+            for bone, vals in frames[t].items() if bone in actuated and bone not in LEG_BONES
         }
+        for i, h in enumerate(humanoid08.hinges):  # the legs as the reference holds them
+            if h.bone in LEG_BONES:
+                angles.setdefault(h.bone, {})[h.dof] = ref.qpos[t, 7 + i]
         _check_pose(acclaim, mini_asf08, humanoid08, ref, t, frames[t]["root"], angles, False, data)
 
 
@@ -135,11 +168,11 @@ def test_qvel_integrates_to_next_qpos(clip, references, humanoid08):
     np.testing.assert_array_equal(ref.qvel[-1], ref.qvel[-2])
 
 
-def _lowest_points(m, d) -> np.ndarray:
-    """Lowest world z of every capsule: the lower end of its segment minus its radius."""
-    half_axis = d.geom_xmat.reshape(-1, 3, 3)[:, :, 2] * m.geom_size[:, 1:2]
-    ends_z = np.stack([d.geom_xpos[:, 2] + half_axis[:, 2], d.geom_xpos[:, 2] - half_axis[:, 2]])
-    return ends_z.min(axis=0) - m.geom_size[:, 0]
+def _floor_distances(m, d) -> np.ndarray:
+    """Signed distance (m) of every humanoid geom from the ground plane, by MuJoCo's own
+    collision code (independent of the package's lowest-point arithmetic)."""
+    ground = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "ground")
+    return np.array([mujoco.mj_geomDistance(m, d, ground, g, 1.0, None) for g in range(m.ngeom) if m.geom_bodyid[g] > 0])
 
 
 @pytest.mark.parametrize("clip", CLIPS)
@@ -147,19 +180,17 @@ def test_ground_placement(clip, references, humanoid08):
     ref = references[clip]
     m = humanoid08.model
     d = mujoco.MjData(m)
-    assert all(m.geom_type[1:] == mujoco.mjtGeom.mjGEOM_CAPSULE)
-    feet = [humanoid08.body_id(b) for b in ("lfoot", "rfoot")]
-    foot_geoms = np.isin(m.geom_bodyid, feet)
-    body_geoms = m.geom_bodyid > 0
-    assert foot_geoms.sum() >= 4  # foot and toes capsules
+    soles = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"{s}foot_sole") for s in "lr"]
+    body_geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] > 0]
     lowest = np.empty(ref.num_frames)
     for t in range(ref.num_frames):
         d.qpos[:] = ref.qpos[t]
-        mujoco.mj_kinematics(m, d)
-        low = _lowest_points(m, d)
-        if t == 0:
-            assert abs(low[foot_geoms].min()) <= 0.03, f"{clip}: first-frame foot at {low[foot_geoms].min():.3f} m"
-        lowest[t] = low[body_geoms].min()
+        mujoco.mj_forward(m, d)
+        dist = _floor_distances(m, d)
+        if t == 0:  # every clip starts standing: a sole on the floor
+            sole = min(dist[body_geoms.index(g)] for g in soles)
+            assert abs(sole) <= 0.01, f"{clip}: first-frame sole at {sole:.3f} m"
+        lowest[t] = dist.min()
     assert lowest.min() >= -(PENETRATION_TOLERANCE + 0.01), f"{clip}: {lowest.min():.4f} m at {lowest.argmin()}"
     assert ref.min_root_height == pytest.approx(ref.qpos[:, 2].min())
     assert 0.0 < ref.min_root_height < 1.2
@@ -225,16 +256,19 @@ def test_cache_key_includes_file_content(fresh_cache, tmp_path, monkeypatch, acc
     shutil.copyfile(acclaim.amc_path("88_01"), amc)
     before = load_reference(amc, skeleton="08")
     lines = amc.read_text().splitlines()
-    k = next(i for i, line in enumerate(lines) if line.startswith("root "))  # frame 1's root line
-    words = lines[k].split()
-    words[1] = repr(float(words[1]) + 10.0)  # tx + 10 file units: ASF x is MuJoCo y
-    lines[k] = " ".join(words)
+    for k, line in enumerate(lines):
+        if line.startswith("root "):  # tx + 10 file units in every frame: ASF x is MuJoCo y
+            words = line.split()
+            words[1] = repr(float(words[1]) + 10.0)
+            lines[k] = " ".join(words)
     amc.write_text("\n".join(lines) + "\n")
     after = load_reference(amc, skeleton="08")
     assert len(calls) == 2 and len(list(fresh_cache.glob("*.npz"))) == 2
-    dy = after.qpos[0, 1] - before.qpos[0, 1]
-    assert dy == pytest.approx(10.0 * 0.0254 / 0.45, abs=1e-9)
-    np.testing.assert_array_equal(after.qpos[1:], before.qpos[1:])
+    # The whole clip moved sideways; nothing else changed (placement and retargeting are
+    # translation invariant).
+    np.testing.assert_allclose(after.qpos[:, 1] - before.qpos[:, 1], 10.0 * 0.0254 / 0.45, atol=1e-6)
+    np.testing.assert_allclose(after.qpos[:, [0, *range(2, before.qpos.shape[1])]],
+                               before.qpos[:, [0, *range(2, before.qpos.shape[1])]], atol=1e-6)
 
 
 @pytest.mark.parametrize("damage", ["garbage", "truncated", "wrong_arrays"])

@@ -19,8 +19,9 @@ import pytest
 import rfc_gym  # noqa: F401  (registers the ids)
 
 CLIP = "cartwheel"
-# Residual action → N (N·m): the paper's scale, the env's default.
-SCALE = 100.0
+# Residual action → N (N·m): the env's default, 1000 so that |a| = 1 holds the body's weight with
+# margin (issue 11; the paper's ×100 output was never clipped).
+SCALE = 1000.0
 # A standing frame (every clip starts standing) and one mid-clip frame, for a non-trivial pose.
 FRAMES = (0, 60)
 
@@ -38,6 +39,14 @@ def _free_floating(env_id: str, gain_multiplier: float = 0.0, **kwargs):
     env.model.opt.gravity[:] = 0.0
     env.model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
     return env
+
+
+def test_residual_range_holds_the_weight():
+    """|a| = 1 of the implicit force (and of each explicit body's force) is ≥ 1.5 m·g."""
+    for env_id in ("RFCHumanoid-Implicit-v0", "RFCHumanoid-Explicit-v0"):
+        env = gym.make(env_id, clip=CLIP).unwrapped
+        weight = float(mujoco.mj_getTotalmass(env.model)) * 9.81
+        assert env.residual_scale == SCALE >= 1.5 * weight, (env_id, env.residual_scale, weight)
 
 
 def _set_state(env, qpos: np.ndarray, qvel: np.ndarray) -> None:
@@ -95,7 +104,7 @@ def _expected_displacement(acc: np.ndarray, env) -> np.ndarray:
 def test_implicit_vertical_force_moves_com_by_newton(frame):
     env = _free_floating("RFCHumanoid-Implicit-v0")
     mass = env.model.body_mass.sum()
-    a = 0.7
+    a = 0.07  # 70 N: small enough that the limbs barely move (armature is not momentum-free)
     disp, vel, angmom = _step_from_rest(env, env.reference.qpos[frame], np.array([0, 0, a, 0, 0, 0]))
     acc = np.array([0.0, 0.0, SCALE * a / mass])
     np.testing.assert_allclose(vel, acc * env.dt, rtol=0.01, atol=0.01 * np.abs(acc).max() * env.dt)
@@ -112,7 +121,7 @@ def test_implicit_horizontal_force_is_in_the_heading_frame(yaw):
     mass = env.model.body_mass.sum()
     qpos = env.reference.qpos[0].copy()
     qpos[3:7] = _quat_yaw_pitch(yaw, 0.4)
-    a = -0.8
+    a = -0.08
     disp, vel, _ = _step_from_rest(env, qpos, np.array([a, 0, 0, 0, 0, 0]))
     acc = SCALE * a / mass * np.array([math.cos(yaw), math.sin(yaw), 0.0])
     tol = 0.01 * np.linalg.norm(acc)
@@ -123,13 +132,13 @@ def test_implicit_horizontal_force_is_in_the_heading_frame(yaw):
 
 def test_implicit_torque_is_in_the_heading_frame():
     """Torque (b, 0, 0) in the heading frame: the angular momentum about the CoM grows as
-    τ_world·t with τ_world = 100·b·(cos yaw, sin yaw, 0), and the CoM does not move.
+    τ_world·t with τ_world = SCALE·b·(cos yaw, sin yaw, 0), and the CoM does not move.
 
     The torque is held in the root's frame for the 15 substeps, so the root must not spin
     within the step: the joints keep their PD gains here, making the body turn as one piece
     (with kp = 0 the light pelvis alone would turn ~10° and drag the torque with it)."""
     env = _free_floating("RFCHumanoid-Implicit-v0", gain_multiplier=1.0, target_mode="reference")
-    yaw, b = 0.6, 0.5
+    yaw, b = 0.6, 0.05
     qpos = env.reference.qpos[0].copy()
     qpos[3:7] = _quat_yaw_pitch(yaw, -0.3)
     disp, vel, angmom = _step_from_rest(env, qpos, np.array([0, 0, 0, b, 0, 0]))
@@ -173,12 +182,13 @@ def test_explicit_wrench_is_jacobian_transpose(frame):
 
 
 def test_explicit_info_reports_world_wrench():
-    """``info`` gives the world-frame wrench R_j·ξ_j·100 of each residual body."""
+    """``info`` gives the world-frame wrench R_j·ξ_j·SCALE of each residual body."""
     bodies = ["root", "lradius"]
     env = gym.make("RFCHumanoid-Explicit-v0", clip=CLIP, residual_bodies=bodies, start_frame=0).unwrapped
     env.reset(seed=0)
-    residual = np.array([[0.1, 0.0, 0.0, 0.5, -0.2, 0.3, 0.0, 0.4, -0.1],
-                         [0.0, 0.05, 0.0, -0.3, 0.6, 0.1, 0.2, 0.0, 0.3]])
+    # Wrenches of tens of N: large ones would turn the forearm visibly within the step.
+    residual = np.array([[0.1, 0.0, 0.0, 0.05, -0.02, 0.03, 0.0, 0.04, -0.01],
+                         [0.0, 0.05, 0.0, -0.03, 0.06, 0.01, 0.02, 0.0, 0.03]])
     action = np.concatenate([np.zeros(env.num_joint_actions), residual.ravel()])
     _, _, _, _, info = env.step(action)
     d, m = env.data, env.model

@@ -37,6 +37,7 @@ import numpy as np
 
 from rfc_gym.mocap.supports import (
     FEET,
+    SupportGeoms,
     STILL_SPEED,
     clean_runs,
     detect_supports,
@@ -53,6 +54,10 @@ STILL_FLAT_TILT = 60.0
 FADE = 3
 #: Frames over which the balance task fades out around still frames.
 STILL_FADE = 8
+#: A foot that is not a flat support but whose sole is lower than KEEP_HEIGHT (m) is held where
+#: it was while the pelvis is lowered (fully below KEEP_HEIGHT − KEEP_FADE).
+KEEP_HEIGHT = 0.06
+KEEP_FADE = 0.03
 #: Smoothing (Gaussian sigma, frames) of the root-height change that makes flat feet reachable.
 REACH_SIGMA = 2.0
 #: Smoothing (Gaussian sigma, frames) of the joint-space corrections over time.
@@ -257,10 +262,14 @@ def retarget(
     any_flat = np.any([flat_flags[f] for f in FEET], axis=0)
     still = _fade((sup["com_speed"] < STILL_SPEED) & any_flat, STILL_FADE)
     legs = _Legs(model)
+    geoms = SupportGeoms(model)
     d = legs.data
+    leg_bodies = {int(model.dof_bodyid[i]) for f in FEET for i in legs.dofs[f]}
+    leg_geoms = {int(g) for g in geoms.body_geoms if int(model.geom_bodyid[g]) in leg_bodies}
 
     # 2. Reach: the highest flat foot's level sole on the floor (weighted; smoothed), but never
-    # lower than what keeps the other supports (toes, hands) out of the floor.
+    # lower than keeps the hands (and the rest of the upper body) out of the floor. A foot that
+    # is not a flat support (pivoting, on its toes) is kept where it was by its own leg below.
     reach = np.zeros(T)
     for t in range(T):
         feet = [f for f in FEET if flat[f][t] > 0]
@@ -268,9 +277,8 @@ def retarget(
             d.qpos[:] = placed[t]
             mujoco.mj_kinematics(model, d)
             reach[t] = min(flat[f][t] * (sole_depth - d.xpos[legs.body[f], 2]) for f in feet)
-            others = [sup["low"][n][t] for n in sup["flags"] if sup["flags"][n][t] and n not in feet]
-            if others:
-                reach[t] = max(reach[t], -min(others))
+            others = [geoms.lowest(d, g)[2] for g in geoms.body_geoms if g not in leg_geoms]
+            reach[t] = max(reach[t], -max(0.0, min(others)))
     reach = gaussian_smooth(reach, REACH_SIGMA)
     base = placed.copy()
     base[:, 2] += reach
@@ -291,6 +299,20 @@ def retarget(
             ankle = d.xpos[b].copy()
             ankle[2] = (1.0 - w) * ankle[2] + w * sole_depth
             goals[f] = (ankle, _slerp(d.xquat[b].copy(), _level(d.xmat[b]), w))
+        # The other foot, where it is near the floor, stays where the placed clip had it (its
+        # leg bends by what the pelvis was lowered), fading out with its height.
+        d.qpos[:] = placed[t]
+        mujoco.mj_kinematics(model, d)
+        for f in FEET:
+            if f in feet:
+                continue
+            w = float(np.clip((KEEP_HEIGHT - geoms.lowest(d, geoms.sole[f][0])[2]) / KEEP_FADE, 0.0, 1.0))
+            if w > 0:
+                # w = 1: where the placed clip had it; w = 0: lowered with the pelvis.
+                ankle = d.xpos[legs.body[f]].copy()
+                ankle[2] += (1.0 - w) * reach[t]
+                goals[f] = (ankle, d.xquat[legs.body[f]].copy())
+        feet_solved = list(goals)
         rounds = BALANCE_ITERATIONS if still[t] > 0 else 2
         for _ in range(rounds):
             if still[t] > 0:
@@ -300,7 +322,7 @@ def retarget(
                 com = d.subtree_com[1, :2]
                 target = _support_target(com, [_sole_centre(model, d, f) for f in feet])
                 q[0:2] += still[t] * (target - com)
-            ankle_err[t] = max(legs.solve(q, base[t], f, *goals[f]) for f in feet)
+            ankle_err[t] = max(legs.solve(q, base[t], f, *goals[f]) for f in feet_solved)
             # A goal out of the leg's reach (a straight knee; the pelvis moved over the feet):
             # lower the pelvis by what the highest ankle still lacks and solve again.
             d.qpos[:] = q
@@ -308,7 +330,7 @@ def retarget(
             lack = max(d.xpos[legs.body[f], 2] - goals[f][0][2] for f in feet)
             if lack > 1e-3:
                 q[2] -= lack
-                ankle_err[t] = max(legs.solve(q, base[t], f, *goals[f]) for f in feet)
+                ankle_err[t] = max(legs.solve(q, base[t], f, *goals[f]) for f in feet_solved)
         out[t] = q
 
     # 5. Smooth the corrections over time, then lift what still penetrates.

@@ -252,3 +252,54 @@ def check_supports(model: mujoco.MjModel, qpos: np.ndarray, flags: dict[str, np.
         "penetration_max_m": round(float(pen), 4),
         "still_com_offset_max_m": round(com_off, 4),
     }
+
+
+#: A frame is airborne when every geom's lowest point is this high above the floor (m): well
+#: above the centimetres a retargeted support may hover, so only real flight counts.
+FLIGHT_CLEARANCE = 0.05
+#: Shortest airborne run (frames) whose free fall is measured.
+MIN_FLIGHT_FRAMES = 5
+#: Half-width (frames) of the parabola fit around the COM's apex in a flight phase (take-off and
+#: landing frames, where the feet still push, are left out).
+APEX_HALF_WIDTH = 3
+
+
+def flight_phases(model: mujoco.MjModel, qpos: np.ndarray, fps: float) -> list[dict]:
+    """Airborne stretches of a pose sequence and the vertical acceleration of the whole-body COM
+    in each, from a least-squares parabola z(t) = c₂t² + c₁t + c₀ over ±APEX_HALF_WIDTH frames
+    around the COM's highest point (acceleration 2·c₂, m/s²).
+
+    A body in free fall accelerates at −g; a clip read at the wrong capture rate shows a multiple
+    of it (2× the rate → 4 g). Used by ``rfc-gym data list --check``.
+
+    :returns: ``[{"first", "last" (frames, inclusive), "acceleration" (m/s², up positive)}]``.
+    """
+    geoms = SupportGeoms(model)
+    data = mujoco.MjData(model)
+    T = len(qpos)
+    air = np.zeros(T, dtype=bool)
+    com_z = np.empty(T)
+    for t in range(T):
+        data.qpos[:] = qpos[t]
+        mujoco.mj_kinematics(model, data)
+        mujoco.mj_comPos(model, data)
+        com_z[t] = data.subtree_com[1, 2]
+        air[t] = min(geoms.lowest(data, g)[2] for g in geoms.body_geoms) > FLIGHT_CLEARANCE
+    out = []
+    t = 0
+    while t < T:
+        if not air[t]:
+            t += 1
+            continue
+        e = t
+        while e + 1 < T and air[e + 1]:
+            e += 1
+        if e - t + 1 >= MIN_FLIGHT_FRAMES:
+            apex = t + int(np.argmax(com_z[t : e + 1]))
+            lo, hi = max(t, apex - APEX_HALF_WIDTH), min(e, apex + APEX_HALF_WIDTH)
+            if hi - lo + 1 >= MIN_FLIGHT_FRAMES:
+                times = np.arange(lo, hi + 1) / fps
+                c2 = np.polyfit(times, com_z[lo : hi + 1], 2)[0]
+                out.append({"first": int(t), "last": int(e), "acceleration": round(float(2.0 * c2), 2)})
+        t = e + 1
+    return out
