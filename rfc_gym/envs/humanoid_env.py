@@ -43,7 +43,14 @@ Episodes: reset puts the humanoid in the state of a reference frame (``start_fra
 advances the reference by one frame; ``terminated`` when the root falls more than
 ``termination_margin`` below the reference's lowest root height or the simulation becomes invalid
 (``info["unstable"] = True``: a MuJoCo warning or a non-finite state; the observation is then the
-last valid one and the reward 0); ``truncated`` at the last reference frame.
+last valid one and the reward 0); ``truncated`` at the last reference frame. After an episode
+ended, ``step`` raises :class:`gymnasium.error.ResetNeeded` until ``reset`` is called.
+
+Bad settings are refused when the env is built (each message names the kwarg and its allowed
+range): numbers must be finite, ``residual_scale``, ``contact_scale``, ``gain_multiplier``,
+``termination_margin`` and ``init_noise`` ≥ 0, ``reference_target_scale`` > 0, ``frame_skip`` an
+int ≥ 1, ``start_frame`` "random" or an int (not a bool) in [0, T − 2] for a clip of T frames;
+``reset(options={"start_frame": ...})`` is checked the same way.
 """
 
 from __future__ import annotations
@@ -53,12 +60,43 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.error import ResetNeeded
 
 from rfc_gym.config import DEFAULT_HUMANOID, REWARDS, HumanoidConfig, RewardSpec
 from rfc_gym.envs.observations import OBS_FRAMES, observation_structure, write_observation
 from rfc_gym.envs.rewards import ImitationReward
 from rfc_gym.envs.simulation import HumanoidSim, SimOptions
 from rfc_gym.mocap.reference import ReferenceMotion, load_reference
+
+
+def check_start_frame(value: Any, num_frames: int, what: str = "start_frame") -> str | int:
+    """``value`` as a start frame for a clip of ``num_frames`` frames: ``"random"`` or an int in
+    [0, num_frames − 2] (the last frame only ends an episode). Bools are refused (``True`` is not
+    frame 1), as are other strings and non-integral numbers.
+
+    :param what: the name used in the error (``"start_frame"``, ``'options["start_frame"]'``).
+    :raises ValueError: naming ``what``, the allowed range and the value given.
+    """
+    if isinstance(value, str) and value == "random":
+        return value
+    if isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_)) and 0 <= value <= num_frames - 2:
+        return int(value)
+    raise ValueError(
+        f"{what} must be 'random' or an integer frame index in [0, {num_frames - 2}] (the clip has {num_frames} "
+        f"frames; its last frame only ends an episode), got {value!r}"
+    )
+
+
+def check_number(name: str, value: Any, low: float, low_inclusive: bool = True, unit: str = "") -> float:
+    """``value`` as a float that is finite and ≥ ``low`` (> ``low`` when not ``low_inclusive``)."""
+    bound = f"{'≥' if low_inclusive else '>'} {low:g}"
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        v = math.nan
+    if isinstance(value, (bool, np.bool_)) or not math.isfinite(v) or v < low or (v == low and not low_inclusive):
+        raise ValueError(f"{name} must be a finite number {bound}{' (' + unit + ')' if unit else ''}, got {value!r}")
+    return v
 
 
 def initial_state(
@@ -71,6 +109,7 @@ def initial_state(
     and all velocities (rad/s, m/s), drawn from ``rng`` after the frame. Shared by the single and
     the vector env so that both consume their generators identically.
     """
+    start = check_start_frame(start, reference.num_frames, "start")
     if start == "random":
         start = int(rng.integers(0, reference.num_frames - 1))
     index = int(start)
@@ -122,8 +161,21 @@ class RFCHumanoidEnv(gym.Env):
             raise ValueError(f"reward must be one of {sorted(REWARDS)} or None, got {reward!r}")
         if obs_frame not in OBS_FRAMES:
             raise ValueError(f"obs_frame must be one of {OBS_FRAMES}, got {obs_frame!r}")
-        if not (start_frame == "random" or (isinstance(start_frame, (int, np.integer)) and 0 <= start_frame < ref.num_frames - 1)):
-            raise ValueError(f"start_frame must be 'random' or an int in [0, {ref.num_frames - 2}], got {start_frame!r}")
+        start_frame = check_start_frame(start_frame, ref.num_frames)
+        residual_scale = check_number("residual_scale", residual_scale, 0.0, unit="N or N·m per action unit")
+        contact_scale = check_number("contact_scale", contact_scale, 0.0, unit="m per action unit")
+        gain_multiplier = check_number("gain_multiplier", gain_multiplier, 0.0, unit="factor on every kp and kd")
+        termination_margin = check_number("termination_margin", termination_margin, 0.0, unit="m")
+        init_noise = check_number("init_noise", init_noise, 0.0, unit="rad, rad/s, m/s")
+        reference_target_scale = check_number(
+            "reference_target_scale", reference_target_scale, 0.0, low_inclusive=False, unit="rad per action unit"
+        )
+        if isinstance(frame_skip, (bool, np.bool_)) or not isinstance(frame_skip, (int, np.integer)) or frame_skip < 1:
+            raise ValueError(f"frame_skip must be an integer ≥ 1 (physics steps per env step), got {frame_skip!r}")
+        if not isinstance(obs_include_phase, (bool, np.bool_)):
+            raise ValueError(f"obs_include_phase must be True or False, got {obs_include_phase!r}")
+        if residual_bodies is not None and (isinstance(residual_bodies, str) or not all(isinstance(b, str) for b in residual_bodies)):
+            raise ValueError(f"residual_bodies must be a list of body names or None, got {residual_bodies!r}")
         self.sim = HumanoidSim(
             ref,
             config,
@@ -160,6 +212,8 @@ class RFCHumanoidEnv(gym.Env):
         self._reward_vec: np.ndarray | None = None  # (1, vector_size) row of the reward's inputs
         self.ref_index = 0
         self._last_obs: np.ndarray | None = None
+        # Why the last episode ended (None while one runs): step() then needs a reset first.
+        self._ended: str | None = None
 
     # ----------------------------------------------------------------- properties
     @property
@@ -196,8 +250,12 @@ class RFCHumanoidEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
         options = options or {}
-        start = options.get("start_frame", self.start_frame)
+        if "start_frame" in options:
+            start = check_start_frame(options["start_frame"], self.reference.num_frames, 'options["start_frame"]')
+        else:
+            start = self.start_frame
         self.ref_index, qpos, qvel = initial_state(self.reference, start, self.init_noise, self.np_random)
+        self._ended = None
         self.sim.set_state(qpos, qvel)
         obs = self._observation()
         self._last_obs = obs
@@ -229,6 +287,10 @@ class RFCHumanoidEnv(gym.Env):
         self.ref_index = int(index)
 
     def step(self, action):
+        if self._ended is not None:
+            raise ResetNeeded(
+                f"the episode ended at reference frame {self.ref_index} ({self._ended}); call reset() before step()"
+            )
         action = self._check_action(action)
         sim, ref = self.sim, self.reference
         nxt = self.ref_index + 1
@@ -252,6 +314,7 @@ class RFCHumanoidEnv(gym.Env):
         if not ok:
             for k in self._reward_info_keys:
                 info[k] = 0.0
+            self._ended = "terminated: the simulation became unstable"
             return self._last_obs.copy(), 0.0, True, truncated, info
         sim.refresh()
         total, terms = self._reward_arrays()
@@ -259,6 +322,8 @@ class RFCHumanoidEnv(gym.Env):
         obs = self._observation()
         self._last_obs = obs
         terminated = bool(sim._qpos[2] < self._min_root_z)
+        if terminated or truncated:
+            self._ended = "terminated: the root fell below the threshold" if terminated else "truncated: the clip's last frame"
         return obs.copy(), total.item(), terminated, truncated, info
 
     # ----------------------------------------------------------------- helpers

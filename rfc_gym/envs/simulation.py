@@ -46,6 +46,15 @@ _FATAL_WARNING_SLICE = (
 )
 # Body id of the humanoid's root (the free joint's body; 0 is MuJoCo's world body).
 ROOT_BODY = 1
+#: Bounds of a trusted state, which bound every observation entry (see ``observations.py``: its
+#: velocities are rotations of qvel's parts, its positions qpos[2:]). A human body's joints move
+#: under ~50 rad/s, so ‖qvel‖ (58 dofs) stays far below 1000 in any real motion; a state past a
+#: bound is a simulation blow-up that MuJoCo did not warn about (e.g. residual wrenches pumping
+#: energy in), and the step is flagged unstable like a MuJoCo warning.
+MAX_QVEL_NORM = 1e3  # ‖qvel‖₂: m/s and rad/s mixed
+MAX_QPOS_NORM = 1e3  # ‖qpos[2:]‖₂: root height (m), root quaternion, hinge angles (rad)
+_MAX_QVEL_SQ = MAX_QVEL_NORM**2
+_MAX_QPOS_SQ = MAX_QPOS_NORM**2
 
 
 def _as_slice(ids: np.ndarray) -> slice | np.ndarray:
@@ -181,6 +190,7 @@ class HumanoidSim:
         # MjData costs ~0.1–0.4 µs per call and these are read every step.
         self._warning_number = self.data.warning.number
         self._qpos = self.data.qpos
+        self._qpos_tail = self.data.qpos[2:]
         self._qvel = self.data.qvel
         self._ctrl = self.data.ctrl
         self._qfrc_applied = self.data.qfrc_applied
@@ -232,7 +242,9 @@ class HumanoidSim:
             self._actuator_gear[self._res_act_idx] = r[:, 3:9] * o.residual_scale
 
     def simulate(self) -> bool:
-        """Step the physics ``frame_skip`` times. Returns False if the state became invalid."""
+        """Step the physics ``frame_skip`` times. Returns False if the state became invalid: a
+        MuJoCo warning (bad qpos / qvel / qacc), a non-finite value, or ‖qvel‖ > :data:`MAX_QVEL_NORM`
+        or ‖qpos[2:]‖ > :data:`MAX_QPOS_NORM`."""
         m, d = self.model, self.data
         warn0 = self._warning_count()
         if self.stable_pd is None:
@@ -246,11 +258,11 @@ class HumanoidSim:
                 mujoco.mj_step2(m, d)
         if self._warning_count() != warn0:
             return False
-        # One reduction instead of two isfinite passes: a sum is finite iff every term is (or
-        # it overflowed, in which case the element-wise check decides).
-        if math.isfinite(np.add.reduce(self._qpos) + np.add.reduce(self._qvel)):
-            return True
-        return bool(np.isfinite(self._qpos).all() and np.isfinite(self._qvel).all())
+        # Two dot products check finiteness and the bounds at once (a NaN or inf makes the squared
+        # norm NaN or inf, and the comparison False): ~1 µs, against ~1 ms of physics.
+        # The root's x-y (not observed) need only be finite.
+        qv, qp, q = self._qvel, self._qpos_tail, self._qpos
+        return bool(np.dot(qv, qv) <= _MAX_QVEL_SQ and np.dot(qp, qp) <= _MAX_QPOS_SQ and math.isfinite(q[0] + q[1]))
 
     def residual_state(self) -> ResidualState:
         """World-frame residual wrenches applied in the last substep (call before ``refresh``)."""

@@ -52,7 +52,7 @@ from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
 from rfc_gym.config import DEFAULT_HUMANOID
-from rfc_gym.envs.humanoid_env import RFCHumanoidEnv, initial_state
+from rfc_gym.envs.humanoid_env import RFCHumanoidEnv, check_number, check_start_frame, initial_state
 from rfc_gym.envs.observations import write_observation
 from rfc_gym.envs.simulation import HumanoidSim
 
@@ -195,6 +195,8 @@ class RFCHumanoidVectorEnv(gym.vector.VectorEnv):
             if len(seeds) != n:
                 raise ValueError(f"seed must be None, an int or a list of {n} seeds (one per env), got {len(seeds)}")
         options = dict(options or {})
+        if "start_frame" in options:  # checked before any env is touched, as the single env does
+            options["start_frame"] = check_start_frame(options["start_frame"], self._num_frames, 'options["start_frame"]')
         mask = options.pop("reset_mask", None)
         if mask is None:
             mask = np.ones(n, dtype=bool)
@@ -424,10 +426,12 @@ class RFCHumanoidVectorEnv(gym.vector.VectorEnv):
         vals = list(values) if isinstance(values, (list, tuple)) else [values]
         if any(v != vals[0] for v in vals):
             raise ValueError(f"{name!r} is shared by all envs of an RFCHumanoidVectorEnv; got different values {vals}")
-        # Validate through a throwaway check identical to the single env's constructor.
-        if name == "start_frame" and not (vals[0] == "random" or (isinstance(vals[0], (int, np.integer)) and 0 <= vals[0] < self._num_frames - 1)):
-            raise ValueError(f"start_frame must be 'random' or an int in [0, {self._num_frames - 2}], got {vals[0]!r}")
-        setattr(self._proto, name, vals[0] if name == "start_frame" else float(vals[0]))
+        # The same checks as the single env's constructor.
+        if name == "start_frame":
+            value = check_start_frame(vals[0], self._num_frames)
+        else:
+            value = check_number(name, vals[0], 0.0, unit="rad, rad/s, m/s")
+        setattr(self._proto, name, value)
 
     def close_extras(self, **kwargs: Any) -> None:
         if self._pool is not None:
