@@ -20,8 +20,9 @@ from rfc_gym.wrappers.residual_regularizer import (
     DEFAULT_K_F,
     DEFAULT_K_R,
     DEFAULT_W_REG,
-    check_regularizer_setup,
     INFO_KEY,
+    ResidualRegularizer,
+    check_regularizer_setup,
     residual_regularizer_from_action,
 )
 
@@ -73,6 +74,20 @@ class VecResidualRegularizer(VecEnvWrapper):
         k_r: float = DEFAULT_K_R,
         layout: tuple[str, int, int] | None = None,
     ) -> None:
+        inner: VecEnv | None = venv
+        while inner is not None:
+            if isinstance(inner, VecResidualRegularizer):
+                raise ValueError("this vector env already has a VecResidualRegularizer; a second one would add w_reg · r_reg twice.")
+            inner = getattr(inner, "venv", None)
+        try:
+            wrapped = any(venv.env_is_wrapped(ResidualRegularizer))
+        except (NotImplementedError, AttributeError):
+            wrapped = False
+        if wrapped:
+            raise ValueError(
+                "the sub-envs already have a ResidualRegularizer; a VecResidualRegularizer on top would add "
+                "w_reg · r_reg twice. Keep one of them."
+            )
         super().__init__(venv)
         mode, num_joint, num_bodies = layout if layout is not None else residual_layout(venv)
         check_regularizer_setup(

@@ -55,22 +55,27 @@ __all__ = ["RerunRecorder", "SCALAR_SEND_ROWS"]
 #: Buffered scalar rows (logged states) after which they are sent even within an episode: bounds
 #: both the memory held and what a hard kill can lose.
 SCALAR_SEND_ROWS = 512
+#: Files an open RerunRecorder of this process writes (resolved paths): a second recorder on the
+#: same file would truncate it and interleave two streams, so it is refused.
+_OPEN_PATHS: set[str] = set()
 
 
-def _close_stream(rec: rr.RecordingStream, scalars: rl.ScalarBuffer) -> None:
+def _close_stream(rec: rr.RecordingStream, scalars: rl.ScalarBuffer, path_key: str | None = None) -> None:
     """Send buffered scalars, flush and close ``rec``'s sinks (writes the footer). Safe at exit."""
     try:
         scalars.send(rec)
         rec.flush()
     finally:
         rec.disconnect()
+        _OPEN_PATHS.discard(path_key)
 
 
 class RerunRecorder(gym.Wrapper):
     """Record an RFC humanoid env to a rerun ``.rrd`` file.
 
     ============================  ================================================================
-    ``path``                      destination ``.rrd`` (parent folders are created); None: disabled
+    ``path``                      destination ``.rrd`` (parent folders are created); None: disabled;
+                                  a file another open recorder writes is refused
     ``recording_name``            name shown in the viewer (default: the file's stem)
     ``log_reference``             draw the reference pose as a ghost under ``world/ref``
     ``log_contacts``              draw contact points and normal / friction force arrows
@@ -129,6 +134,12 @@ class RerunRecorder(gym.Wrapper):
         if not self.enabled:
             return
         assert self.path is not None
+        path_key = str(self.path.resolve())
+        if path_key in _OPEN_PATHS:
+            raise ValueError(
+                f"another RerunRecorder is already writing {self.path}; give each recorder its own file "
+                "(or close the first one)"
+            )
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.recording_id = recording_id if recording_id is not None else str(uuid.uuid4())
         rec = rl.new_recording(
@@ -144,9 +155,10 @@ class RerunRecorder(gym.Wrapper):
             rec.save(str(self.path), default_blueprint=blueprint)
         self._rec = rec
         self._scalars = rl.ScalarBuffer()
+        _OPEN_PATHS.add(path_key)
         # Closes the file (footer included) on close(), garbage collection or interpreter exit;
         # it holds the stream and the buffer, not self, so it never keeps the wrapper alive.
-        self._finalizer = weakref.finalize(self, _close_stream, rec, self._scalars)
+        self._finalizer = weakref.finalize(self, _close_stream, rec, self._scalars, path_key)
         self._static_logged = False
         self._ref_data: mujoco.MjData | None = None
         self._sim_layout: rl.HumanoidLayout | None = None

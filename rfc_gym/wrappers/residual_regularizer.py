@@ -167,7 +167,8 @@ class ResidualRegularizer(gym.Wrapper):
     ``num_joint_actions`` and ``residual_body_names``. r_reg is computed on the action clipped to
     the action space (what the env applies), before the env's force scaling.
 
-    :param env: an RFC env with a residual (not NoResidual).
+    :param env: an RFC env with a residual (not NoResidual), not already regularised (a second
+        regulariser would add the penalty twice; that is refused).
     :param w_reg: weight of r_reg in the reward (≥ 0).
     :param k_f: Explicit: weight of Σ_j ‖(f_j, τ_j)‖².
     :param k_cp: Explicit: weight of Σ_j ‖e_j‖².
@@ -182,6 +183,14 @@ class ResidualRegularizer(gym.Wrapper):
         k_cp: float = DEFAULT_K_CP,
         k_r: float = DEFAULT_K_R,
     ) -> None:
+        inner = env
+        while isinstance(inner, gym.Wrapper):
+            if isinstance(inner, ResidualRegularizer):
+                raise ValueError(
+                    f"{env} already has a ResidualRegularizer; a second one would add w_reg · r_reg twice. "
+                    "Apply it once (rfc-gym train and the RL Zoo YAML already add it)."
+                )
+            inner = inner.env
         super().__init__(env)
         base = env.unwrapped
         missing = [a for a in ("residual_mode", "num_joint_actions", "residual_body_names") if not hasattr(base, a)]
