@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 # Command-group modules, in the order ``rfc-gym --help`` lists them.
@@ -28,14 +29,38 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: Set to 1 to get the traceback of an unexpected error instead of its one-line message.
+TRACEBACK_ENV = "RFC_GYM_TRACEBACK"
+
+
+def error_message(exc: BaseException) -> str:
+    """One line for an error: our ValueError / FileNotFoundError messages as they are (they name
+    the problem and the fix), other types with their type name (a bare KeyError prints 'n_envs')."""
+    text = str(exc).strip()
+    if isinstance(exc, (ValueError, FileNotFoundError)) and not isinstance(exc, UnicodeError) and text:
+        return text
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Run ``rfc-gym``; returns the exit status (0 success, 2 an error, 130 interrupted).
+
+    Every error ends as one ``rfc-gym: error: ...`` line on stderr, never a traceback (set
+    ``RFC_GYM_TRACEBACK=1`` to see one for an unexpected error).
+    """
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (FileNotFoundError, ValueError, KeyError) as exc:
-        # Our errors carry the fix in their message; a traceback would bury it.
-        print(f"rfc-gym: error: {exc}", file=sys.stderr)
+    except KeyboardInterrupt:
+        print("rfc-gym: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # noqa: BLE001 - every error becomes a message (issue 14)
+        if os.environ.get(TRACEBACK_ENV, "").strip() not in ("", "0"):
+            raise
+        known = isinstance(exc, (OSError, ValueError, KeyError, RuntimeError, ImportError, ArithmeticError))
+        hint = "" if known else f" (unexpected; set {TRACEBACK_ENV}=1 for the traceback and report it)"
+        print(f"rfc-gym: error: {error_message(exc)}{hint}", file=sys.stderr)
         return 2
 
 

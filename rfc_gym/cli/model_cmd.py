@@ -17,6 +17,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from rfc_gym.cli.checks import out_file
 from rfc_gym.mocap.clips import DEFAULT_SKELETON
 
 #: Actuator kinds ``build_humanoid`` knows (see :func:`rfc_gym.mocap.humanoid.build_humanoid`).
@@ -39,7 +40,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "back, and print joints (axes, ranges, gains, torque limits), bodies and masses, totals "
         "and which body pairs may collide.",
     )
-    p_export.add_argument("--out", required=True, metavar="PATH", help="MJCF file to write, e.g. humanoid.xml")
+    p_export.add_argument("--out", required=True, type=out_file(".xml"), metavar="PATH",
+                          help="MJCF file to write, e.g. humanoid.xml")
     p_export.add_argument(
         "--skeleton",
         default=None,

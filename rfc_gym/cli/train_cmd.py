@@ -17,6 +17,7 @@ import argparse
 import ast
 import json
 import math
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +25,7 @@ from rich.console import Console
 from rich.table import Table
 
 import rfc_gym
+from rfc_gym.cli.checks import check_env_kwargs, out_dir
 
 #: Default run folder: runs/<env id>-<clip>-s<seed>.
 _RUNS_ROOT = Path("runs")
@@ -86,7 +88,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--n-envs", type=_positive, default=None, help="sub-envs (default: YAML)")
     p.add_argument("--n-steps", type=_positive, default=None, help="steps per sub-env per iteration (default: YAML)")
     p.add_argument("--batch-size", type=_positive, default=None, help="PPO mini-batch size (default: YAML)")
-    p.add_argument("--out", type=Path, default=None, help="run folder (default: runs/<env>-<clip>-s<seed>)")
+    p.add_argument("--out", type=out_dir(), default=None, help="run folder (default: runs/<env>-<clip>-s<seed>)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
     p.add_argument("--seed", type=int, default=0, help="random seed (on --resume: the run's own)")
     p.add_argument("--checkpoint-every", type=_positive, default=10, metavar="K", help="iterations between checkpoints")
@@ -127,13 +129,20 @@ def cmd_train(args: argparse.Namespace) -> int:
     from rfc_gym.sb3.train import TrainConfig, synthesis_env_id, train  # noqa: PLC0415 - torch/SB3 only when needed
 
     env_name = synthesis_env_id(args.env) if args.cvae is not None else args.env
+    env_kwargs = dict(args.env_kwarg)
+    # The id whose constructor gets the kwargs (a cvae_model kwarg selects the synthesis id too).
+    check_env_kwargs(synthesis_env_id(args.env) if "cvae_model" in env_kwargs else env_name, env_kwargs)
+    if "clip" in env_kwargs and env_kwargs["clip"] != args.clip:
+        raise ValueError(
+            f"--clip {args.clip} and --env-kwarg clip={env_kwargs['clip']} disagree; give the clip once, with --clip."
+        )
     out = args.out or _RUNS_ROOT / f"{env_name}-{Path(str(args.clip)).stem}-s{args.seed}"
     cfg = TrainConfig(
         env_id=args.env, clip=args.clip, out_dir=out, timesteps=args.timesteps, n_envs=args.n_envs,
         n_steps=args.n_steps, batch_size=args.batch_size, seed=args.seed, checkpoint_every=args.checkpoint_every,
         resume=args.resume, threads=args.threads, update_threads=args.update_threads,
         compute_dtype=args.compute_dtype, cvae=args.cvae,
-        config=args.config, env_kwargs=dict(args.env_kwarg),
+        config=args.config, env_kwargs=env_kwargs,
         vec_env=args.vec_env, progress_bar=not args.no_progress, verbose=0 if args.quiet else 1,
     )
     result = train(cfg)
@@ -168,15 +177,39 @@ def eval_table(report: dict[str, Any], title: str | None = None) -> Table:
     return table
 
 
+def training_clip(model: Path) -> str | None:
+    """The clip an ``rfc-gym train`` run folder was trained on (its manifest's ``clip``), or None
+    (a bare model, or an unreadable manifest: :func:`~rfc_gym.sb3.evaluate.evaluate` reports that)."""
+    try:
+        clip = json.loads((Path(model) / "checkpoint.json").read_text()).get("clip")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return clip if isinstance(clip, str) else None
+
+
 def cmd_eval(args: argparse.Namespace) -> int:
     from rfc_gym.sb3.evaluate import evaluate, finite_or_none  # noqa: PLC0415
 
-    report = evaluate(
-        args.model, clip=args.clip, episodes=args.episodes, seed=args.seed, env_id=args.env,
-        vec_normalize=args.vec_normalize,
-    )
+    trained = training_clip(args.model)
+    other = args.clip is not None and trained is not None and args.clip != trained
+    try:
+        report = evaluate(
+            args.model, clip=args.clip, episodes=args.episodes, seed=args.seed, env_id=args.env,
+            vec_normalize=args.vec_normalize,
+        )
+    except ValueError as exc:
+        if other:
+            raise ValueError(f"{exc} (--clip {args.clip}: this run was trained on clip {trained!r})") from exc
+        raise
+    report["training_clip"] = trained
+    if other:
+        print(
+            f"rfc-gym eval: note: {args.model} was trained on clip {trained!r}; these metrics are for clip "
+            f"{args.clip!r}, which the policy never saw.", file=sys.stderr,
+        )
     if args.json:
         print(json.dumps(finite_or_none(report), indent=2))
     else:
-        Console().print(eval_table(report))
+        title = f"{report['env_id']} on {report['clip']} ({report['model']}" + (f", trained on {trained})" if other else ")")
+        Console().print(eval_table(report, title=title))
     return 0

@@ -25,6 +25,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from rfc_gym.cli.checks import out_file
+
 if TYPE_CHECKING:  # heavy imports stay inside the functions: `rfc-gym --help` must be quick
     import mujoco
 
@@ -87,7 +89,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("model", metavar="MODEL_OR_RUN",
                    help="rfc-gym train run folder, RL Zoo run folder, or model .zip")
-    p.add_argument("--out", required=True, metavar="OUT.rrd", help="recording to write")
+    p.add_argument("--out", required=True, type=out_file(".rrd"), metavar="OUT.rrd", help="recording to write")
     p.add_argument("--clip", default=None, help="clip to track (default: the run's training clip)")
     p.add_argument("--env", default=None, metavar="ID",
                    help="env id, when a model .zip's name does not tell it")
@@ -116,7 +118,7 @@ def add_data_view(data_subparsers: argparse._SubParsersAction) -> None:
         "30 Hz frame on the `step` timeline (= the frame index). Open it with `rerun OUT.rrd`.",
     )
     p.add_argument("name", metavar="NAME", help="clip name, CMU id such as 90_02, or an .amc path")
-    p.add_argument("--out", required=True, metavar="OUT.rrd", help="recording to write")
+    p.add_argument("--out", required=True, type=out_file(".rrd"), metavar="OUT.rrd", help="recording to write")
     p.add_argument("--skeleton", default=None, metavar="SS", help="CMU skeleton subject or .asf path")
     p.add_argument("--data-dir", default=None, help="extra data root searched first")
     p.add_argument("--start-frame", type=_start_frame, default=0, metavar="K", help="first frame (default 0)")

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import os
 import time
+import warnings
 from collections import defaultdict
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -20,6 +21,7 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import Logger, TensorBoardOutputFormat
 
 __all__ = [
     "ResidualActionLayout",
@@ -27,6 +29,8 @@ __all__ = [
     "RFCTensorboardCallback",
     "PeriodicCheckpointCallback",
     "TorchThreadsPerPhase",
+    "UnstableStepsWarning",
+    "resume_logger",
     "usable_cores",
     "REWARD_PREFIX",
 ]
@@ -293,3 +297,69 @@ class PeriodicCheckpointCallback(BaseCallback):
 
     def _on_step(self) -> bool:
         return True
+
+
+class UnstableStepsWarning(BaseCallback):
+    """Warns (``RuntimeWarning``, once per run) when a rollout is dominated by unstable steps.
+
+    A step is unstable when the env flags ``info["unstable"]`` (a MuJoCo warning, a non-finite
+    state, or one beyond :mod:`rfc_gym.envs.simulation`'s bounds): the episode ends there with
+    reward 0, so a rollout made mostly of them teaches the policy nothing, typically because of
+    an absurd setting (``residual_scale=1e9``, huge gains) that the env cannot refuse by value.
+
+    :param threshold: fraction of the rollout's steps (all sub-envs) at or above which to warn.
+    :param hint: appended to the message (e.g. the run's env kwargs).
+    """
+
+    def __init__(self, threshold: float = 0.5, hint: str = "", verbose: int = 0) -> None:
+        super().__init__(verbose)
+        if not 0.0 < float(threshold) <= 1.0:
+            raise ValueError(f"threshold must be in (0, 1], got {threshold!r}.")
+        self.threshold = float(threshold)
+        self.hint = hint
+        self.warned = False
+        self._unstable = 0
+        self._steps = 0
+
+    def _on_rollout_start(self) -> None:
+        self._unstable = self._steps = 0
+
+    def _on_step(self) -> bool:
+        for info in self.locals.get("infos", []):
+            if "unstable" in info:
+                self._steps += 1
+                self._unstable += bool(info["unstable"])
+        return True
+
+    def _on_rollout_end(self) -> None:
+        if self.warned or self._steps == 0 or self._unstable < self.threshold * self._steps:
+            return
+        self.warned = True
+        warnings.warn(
+            f"rfc_gym: {self._unstable} of the {self._steps} steps of the rollout ending at {self.model.num_timesteps} "
+            f"samples were unstable ({100.0 * self._unstable / self._steps:.0f} %: MuJoCo warnings or a state beyond "
+            "rfc_gym.envs.simulation's bounds); each ends its episode with reward 0, so training learns little. "
+            "Check the env settings (residual_scale, gain_multiplier, frame_skip) and the clip"
+            + (f" ({self.hint})" if self.hint else "") + ".",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+
+
+def resume_logger(tensorboard_log: str, tb_log_name: str, verbose: int, resume_step: int) -> Logger:
+    """SB3's logger for a resumed run (the latest ``<tb_log_name>_N`` folder, as SB3 picks it with
+    ``reset_num_timesteps=False``), whose TensorBoard writer first records a restart at
+    ``resume_step + 1``: TensorBoard then discards the events a killed run wrote after its last
+    checkpoint (``resume_step``), so no step is shown twice. (A ``SessionLog.START`` event at
+    step s makes TensorBoard purge every earlier-loaded event with step ≥ s; ``SummaryWriter``'s
+    ``purge_step`` writes it, in the same file as what follows, so the order is certain.)"""
+    from stable_baselines3.common.utils import configure_logger
+    from torch.utils.tensorboard import SummaryWriter
+
+    logger = configure_logger(verbose, tensorboard_log, tb_log_name, reset_num_timesteps=False)
+    for fmt in logger.output_formats:
+        if isinstance(fmt, TensorBoardOutputFormat):
+            log_dir = fmt.writer.log_dir
+            fmt.writer.close()
+            fmt.writer = SummaryWriter(log_dir=log_dir, purge_step=int(resume_step) + 1)
+    return logger

@@ -10,7 +10,10 @@ Every file is written to a temporary name and renamed (:func:`rfc_gym._atomic.at
 each checkpoint gets new file names, so the manifest, whenever it exists, names a complete and
 consistent pair: a run killed at any moment resumes from its last manifest (losing at most the
 iterations since it). The manifest stores SHA-256 hashes; a file that does not match (truncated,
-edited, from another run) is refused. Older checkpoints are pruned after the manifest moved on.
+edited, from another run) is refused, as is a manifest lacking a field a resume needs, and a
+statistics file that does not unpickle into ``VecNormalize``. Older checkpoints are pruned after
+the manifest moved on; temporary files left by a run killed while writing (``.NAME.*.tmp``, see
+:mod:`rfc_gym._atomic`) are removed when the run resumes (:func:`remove_stale_temp_files`).
 """
 
 from __future__ import annotations
@@ -40,6 +43,9 @@ __all__ = [
     "read_checkpoint",
     "check_manifest_fields",
     "find_checkpoint",
+    "load_vec_normalize",
+    "remove_stale_temp_files",
+    "REQUIRED_FIELDS",
 ]
 
 MANIFEST_NAME = "checkpoint.json"
@@ -49,6 +55,14 @@ MANIFEST_FORMAT = 1
 #: Checkpoints kept on disk (the newest one is what the manifest names; one older as a spare).
 KEEP_CHECKPOINTS = 2
 _FILE_RE = re.compile(r"^(model|vec_normalize)_it(\d+)\.(zip|pkl)$")
+#: rfc_gym._atomic's temporary names: "." + destination name + "." + random + [suffix] + ".tmp".
+_TEMP_RE = re.compile(r"^\..+\.tmp$")
+#: Manifest fields (and their JSON types) that resuming and loading a run read.
+REQUIRED_FIELDS: dict[str, type | tuple[type, ...]] = {
+    "env_id": str, "clip": str, "env_kwargs": dict, "seed": int, "n_envs": int, "n_steps": int,
+    "batch_size": int, "total_timesteps": int, "num_timesteps": int, "iteration": int,
+    "obs_shape": list, "action_shape": list, "files": dict,
+}
 
 
 class CheckpointError(ValueError):
@@ -190,7 +204,22 @@ def read_checkpoint(run_dir: str | os.PathLike, expect: dict[str, Any] | None = 
             f"this rfc_gym reads format {MANIFEST_FORMAT}. Use the rfc_gym version that wrote it, or "
             "start a new run."
         )
-    files = manifest.get("files", {})
+    missing = [k for k in REQUIRED_FIELDS if k not in manifest]
+    wrong = [
+        f"{k} ({type(manifest[k]).__name__})" for k, t in REQUIRED_FIELDS.items()
+        if k in manifest and (not isinstance(manifest[k], t) or isinstance(manifest[k], bool))
+    ]
+    if missing or wrong:
+        what = (f"lacks {', '.join(missing)}" if missing else "") + ("; " if missing and wrong else "") + (
+            f"has fields of the wrong type: {', '.join(wrong)}" if wrong else "")
+        raise CheckpointError(
+            f"{manifest_path} {what}: the manifest was edited or damaged. Restore it, or start a new run "
+            "(another --out)."
+        )
+    files = manifest["files"]
+    if not all(isinstance(v, dict) and isinstance(v.get("path"), str) and isinstance(v.get("sha256"), str)
+               for v in files.values()):
+        raise CheckpointError(f"{manifest_path} has a malformed 'files' entry; the run folder is damaged. Start a new run.")
     if "model" not in files:
         raise CheckpointError(f"{manifest_path} names no model file; the run folder is damaged. Start a new run.")
     model_path = _verify_file(run_dir, files["model"], "model", manifest_path)
@@ -218,3 +247,35 @@ def check_manifest_fields(manifest: dict[str, Any], expect: dict[str, Any], mani
 def _jsonable(value: Any) -> Any:
     """Normalise a value the way a JSON round trip does (tuples → lists)."""
     return json.loads(json.dumps(value, sort_keys=True, default=str))
+
+
+def load_vec_normalize(path: str | os.PathLike, venv: Any) -> VecNormalize:
+    """``VecNormalize.load(path, venv)``, refusing a file that does not unpickle into VecNormalize
+    statistics (e.g. garbage whose hash was also rewritten into the manifest) with a message
+    naming it, instead of an ``UnpicklingError``."""
+    try:
+        loaded = VecNormalize.load(str(path), venv)
+    except Exception as exc:  # noqa: BLE001 - any unpickling failure means a damaged file
+        raise CheckpointError(
+            f"VecNormalize statistics {path} cannot be read ({type(exc).__name__}: {exc}); the file is damaged. "
+            "Restore it, or start a new run (another --out)."
+        ) from exc
+    if not isinstance(loaded, VecNormalize):
+        raise CheckpointError(f"{path} holds a {type(loaded).__name__}, not VecNormalize statistics.")
+    return loaded
+
+
+def remove_stale_temp_files(run_dir: str | os.PathLike) -> list[Path]:
+    """Delete the temporary files (``.NAME.*.tmp``) a killed writer left in ``run_dir`` and its
+    ``checkpoints/``; returns what was removed. Call it only while holding the run's lock
+    (:mod:`rfc_gym.sb3.run_lock`): a live writer's temporary file would be removed as well."""
+    removed = []
+    run_dir = Path(run_dir)
+    for folder in (run_dir, run_dir / CHECKPOINT_DIR):
+        if not folder.is_dir():
+            continue
+        for p in folder.iterdir():
+            if _TEMP_RE.match(p.name) and p.is_file():
+                p.unlink(missing_ok=True)
+                removed.append(p)
+    return removed

@@ -12,7 +12,10 @@ Env stack (innermost first)::
     VecNormalize              running observation normalisation only (norm_reward=False)
 
 Run folder: ``checkpoint.json`` + ``checkpoints/`` (see :mod:`rfc_gym.sb3.checkpoint`),
-``tensorboard/`` (SB3 scalars + ``rfc/*`` from :class:`~rfc_gym.sb3.callbacks.RFCTensorboardCallback`).
+``tensorboard/`` (SB3 scalars + ``rfc/*`` from :class:`~rfc_gym.sb3.callbacks.RFCTensorboardCallback`),
+``run.lock`` (held for the whole run: a second training into the folder is refused, see
+:mod:`rfc_gym.sb3.run_lock`). On resume, temporary files of a killed write are removed and the
+TensorBoard curve is cut back to the checkpoint's step (no step appears twice).
 """
 
 from __future__ import annotations
@@ -43,14 +46,19 @@ from rfc_gym.sb3.callbacks import (
     ResidualActionLayout,
     RFCTensorboardCallback,
     TorchThreadsPerPhase,
+    UnstableStepsWarning,
+    resume_logger,
 )
 from rfc_gym.sb3.checkpoint import (
     Checkpoint,
     CheckpointError,
     check_manifest_fields,
+    load_vec_normalize,
     read_checkpoint,
+    remove_stale_temp_files,
     save_checkpoint,
 )
+from rfc_gym.sb3.run_lock import run_lock
 from rfc_gym.sb3.policy import RFCPolicy
 from rfc_gym.sb3.vec_regularizer import VecResidualRegularizer, residual_layout
 
@@ -412,7 +420,7 @@ def wrap_train_env(venv: VecEnv, hp: ZooHyperparams, vec_normalize_path: str | o
     if hp.normalize_kwargs is None:
         return venv
     if vec_normalize_path is not None:
-        venv = VecNormalize.load(str(vec_normalize_path), venv)
+        venv = load_vec_normalize(vec_normalize_path, venv)
         venv.training = True  # keep updating the running statistics where they left off
         return venv
     return VecNormalize(venv, **hp.normalize_kwargs)
@@ -518,9 +526,23 @@ def phase_threads_callback(cfg: TrainConfig) -> TorchThreadsPerPhase | None:
 
 
 def train(cfg: TrainConfig) -> TrainResult:
-    """Train (or resume) one run; returns the model and the final checkpoint."""
+    """Train (or resume) one run; returns the model and the final checkpoint.
+
+    The run folder's lock (:func:`rfc_gym.sb3.run_lock.run_lock`) is held throughout.
+    """
     if cfg.env_id not in TRAIN_ENV_IDS:
         raise ValueError(f"unknown env id {cfg.env_id!r}; valid: {', '.join(TRAIN_ENV_IDS)}.")
+    if "clip" in cfg.env_kwargs and cfg.env_kwargs["clip"] != cfg.clip:
+        raise ValueError(
+            f"two clips: clip={cfg.clip!r} and the env kwarg clip={cfg.env_kwargs['clip']!r}; give it once (--clip)."
+        )
+    if cfg.resume and not Path(cfg.out_dir).is_dir():
+        read_checkpoint(cfg.out_dir)  # raises "no checkpoint in …" without creating the folder
+    with run_lock(cfg.out_dir):
+        return _train_locked(cfg)
+
+
+def _train_locked(cfg: TrainConfig) -> TrainResult:
     threads_cb = phase_threads_callback(cfg)
     if cfg.threads is not None:
         th.set_num_threads(int(cfg.threads))  # env construction and the first rollout
@@ -529,6 +551,7 @@ def train(cfg: TrainConfig) -> TrainResult:
     cvae = cfg.cvae
     if cfg.resume:
         ckpt = read_checkpoint(run_dir)
+        remove_stale_temp_files(run_dir)  # left by a kill during a write; we hold the lock
         if cvae is None and CVAE_KWARG not in cfg.env_kwargs:
             cvae = ckpt.manifest.get("cvae")  # the run's own CVAE (an absolute path)
     env_id, env_kwargs = resolve_env(cfg.env_id, cvae, {**cfg.env_kwargs, "clip": cfg.clip})
@@ -580,10 +603,20 @@ def train(cfg: TrainConfig) -> TrainResult:
     venv = wrap_train_env(base, hp, ckpt.vec_normalize_path if ckpt is not None else None)
     tb_dir = str(run_dir / "tensorboard") if cfg.tensorboard else None
     if ckpt is not None:
-        model = PPO.load(ckpt.model_path, env=venv, device=cfg.device)
+        try:
+            model = PPO.load(ckpt.model_path, env=venv, device=cfg.device)
+        except Exception as exc:  # noqa: BLE001 - a zip with the right hash but unusable content
+            venv.close()
+            raise CheckpointError(
+                f"model file {ckpt.model_path} cannot be loaded ({type(exc).__name__}: {exc}); it is damaged. "
+                "Use an earlier checkpoint or start a new run (another --out)."
+            ) from exc
         model.set_random_seed(run_seed)
         model.tensorboard_log = tb_dir
         model.verbose = cfg.verbose
+        if tb_dir is not None:
+            # Cut the curve back to the checkpoint: a killed run may have logged steps after it.
+            model.set_logger(resume_logger(tb_dir, TB_LOG_NAME, cfg.verbose, ckpt.num_timesteps))
     else:
         ppo_kwargs = dict(hp.ppo_kwargs)
         if cfg.compute_dtype is not None:
@@ -629,7 +662,10 @@ def train(cfg: TrainConfig) -> TrainResult:
     timer = IterationTimer()
     checkpoints = PeriodicCheckpointCallback(save, cfg.checkpoint_every, hp.samples_per_iteration)
     tb = RFCTensorboardCallback(timer, residual=residual_action_layout(base, env_kwargs))
-    callbacks = CallbackList([cb for cb in (threads_cb, timer, tb, checkpoints) if cb is not None] + list(cfg.extra_callbacks))
+    unstable = UnstableStepsWarning(hint=f"env kwargs {_json_safe(env_kwargs)}")
+    callbacks = CallbackList(
+        [cb for cb in (threads_cb, timer, tb, unstable, checkpoints) if cb is not None] + list(cfg.extra_callbacks)
+    )
     remaining = hp.n_timesteps - model.num_timesteps
     try:
         if remaining > 0:
