@@ -42,9 +42,11 @@ config                    DEFAULT_HUMANOID the humanoid's physical table (rfc_gy
 Episodes: reset puts the humanoid in the state of a reference frame (``start_frame``); each step
 advances the reference by one frame; ``terminated`` when the root falls more than
 ``termination_margin`` below the reference's lowest root height or the simulation becomes invalid
-(``info["unstable"] = True``: a MuJoCo warning or a non-finite state; the observation is then the
-last valid one and the reward 0); ``truncated`` at the last reference frame. After an episode
-ended, ``step`` raises :class:`gymnasium.error.ResetNeeded` until ``reset`` is called.
+(``info["unstable"] = True``: a MuJoCo warning, a non-finite state, or one beyond the bounds of
+:mod:`rfc_gym.envs.simulation`, ‖qvel‖ ≤ 1000 and ‖qpos[2:]‖ ≤ 1000, which keep every observation
+entry within ±1000; the observation is then the last valid one and the reward 0); ``truncated``
+at the last reference frame. After an episode ended, ``step`` raises
+:class:`gymnasium.error.ResetNeeded` until ``reset`` is called.
 
 Bad settings are refused when the env is built (each message names the kwarg and its allowed
 range): numbers must be finite, ``residual_scale``, ``contact_scale``, ``gain_multiplier``,
