@@ -334,12 +334,40 @@ def test_start_frame_option_is_checked(value):
 @pytest.mark.parametrize("kwarg, value", [
     ("gain_multiplier", math.nan), ("gain_multiplier", -1.0), ("residual_scale", math.nan),
     ("residual_scale", math.inf), ("termination_margin", math.nan), ("termination_margin", math.inf),
-    ("init_noise", math.nan), ("init_noise", -1.0), ("frame_skip", 1.5), ("frame_skip", 0),
+    ("init_noise", math.nan), ("init_noise", -1.0), ("init_noise", 4.0), ("frame_skip", 1.5), ("frame_skip", 0),
     ("frame_skip", True), ("contact_scale", -0.5), ("reference_target_scale", 0.0), ("obs_include_phase", "no"),
 ])
 def test_meaningless_settings_are_refused(kwarg, value):
     with pytest.raises(ValueError, match=rf"^{kwarg} must be"):
         gym.make(IMPLICIT, clip="cartwheel", **{kwarg: value})
+
+
+@pytest.mark.parametrize("defect", ["nan_quat", "jump"])
+def test_reference_that_cannot_be_tracked_is_refused(defect):
+    """A reference with a NaN (which would reach the rewards) or a jump beyond the simulation's
+    bounds (which would make a reset's observation exceed them) is refused, by the constructor
+    and by set_reference (the CVAE's windows)."""
+    import dataclasses
+
+    from rfc_gym.mocap.reference import load_reference
+
+    good = load_reference("cartwheel", skeleton="08")
+    if defect == "nan_quat":
+        body_quat = good.body_quat.copy()
+        body_quat[5, 3, 0] = np.nan
+        bad = dataclasses.replace(good, body_quat=body_quat)
+        words = "non-finite body_quat at frame 5"
+    else:
+        qvel = good.qvel.copy()
+        qvel[7, 0] = 2000.0  # m/s: a 67 m jump of the root between two 30 Hz frames
+        bad = dataclasses.replace(good, qvel=qvel)
+        words = "frame 7 has a state beyond the simulation's bounds"
+    with pytest.raises(ValueError, match=words):
+        gym.make(IMPLICIT, reference=bad)
+    env = gym.make(IMPLICIT, reference=good).unwrapped
+    with pytest.raises(ValueError, match=words):
+        env.set_reference(bad, 0)
+    assert env.reference is good
 
 
 def test_vector_env_set_attr_init_noise_checked():

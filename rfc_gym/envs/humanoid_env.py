@@ -50,9 +50,11 @@ at the last reference frame. After an episode ended, ``step`` raises
 
 Bad settings are refused when the env is built (each message names the kwarg and its allowed
 range): numbers must be finite, ``residual_scale``, ``contact_scale``, ``gain_multiplier``,
-``termination_margin`` and ``init_noise`` ≥ 0, ``reference_target_scale`` > 0, ``frame_skip`` an
-int ≥ 1, ``start_frame`` "random" or an int (not a bool) in [0, T − 2] for a clip of T frames;
-``reset(options={"start_frame": ...})`` is checked the same way.
+``termination_margin`` ≥ 0, ``init_noise`` in [0, π], ``reference_target_scale`` > 0,
+``frame_skip`` an int ≥ 1, ``start_frame`` "random" or an int (not a bool) in [0, T − 2] for a
+clip of T frames; ``reset(options={"start_frame": ...})`` is checked the same way. A reference
+with non-finite values or a state beyond the simulation's bounds is refused too
+(:func:`check_reference`; also by ``set_reference``).
 """
 
 from __future__ import annotations
@@ -67,7 +69,7 @@ from gymnasium.error import ResetNeeded
 from rfc_gym.config import DEFAULT_HUMANOID, REWARDS, HumanoidConfig, RewardSpec
 from rfc_gym.envs.observations import OBS_FRAMES, observation_structure, write_observation
 from rfc_gym.envs.rewards import ImitationReward
-from rfc_gym.envs.simulation import HumanoidSim, SimOptions
+from rfc_gym.envs.simulation import MAX_QPOS_NORM, MAX_QVEL_NORM, HumanoidSim, SimOptions
 from rfc_gym.mocap.reference import ReferenceMotion, load_reference
 
 
@@ -89,16 +91,45 @@ def check_start_frame(value: Any, num_frames: int, what: str = "start_frame") ->
     )
 
 
-def check_number(name: str, value: Any, low: float, low_inclusive: bool = True, unit: str = "") -> float:
-    """``value`` as a float that is finite and ≥ ``low`` (> ``low`` when not ``low_inclusive``)."""
-    bound = f"{'≥' if low_inclusive else '>'} {low:g}"
+def check_number(
+    name: str, value: Any, low: float, low_inclusive: bool = True, unit: str = "", high: float = math.inf
+) -> float:
+    """``value`` as a float that is finite, ≥ ``low`` (> ``low`` when not ``low_inclusive``) and
+    ≤ ``high``; else a ValueError naming ``name``, the range and the value."""
+    bound = f"{'≥' if low_inclusive else '>'} {low:g}" if high == math.inf else f"in {'[' if low_inclusive else '('}{low:g}, {high:g}]"
     try:
         v = float(value)
     except (TypeError, ValueError):
         v = math.nan
-    if isinstance(value, (bool, np.bool_)) or not math.isfinite(v) or v < low or (v == low and not low_inclusive):
+    if isinstance(value, (bool, np.bool_)) or not math.isfinite(v) or v < low or (v == low and not low_inclusive) or v > high:
         raise ValueError(f"{name} must be a finite number {bound}{' (' + unit + ')' if unit else ''}, got {value!r}")
     return v
+
+
+def check_reference(reference: ReferenceMotion) -> None:
+    """Refuse a reference the env cannot track: non-finite arrays, or a frame whose state is
+    beyond the simulation's bounds (‖qvel‖ ≤ :data:`~rfc_gym.envs.simulation.MAX_QVEL_NORM`,
+    ‖qpos[2:]‖ ≤ :data:`~rfc_gym.envs.simulation.MAX_QPOS_NORM`; the eight CMU clips stay under
+    ~170 and ~7): a reset there would return observations beyond the documented bound, and a
+    NaN would reach the rewards. Cheap (one pass over the clip's arrays)."""
+    for name in ("qpos", "qvel", "body_pos", "body_quat", "ee_pos", "com"):
+        arr = np.asarray(getattr(reference, name))
+        if not np.isfinite(arr).all():
+            frame = int(np.argwhere(~np.isfinite(arr))[0][0])
+            raise ValueError(
+                f"reference {reference.clip_name!r} has non-finite {name} at frame {frame} (from {reference.amc_path}); "
+                "it cannot be imitated"
+            )
+    qv = np.einsum("ij,ij->i", reference.qvel, reference.qvel)
+    qp = np.einsum("ij,ij->i", reference.qpos[:, 2:], reference.qpos[:, 2:])
+    bad = np.flatnonzero((qv > MAX_QVEL_NORM**2) | (qp > MAX_QPOS_NORM**2))
+    if bad.size:
+        k = int(bad[0])
+        raise ValueError(
+            f"reference {reference.clip_name!r} frame {k} has a state beyond the simulation's bounds (‖qvel‖ = "
+            f"{math.sqrt(qv[k]):.3g}, ‖qpos[2:]‖ = {math.sqrt(qp[k]):.3g}; at most {MAX_QVEL_NORM:g} and "
+            f"{MAX_QPOS_NORM:g}): the motion jumps implausibly (check {reference.amc_path})"
+        )
 
 
 def initial_state(
@@ -158,6 +189,7 @@ class RFCHumanoidEnv(gym.Env):
         ref = self.reference
         if ref.num_frames < 2:
             raise ValueError(f"clip {ref.clip_name!r} has {ref.num_frames} frame(s); need at least 2")
+        check_reference(ref)
         self.reward_kind = reward if reward is not None else ref.reward_kind
         if self.reward_kind not in REWARDS:
             raise ValueError(f"reward must be one of {sorted(REWARDS)} or None, got {reward!r}")
@@ -168,7 +200,7 @@ class RFCHumanoidEnv(gym.Env):
         contact_scale = check_number("contact_scale", contact_scale, 0.0, unit="m per action unit")
         gain_multiplier = check_number("gain_multiplier", gain_multiplier, 0.0, unit="factor on every kp and kd")
         termination_margin = check_number("termination_margin", termination_margin, 0.0, unit="m")
-        init_noise = check_number("init_noise", init_noise, 0.0, unit="rad, rad/s, m/s")
+        init_noise = check_number("init_noise", init_noise, 0.0, unit="rad, rad/s, m/s", high=math.pi)
         reference_target_scale = check_number(
             "reference_target_scale", reference_target_scale, 0.0, low_inclusive=False, unit="rad per action unit"
         )
@@ -283,6 +315,7 @@ class RFCHumanoidEnv(gym.Env):
             )
         if not 0 <= int(index) <= reference.num_frames - 2:
             raise ValueError(f"index must be in [0, {reference.num_frames - 2}] for a reference of {reference.num_frames} frames, got {index}")
+        check_reference(reference)
         self.reference = reference
         self._min_root_z = reference.min_root_height - self.termination_margin
         self._imitation = None  # the reward's reference tables are rebuilt on first use

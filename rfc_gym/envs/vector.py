@@ -430,7 +430,7 @@ class RFCHumanoidVectorEnv(gym.vector.VectorEnv):
         if name == "start_frame":
             value = check_start_frame(vals[0], self._num_frames)
         else:
-            value = check_number(name, vals[0], 0.0, unit="rad, rad/s, m/s")
+            value = check_number(name, vals[0], 0.0, unit="rad, rad/s, m/s", high=np.pi)
         setattr(self._proto, name, value)
 
     def close_extras(self, **kwargs: Any) -> None:
