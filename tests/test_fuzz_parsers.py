@@ -1,5 +1,7 @@
 """Fuzz test of the ASF/AMC loading path: a few hundred seeded mutations of the real CMU files
-(08.asf and the first 200 frames of 90_02.amc) loaded through the public API
+(08.asf and the first 200 frames of 90_02.amc: numbers replaced by nan / inf / huge / tiny /
+negated values, lines deleted, duplicated or swapped, hierarchy edits, tokens inserted,
+truncation) loaded through the public API
 (``rfc_gym.mocap.reference.load_reference(amc, skeleton=asf, use_cache=False)``, which reads
 both files, builds the MuJoCo humanoid and computes the reference).
 
@@ -42,15 +44,19 @@ SEED = 20261215
 AMC_FRAMES = 200
 #: Wall-clock limit of one case; a correct load takes ~30 ms.
 CASE_TIME_LIMIT_S = 10.0
-#: Cases per mutation kind (kind → count); about 400 in all.
+#: Cases per mutation kind (kind → count); 445 in all.
 CASES = {
     "asf_number": 90, "amc_number": 80,
     "asf_delete_line": 30, "amc_delete_line": 20,
     "asf_duplicate_line": 20, "amc_duplicate_line": 15,
     "asf_swap_lines": 25, "amc_swap_lines": 15,
     "asf_hierarchy": 60,
+    "asf_token": 30, "amc_token": 20,
     "asf_truncate": 20, "amc_truncate": 20,
 }
+#: Tokens inserted by the "token" kind: keywords out of place, brackets, words, non-ASCII text.
+TOKENS = (":bonedata", ":hierarchy", "begin", "end", "(", ")", "(0", "0)", "root", "lfemur", "dof", "limits",
+          "x", "1e5", "-", "#", "\ufeff", "é", "\x00", ":DEGREES", "1")
 #: Replacements of one number (``NEG`` = the number with its sign flipped).
 REPLACEMENTS = ("nan", "NaN", "inf", "-inf", "1e400", "-1e400", "1e300", "-1e300", "1e-300", "0", "-0",
                 "1e6", "-1e6", "NEG", "NEG")
@@ -126,6 +132,20 @@ def _swap_lines(rng: random.Random, text: str) -> tuple[str, str]:
     j = rng.choice([k for k in content if 0 < abs(k - i) <= 3]) if rng.random() < 0.5 else rng.choice(content)
     lines[i], lines[j] = lines[j], lines[i]
     return "\n".join(lines) + "\n", f"swapped lines {i + 1} and {j + 1}"
+
+
+def _insert_token(rng: random.Random, text: str) -> tuple[str, str]:
+    """A token inserted between two words of a line, or as a line of its own."""
+    lines = text.splitlines()
+    i = rng.choice(_content_lines(lines))
+    tok = rng.choice(TOKENS)
+    if rng.random() < 0.3:
+        lines.insert(i, tok)
+        return "\n".join(lines) + "\n", f"line {tok!r} inserted before line {i + 1}"
+    words = lines[i].split()
+    j = rng.randrange(0, len(words) + 1)
+    lines[i] = " ".join(words[:j] + [tok] + words[j:])
+    return "\n".join(lines) + "\n", f"{tok!r} inserted into line {i + 1} at word {j}"
 
 
 def _truncate(rng: random.Random, text: str) -> tuple[str, str]:
@@ -239,6 +259,8 @@ def make_cases(seed: int = SEED) -> list[Case]:
                 text, what = _swap_lines(rng, src)
             elif kind.endswith("_truncate"):
                 text, what = _truncate(rng, src)
+            elif kind.endswith("_token"):
+                text, what = _insert_token(rng, src)
             else:
                 text, what = _hierarchy(rng, src)
             cases.append(Case(kind, target, what, text if target == "asf" else asf, text if target == "amc" else amc, bad))
