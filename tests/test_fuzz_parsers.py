@@ -29,6 +29,7 @@ import random
 import re
 import signal
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -283,6 +284,9 @@ def run_case(case: Case, folder: Path) -> tuple[str, str | None]:
     amc_path.write_text(case.amc)
     mutated = asf_path if case.target == "asf" else amc_path
     n_lines = len((case.asf if case.target == "asf" else case.amc).splitlines())
+    # SIGALRM interrupts a Python loop between bytecodes (what a hang in the parsers would be).
+    if threading.current_thread() is not threading.main_thread():
+        pytest.skip("the per-case time limit needs SIGALRM, i.e. the main thread")
     old = signal.signal(signal.SIGALRM, _on_alarm)
     signal.setitimer(signal.ITIMER_REAL, CASE_TIME_LIMIT_S)
     try:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import math
 import signal
+import threading
 from pathlib import Path
 
 import gymnasium as gym
@@ -41,6 +42,8 @@ def time_limit(seconds: float):
     def on_alarm(signum, frame):
         raise TimeoutError(f"still running after {seconds} s: a hang")
 
+    if threading.current_thread() is not threading.main_thread():
+        pytest.skip("the time limit needs SIGALRM, i.e. the main thread")
     old = signal.signal(signal.SIGALRM, on_alarm)
     signal.setitimer(signal.ITIMER_REAL, seconds)
     try:
