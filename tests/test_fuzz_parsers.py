@@ -354,6 +354,41 @@ def test_base_files_load(data_env, tmp_path):
     assert run_case(Case("none", "amc", "unmutated", asf, amc), tmp_path) == ("loaded", None)
 
 
+def test_the_harness_catches_hangs_nans_and_foreign_errors(data_env, tmp_path, monkeypatch):
+    """The checks themselves work: a loader that hangs, returns NaN, raises another type, or
+    blames the wrong line is reported as a failure (so the fuzz test cannot pass by accident)."""
+    import dataclasses
+
+    import rfc_gym.mocap.reference as reference
+    from rfc_gym.mocap.errors import MocapFormatError
+
+    asf, amc = base_texts()
+    real = reference.load_reference
+    good = real(str(AMC_SRC), skeleton=str(ASF_SRC), use_cache=False)
+
+    def hang(*a, **k):
+        while True:
+            pass
+
+    def nan(*a, **k):
+        qpos = good.qpos.copy()
+        qpos[3, 9] = np.nan
+        return dataclasses.replace(good, qpos=qpos)
+
+    def foreign(*a, **k):
+        raise IndexError("list index out of range")
+
+    def wrong_line(amc_path, skeleton, use_cache):
+        raise MocapFormatError(amc_path, 7, "made up")
+
+    monkeypatch.setattr(sys.modules[__name__], "CASE_TIME_LIMIT_S", 0.5)
+    case = Case("t", "amc", "bad number", asf, amc, bad_line=12)
+    for fake, outcome in ((hang, "timeout"), (nan, "loaded"), (foreign, "IndexError"), (wrong_line, "MocapFormatError")):
+        monkeypatch.setattr(reference, "load_reference", fake)
+        got, failure = run_case(case, tmp_path)
+        assert got == outcome and failure is not None, (fake.__name__, got, failure)
+
+
 def test_mutations_hang_never_and_fail_cleanly(data_env, tmp_path):
     counts, failures, seconds = run_all(tmp_path)
     total = sum(counts.values())
