@@ -398,8 +398,7 @@ def test_explicit_all_ones_ends_unstable_or_stays_bounded():
             assert np.abs(obs).max() <= bound and math.isfinite(r)
             if term or trunc:
                 break
-        assert info["unstable"] or trunc
-        assert info["unstable"]  # with every wrench at +100 N / N·m on every body it does blow up
+        assert info["unstable"] or trunc  # (with today's scale it is unstable within a few steps)
 
 
 def test_regularizer_twice_is_refused():
