@@ -505,3 +505,17 @@ def test_cli_unexpected_errors_are_one_line(monkeypatch, capsys):
     monkeypatch.setenv("RFC_GYM_TRACEBACK", "1")
     with pytest.raises(TypeError):
         rfc_gym.cli.main(["train", "--env", IMPLICIT, "--clip", "cartwheel"])
+
+
+@pytest.mark.parametrize("value", ["1e400", "nan", "2.5", "0"])
+def test_cli_sizes_are_whole_positive_numbers(tmp_path, capsys, value):
+    """``--timesteps 1e400`` raised an OverflowError traceback out of argparse."""
+    rc, err = _cli(["train", "--env", IMPLICIT, "--clip", "cartwheel", "--out", tmp_path / "r", "--timesteps", value], capsys)
+    assert rc == 2 and "argument --timesteps: must be a whole number >= 1" in err
+
+
+def test_cli_unreadable_config(tmp_path, capsys):
+    bad = tmp_path / "ppo.yml"
+    bad.write_bytes(b"\xd0\xff: [unclosed")
+    rc, err = _cli(["train", "--env", IMPLICIT, "--clip", "cartwheel", "--out", tmp_path / "r", "--config", bad], capsys)
+    assert rc == 2 and f"cannot read the hyper-parameter YAML {bad}" in err

@@ -53,10 +53,13 @@ TABLE_METRICS: tuple[tuple[str, str], ...] = (
 
 
 def _positive(text: str) -> int:
-    value = int(float(text))  # accepts 1e6
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {text}")
-    return value
+    try:
+        number = float(text)  # accepts 1e6
+    except ValueError:
+        number = math.nan
+    if not (math.isfinite(number) and number == int(number) and number >= 1):
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 1 (e.g. 5e6), got {text!r}")
+    return int(number)
 
 
 def _env_kwarg(text: str) -> tuple[str, Any]:

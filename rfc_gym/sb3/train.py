@@ -273,8 +273,11 @@ def load_hyperparams(
     :raises ValueError: unknown env id, an override of a non-size key, or a key we do not support.
     """
     path = find_config(config)
-    with open(path) as fh:
-        table = yaml.safe_load(fh)
+    try:
+        with open(path, encoding="utf-8") as fh:
+            table = yaml.safe_load(fh)
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        raise ValueError(f"cannot read the hyper-parameter YAML {path} ({exc}); pass --config zoo_configs/ppo.yml or fix it.") from exc
     entry = hyperparams_entry(env_id, table)
     if entry is None:
         known = ", ".join(sorted(table)) if isinstance(table, dict) else "none"
