@@ -246,8 +246,8 @@ class RFCHumanoidEnv(gym.Env):
         self._reward_vec: np.ndarray | None = None  # (1, vector_size) row of the reward's inputs
         self.ref_index = 0
         self._last_obs: np.ndarray | None = None
-        # Why the last episode ended (None while one runs): step() then needs a reset first.
-        self._ended: str | None = None
+        # Why no episode is running (None while one runs): step() then needs a reset first.
+        self._ended: str | None = "the env has not been reset yet"
 
     # ----------------------------------------------------------------- properties
     @property
@@ -323,9 +323,7 @@ class RFCHumanoidEnv(gym.Env):
 
     def step(self, action):
         if self._ended is not None:
-            raise ResetNeeded(
-                f"the episode ended at reference frame {self.ref_index} ({self._ended}); call reset() before step()"
-            )
+            raise ResetNeeded(f"no episode is running ({self._ended}); call reset() before step()")
         action = self._check_action(action)
         sim, ref = self.sim, self.reference
         nxt = self.ref_index + 1
@@ -349,7 +347,7 @@ class RFCHumanoidEnv(gym.Env):
         if not ok:
             for k in self._reward_info_keys:
                 info[k] = 0.0
-            self._ended = "terminated: the simulation became unstable"
+            self._ended = f"the last one was terminated at reference frame {nxt}: the simulation became unstable"
             return self._last_obs.copy(), 0.0, True, truncated, info
         sim.refresh()
         total, terms = self._reward_arrays()
@@ -358,7 +356,10 @@ class RFCHumanoidEnv(gym.Env):
         self._last_obs = obs
         terminated = bool(sim._qpos[2] < self._min_root_z)
         if terminated or truncated:
-            self._ended = "terminated: the root fell below the threshold" if terminated else "truncated: the clip's last frame"
+            self._ended = (
+                f"the last one was terminated at reference frame {nxt}: the root fell below the threshold" if terminated
+                else f"the last one was truncated at reference frame {nxt}, the clip's last"
+            )
         return obs.copy(), total.item(), terminated, truncated, info
 
     # ----------------------------------------------------------------- helpers
