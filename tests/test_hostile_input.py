@@ -378,10 +378,15 @@ def test_reference_that_cannot_be_tracked_is_refused(defect):
     assert env.reference is good
 
 
-def test_vector_env_set_attr_init_noise_checked():
+def test_vector_env_set_attr_checked():
     venv = gym.make_vec(IMPLICIT, num_envs=2, vectorization_mode="vector_entry_point", clip="cartwheel")
     with pytest.raises(ValueError, match="init_noise must be"):
         venv.unwrapped.set_attr("init_noise", -1.0)
+    n = venv.unwrapped.reference.num_frames
+    for bad in ([0, n - 1], [-1, 0], [True, 0], "random"):
+        with pytest.raises(ValueError, match="ref_index"):
+            venv.unwrapped.set_attr("ref_index", bad)
+    venv.unwrapped.set_attr("ref_index", [0, n - 2])
     venv.close()
 
 

@@ -419,7 +419,10 @@ class RFCHumanoidVectorEnv(gym.vector.VectorEnv):
             vals = values if isinstance(values, (list, tuple, np.ndarray)) else [values] * self.num_envs
             if len(vals) != self.num_envs:
                 raise ValueError(f"set_attr('ref_index', …) needs {self.num_envs} values, got {len(vals)}")
-            self.ref_index[:] = np.asarray(vals, dtype=np.int64)
+            checked = [check_start_frame(v, self._num_frames, "ref_index") for v in vals]
+            if "random" in checked:
+                raise ValueError("ref_index must be integer frame indices, not 'random'")
+            self.ref_index[:] = np.asarray(checked, dtype=np.int64)
             return
         if name not in _SETTABLE_SHARED:
             raise AttributeError(f"set_attr supports 'ref_index' and {list(_SETTABLE_SHARED)}, not {name!r}")
