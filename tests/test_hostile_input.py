@@ -306,11 +306,9 @@ def test_step_after_truncation_or_termination_needs_a_reset():
     assert term
     with pytest.raises(ResetNeeded, match="terminated"):
         env.step(zero)
-    # A directly built env (no gym.make order wrapper) also wants a reset first.
-    from rfc_gym.envs.humanoid_env import RFCHumanoidEnv
-
-    with pytest.raises(ResetNeeded, match="not been reset"):
-        RFCHumanoidEnv(clip="cartwheel").step(zero)
+    # Through gym.make, stepping before the first reset is refused as well (Gymnasium's wrapper).
+    with pytest.raises(ResetNeeded):
+        gym.make(IMPLICIT, clip="cartwheel").step(zero)
 
 
 @pytest.mark.parametrize("value", [-1, 10**6, "LAST", "first", True, False, 1.0, np.float64(2), None])

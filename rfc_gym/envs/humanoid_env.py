@@ -246,8 +246,10 @@ class RFCHumanoidEnv(gym.Env):
         self._reward_vec: np.ndarray | None = None  # (1, vector_size) row of the reward's inputs
         self.ref_index = 0
         self._last_obs: np.ndarray | None = None
-        # Why no episode is running (None while one runs): step() then needs a reset first.
-        self._ended: str | None = "the env has not been reset yet"
+        # Why no episode is running (None while one runs): step() then needs a reset first. A
+        # fresh env may be stepped from a state set by hand (physics tests do); gym.make's
+        # OrderEnforcing wrapper already asks for the first reset.
+        self._ended: str | None = None
 
     # ----------------------------------------------------------------- properties
     @property
