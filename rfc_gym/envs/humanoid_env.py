@@ -47,8 +47,19 @@ config                    DEFAULT_HUMANOID the humanoid's physical table (rfc_gy
 Episodes: reset puts the humanoid in the state of a reference frame (``start_frame``); each step
 advances the reference by one frame; ``terminated`` when the root falls more than
 ``termination_margin`` below the reference's lowest root height or the simulation becomes invalid
-(``info["unstable"] = True``: a MuJoCo warning or a non-finite state; the observation is then the
-last valid one and the reward 0); ``truncated`` at the last reference frame.
+(``info["unstable"] = True``: a MuJoCo warning, a non-finite state, or one beyond the bounds of
+:mod:`rfc_gym.envs.simulation`, ‖qvel‖ ≤ 1000 and ‖qpos[2:]‖ ≤ 1000, which keep every observation
+entry within ±1000; the observation is then the last valid one and the reward 0); ``truncated``
+at the last reference frame. After an episode ended, ``step`` raises
+:class:`gymnasium.error.ResetNeeded` until ``reset`` is called.
+
+Bad settings are refused when the env is built (each message names the kwarg and its allowed
+range): numbers must be finite, ``residual_scale``, ``contact_scale``, ``gain_multiplier``,
+``termination_margin`` ≥ 0, ``init_noise`` in [0, π], ``reference_target_scale`` > 0,
+``frame_skip`` an int ≥ 1, ``start_frame`` "random" or an int (not a bool) in [0, T − 2] for a
+clip of T frames; ``reset(options={"start_frame": ...})`` is checked the same way. A reference
+with non-finite values or a state beyond the simulation's bounds is refused too
+(:func:`check_reference`; also by ``set_reference``).
 """
 
 from __future__ import annotations
@@ -58,12 +69,72 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.error import ResetNeeded
 
 from rfc_gym.config import DEFAULT_HUMANOID, REWARDS, HumanoidConfig, RewardSpec
 from rfc_gym.envs.observations import OBS_FRAMES, observation_structure, write_observation
 from rfc_gym.envs.rewards import ImitationReward
-from rfc_gym.envs.simulation import HumanoidSim, SimOptions
+from rfc_gym.envs.simulation import MAX_QPOS_NORM, MAX_QVEL_NORM, HumanoidSim, SimOptions
 from rfc_gym.mocap.reference import ReferenceMotion, load_reference
+
+
+def check_start_frame(value: Any, num_frames: int, what: str = "start_frame") -> str | int:
+    """``value`` as a start frame for a clip of ``num_frames`` frames: ``"random"`` or an int in
+    [0, num_frames − 2] (the last frame only ends an episode). Bools are refused (``True`` is not
+    frame 1), as are other strings and non-integral numbers.
+
+    :param what: the name used in the error (``"start_frame"``, ``'options["start_frame"]'``).
+    :raises ValueError: naming ``what``, the allowed range and the value given.
+    """
+    if isinstance(value, str) and value == "random":
+        return value
+    if isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_)) and 0 <= value <= num_frames - 2:
+        return int(value)
+    raise ValueError(
+        f"{what} must be 'random' or an integer frame index in [0, {num_frames - 2}] (the clip has {num_frames} "
+        f"frames; its last frame only ends an episode), got {value!r}"
+    )
+
+
+def check_number(
+    name: str, value: Any, low: float, low_inclusive: bool = True, unit: str = "", high: float = math.inf
+) -> float:
+    """``value`` as a float that is finite, ≥ ``low`` (> ``low`` when not ``low_inclusive``) and
+    ≤ ``high``; else a ValueError naming ``name``, the range and the value."""
+    bound = f"{'≥' if low_inclusive else '>'} {low:g}" if high == math.inf else f"in {'[' if low_inclusive else '('}{low:g}, {high:g}]"
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        v = math.nan
+    if isinstance(value, (bool, np.bool_)) or not math.isfinite(v) or v < low or (v == low and not low_inclusive) or v > high:
+        raise ValueError(f"{name} must be a finite number {bound}{' (' + unit + ')' if unit else ''}, got {value!r}")
+    return v
+
+
+def check_reference(reference: ReferenceMotion) -> None:
+    """Refuse a reference the env cannot track: non-finite arrays, or a frame whose state is
+    beyond the simulation's bounds (‖qvel‖ ≤ :data:`~rfc_gym.envs.simulation.MAX_QVEL_NORM`,
+    ‖qpos[2:]‖ ≤ :data:`~rfc_gym.envs.simulation.MAX_QPOS_NORM`; the eight CMU clips stay under
+    ~170 and ~7): a reset there would return observations beyond the documented bound, and a
+    NaN would reach the rewards. Cheap (one pass over the clip's arrays)."""
+    for name in ("qpos", "qvel", "body_pos", "body_quat", "ee_pos", "com"):
+        arr = np.asarray(getattr(reference, name))
+        if not np.isfinite(arr).all():
+            frame = int(np.argwhere(~np.isfinite(arr))[0][0])
+            raise ValueError(
+                f"reference {reference.clip_name!r} has non-finite {name} at frame {frame} (from {reference.amc_path}); "
+                "it cannot be imitated"
+            )
+    qv = np.einsum("ij,ij->i", reference.qvel, reference.qvel)
+    qp = np.einsum("ij,ij->i", reference.qpos[:, 2:], reference.qpos[:, 2:])
+    bad = np.flatnonzero((qv > MAX_QVEL_NORM**2) | (qp > MAX_QPOS_NORM**2))
+    if bad.size:
+        k = int(bad[0])
+        raise ValueError(
+            f"reference {reference.clip_name!r} frame {k} has a state beyond the simulation's bounds (‖qvel‖ = "
+            f"{math.sqrt(qv[k]):.3g}, ‖qpos[2:]‖ = {math.sqrt(qp[k]):.3g}; at most {MAX_QVEL_NORM:g} and "
+            f"{MAX_QPOS_NORM:g}): the motion jumps implausibly (check {reference.amc_path})"
+        )
 
 
 def initial_state(
@@ -76,6 +147,7 @@ def initial_state(
     and all velocities (rad/s, m/s), drawn from ``rng`` after the frame. Shared by the single and
     the vector env so that both consume their generators identically.
     """
+    start = check_start_frame(start, reference.num_frames, "start")
     if start == "random":
         start = int(rng.integers(0, reference.num_frames - 1))
     index = int(start)
@@ -122,13 +194,27 @@ class RFCHumanoidEnv(gym.Env):
         ref = self.reference
         if ref.num_frames < 2:
             raise ValueError(f"clip {ref.clip_name!r} has {ref.num_frames} frame(s); need at least 2")
+        check_reference(ref)
         self.reward_kind = reward if reward is not None else ref.reward_kind
         if self.reward_kind not in REWARDS:
             raise ValueError(f"reward must be one of {sorted(REWARDS)} or None, got {reward!r}")
         if obs_frame not in OBS_FRAMES:
             raise ValueError(f"obs_frame must be one of {OBS_FRAMES}, got {obs_frame!r}")
-        if not (start_frame == "random" or (isinstance(start_frame, (int, np.integer)) and 0 <= start_frame < ref.num_frames - 1)):
-            raise ValueError(f"start_frame must be 'random' or an int in [0, {ref.num_frames - 2}], got {start_frame!r}")
+        start_frame = check_start_frame(start_frame, ref.num_frames)
+        residual_scale = check_number("residual_scale", residual_scale, 0.0, unit="N or N·m per action unit")
+        contact_scale = check_number("contact_scale", contact_scale, 0.0, unit="m per action unit")
+        gain_multiplier = check_number("gain_multiplier", gain_multiplier, 0.0, unit="factor on every kp and kd")
+        termination_margin = check_number("termination_margin", termination_margin, 0.0, unit="m")
+        init_noise = check_number("init_noise", init_noise, 0.0, unit="rad, rad/s, m/s", high=math.pi)
+        reference_target_scale = check_number(
+            "reference_target_scale", reference_target_scale, 0.0, low_inclusive=False, unit="rad per action unit"
+        )
+        if isinstance(frame_skip, (bool, np.bool_)) or not isinstance(frame_skip, (int, np.integer)) or frame_skip < 1:
+            raise ValueError(f"frame_skip must be an integer ≥ 1 (physics steps per env step), got {frame_skip!r}")
+        if not isinstance(obs_include_phase, (bool, np.bool_)):
+            raise ValueError(f"obs_include_phase must be True or False, got {obs_include_phase!r}")
+        if residual_bodies is not None and (isinstance(residual_bodies, str) or not all(isinstance(b, str) for b in residual_bodies)):
+            raise ValueError(f"residual_bodies must be a list of body names or None, got {residual_bodies!r}")
         self.sim = HumanoidSim(
             ref,
             config,
@@ -166,6 +252,10 @@ class RFCHumanoidEnv(gym.Env):
         self._reward_vec: np.ndarray | None = None  # (1, vector_size) row of the reward's inputs
         self.ref_index = 0
         self._last_obs: np.ndarray | None = None
+        # Why no episode is running (None while one runs): step() then needs a reset first. A
+        # fresh env may be stepped from a state set by hand (physics tests do); gym.make's
+        # OrderEnforcing wrapper already asks for the first reset.
+        self._ended: str | None = None
 
     # ----------------------------------------------------------------- properties
     @property
@@ -202,8 +292,12 @@ class RFCHumanoidEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
         options = options or {}
-        start = options.get("start_frame", self.start_frame)
+        if "start_frame" in options:
+            start = check_start_frame(options["start_frame"], self.reference.num_frames, 'options["start_frame"]')
+        else:
+            start = self.start_frame
         self.ref_index, qpos, qvel = initial_state(self.reference, start, self.init_noise, self.np_random)
+        self._ended = None
         self.sim.set_state(qpos, qvel)
         obs = self._observation()
         self._last_obs = obs
@@ -229,12 +323,15 @@ class RFCHumanoidEnv(gym.Env):
             )
         if not 0 <= int(index) <= reference.num_frames - 2:
             raise ValueError(f"index must be in [0, {reference.num_frames - 2}] for a reference of {reference.num_frames} frames, got {index}")
+        check_reference(reference)
         self.reference = reference
         self._min_root_z = reference.min_root_height - self.termination_margin
         self._imitation = None  # the reward's reference tables are rebuilt on first use
         self.ref_index = int(index)
 
     def step(self, action):
+        if self._ended is not None:
+            raise ResetNeeded(f"no episode is running ({self._ended}); call reset() before step()")
         action = self._check_action(action)
         sim, ref = self.sim, self.reference
         nxt = self.ref_index + 1
@@ -258,6 +355,7 @@ class RFCHumanoidEnv(gym.Env):
         if not ok:
             for k in self._reward_info_keys:
                 info[k] = 0.0
+            self._ended = f"the last one was terminated at reference frame {nxt}: the simulation became unstable"
             return self._last_obs.copy(), 0.0, True, truncated, info
         sim.refresh()
         total, terms = self._reward_arrays()
@@ -265,6 +363,11 @@ class RFCHumanoidEnv(gym.Env):
         obs = self._observation()
         self._last_obs = obs
         terminated = bool(sim._qpos[2] < self._min_root_z)
+        if terminated or truncated:
+            self._ended = (
+                f"the last one was terminated at reference frame {nxt}: the root fell below the threshold" if terminated
+                else f"the last one was truncated at reference frame {nxt}, the clip's last"
+            )
         return obs.copy(), total.item(), terminated, truncated, info
 
     # ----------------------------------------------------------------- helpers
