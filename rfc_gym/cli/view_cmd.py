@@ -227,7 +227,7 @@ def view_reference(
     """Record frames ``start_frame…`` of ``clip``'s reference under ``world/ref``; returns the count.
 
     Step ``k`` of the recording is clip frame ``k`` (30 Hz), ``sim_time = k / fps`` seconds; the
-    humanoid uses the model's colours, with the floor.
+    reference is drawn in the reference blue (:data:`rfc_gym.mocap.scene.REF_SOLID_RGBA`), with the floor.
     """
     from rfc_gym._atomic import atomic_path
     from rfc_gym.mocap.reference import load_reference
@@ -243,12 +243,14 @@ def view_reference(
     if video is not None:  # first, so a missing OpenGL backend fails before anything is written
         from rfc_gym.viz.video import write_reference_video
 
-        write_reference_video(model, qpos, video, fps=ref.fps, width=video_size[0], height=video_size[1])
+        write_reference_video(model, qpos, video, fps=ref.fps, width=video_size[0], height=video_size[1],
+                              clip=ref.clip_name, first_frame=frames.start)
     out = Path(out)
     with atomic_path(out, suffix=".rrd") as tmp:
         rec = _open_stream(tmp, f"{ref.clip_name} reference", spawn)
         try:
-            _log_poses(rec, model, rl.REF_ROOT, qpos, frames, ref.fps)
+            # The reference in the scheme's reference blue, as everywhere (rfc_gym.mocap.scene).
+            _log_poses(rec, model, rl.REF_ROOT, qpos, frames, ref.fps, rgba=rl.REF_SOLID_RGBA)
             rec.flush()
         finally:
             rec.disconnect()
@@ -320,6 +322,11 @@ def view_policy(
         raise ValueError(f"{model_or_run} does not record its training clip; pass --clip NAME")
     env = gym.make(policy.env_id, **{**policy.env_kwargs, "clip": clip})
     base = env.unwrapped
+    if getattr(base, "residual_mode", "none") != "none":
+        # As in training: r = r_im + w_reg r_reg, and info["reward_residual"] → scalars/reward/residual.
+        from rfc_gym.wrappers.residual_regularizer import ResidualRegularizer
+
+        env = ResidualRegularizer(env)
     want = policy.model.observation_space.shape
     if env.observation_space.shape != want:
         env.close()

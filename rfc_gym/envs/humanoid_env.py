@@ -37,6 +37,12 @@ target_mode               "range"          joint action → target: "range" (spa
                                            range) or "reference" (next reference angle + offset)
 reference_target_scale    0.5              rad per unit action in target_mode="reference"
 config                    DEFAULT_HUMANOID the humanoid's physical table (rfc_gym.config)
+render_mode               None             "rgb_array" (frames with the reference ghost, residual
+                                           and contact arrows, caption) or "human" (MuJoCo's
+                                           viewer; needs a display): rfc_gym.envs.rendering
+width, height             640, 480         rgb_array frame size, px (up to 1920 x 1080)
+camera_name               "track"          "track" (follows the humanoid, fixed world
+                                           orientation), "wide" (fixed position) or None (free)
 ========================  ===============  ===================================================
 
 Episodes: reset puts the humanoid in the state of a reference frame (``start_frame``); each step
@@ -85,7 +91,7 @@ def initial_state(
 class RFCHumanoidEnv(gym.Env):
     """Residual Force Control humanoid imitating one reference clip. See the module docstring."""
 
-    metadata = {"render_modes": [], "render_fps": 30}
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 30}
 
     def __init__(
         self,
@@ -109,10 +115,21 @@ class RFCHumanoidEnv(gym.Env):
         reference_target_scale: float = 0.5,
         config: HumanoidConfig = DEFAULT_HUMANOID,
         render_mode: str | None = None,
+        width: int = 640,
+        height: int = 480,
+        camera_name: str | None = "track",
         reference: ReferenceMotion | None = None,
     ):
-        if render_mode is not None:
-            raise ValueError("RFCHumanoid envs do not render; record with rfc_gym.wrappers.RerunRecorder")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        self.render_mode = render_mode
+        self._render_options = {"width": int(width), "height": int(height),
+                                "camera": -1 if camera_name is None else camera_name}
+        self._renderer = None  # made on the first render() (rfc_gym.envs.rendering)
+        #: (force, torque, point) of the last step's residual (world N, N·m, m), or None after a reset.
+        self.last_residual = None
+        #: The last step's reward (None after a reset); shown in the rendered caption.
+        self.last_reward = None
         self.reference = reference if reference is not None else load_reference(clip, skeleton=skeleton, data_dir=data_dir, config=config)
         ref = self.reference
         if ref.num_frames < 2:
@@ -201,6 +218,9 @@ class RFCHumanoidEnv(gym.Env):
         self.sim.set_state(qpos, qvel)
         obs = self._observation()
         self._last_obs = obs
+        self.last_residual = self.last_reward = None
+        if self.render_mode == "human":
+            self.render()
         return obs.copy(), {"frame": self.ref_index}
 
     def set_reference(self, reference: ReferenceMotion, index: int = 0) -> None:
@@ -235,6 +255,7 @@ class RFCHumanoidEnv(gym.Env):
         sim.apply_action(action, ref.qpos[nxt, 7:])
         ok = sim.simulate()
         residual = sim.residual_state()
+        self.last_residual = (residual.force, residual.torque, residual.point)
         contact_pos, contact_force, contact_normal = sim.contacts()
         self.ref_index = nxt
         truncated = nxt >= ref.num_frames - 1
@@ -259,7 +280,32 @@ class RFCHumanoidEnv(gym.Env):
         obs = self._observation()
         self._last_obs = obs
         terminated = bool(sim._qpos[2] < self._min_root_z)
-        return obs.copy(), total.item(), terminated, truncated, info
+        self.last_reward = reward = total.item()
+        if self.render_mode == "human":
+            self.render()
+        return obs.copy(), reward, terminated, truncated, info
+
+    def render(self):
+        """The current frame ("rgb_array": (H, W, 3) uint8) or a viewer update ("human"); see
+        :mod:`rfc_gym.envs.rendering`. Without a render_mode: a warning and None (Gymnasium's way)."""
+        if self.render_mode is None:
+            gym.logger.warn(
+                "render() was called without a render_mode; make the env with "
+                'gym.make(id, render_mode="rgb_array") (or "human").'
+            )
+            return None
+        if self._renderer is None:
+            from rfc_gym.envs.rendering import make_renderer  # noqa: PLC0415 - OpenGL only when rendering
+
+            opts = self._render_options if self.render_mode == "rgb_array" else {}
+            self._renderer = make_renderer(self.render_mode, self.sim.model, self.sim.data, **opts)
+        return self._renderer.render(self)
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        super().close()
 
     # ----------------------------------------------------------------- helpers
     def _check_action(self, action) -> np.ndarray:

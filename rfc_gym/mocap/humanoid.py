@@ -24,6 +24,7 @@ import numpy as np
 
 from rfc_gym.config import DEFAULT_HUMANOID, HumanoidConfig, torque_limit_for
 from rfc_gym.mocap.asf import Skeleton
+from rfc_gym.mocap.scene import add_visual_scene
 
 # Y-up ASF coordinates → Z-up MuJoCo coordinates (x forward, y left, z up).
 ASF_TO_MUJOCO = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
@@ -157,6 +158,7 @@ def build_humanoid(
     ground.friction = [config.friction, 0.005, 0.0001]
     ground.contype, ground.conaffinity = _GROUND_BITS
     ground.rgba = [0.8, 0.85, 0.9, 1.0]
+    add_visual_scene(spec)  # floor texture, sky, lights, cameras: visuals only (rfc_gym.mocap.scene)
 
     body_bits = _BODY_BITS_SELF if config.self_collision else _BODY_BITS_NOSELF
     hinges: list[HingeInfo] = []

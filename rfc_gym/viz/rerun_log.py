@@ -69,7 +69,9 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from rfc_gym.envs.rendering import FORCE_SCALE, TORQUE_SCALE
 from rfc_gym.math3d import quat_mul, quat_rotate, wxyz_to_xyzw
+from rfc_gym.mocap import scene
 
 __all__ = [
     "APPLICATION_ID", "SIM_ROOT", "REF_ROOT", "RESIDUAL_FORCE_PATH", "RESIDUAL_TORQUE_PATH",
@@ -104,19 +106,22 @@ RESIDUAL_TORQUE_SCALARS = "residual/torque"
 JOINT_TORQUE_SCALARS = "torque"
 
 # Arrow lengths: metres of arrow per unit of force / torque. 1 m per 500 N makes a body-weight
-# residual (~600 N for a 60 kg humanoid) about as long as the humanoid's leg.
-DEFAULT_FORCE_SCALE = 1.0 / 500.0  # m per N
-DEFAULT_TORQUE_SCALE = 1.0 / 100.0  # m per N·m
+# residual (~600 N for a 60 kg humanoid) about as long as the humanoid's leg. The MuJoCo renders
+# (rfc_gym.envs.rendering) draw the residual arrows at the same scales.
+DEFAULT_FORCE_SCALE = FORCE_SCALE  # m per N
+DEFAULT_TORQUE_SCALE = TORQUE_SCALE  # m per N·m
 # Contact forces per contact point are a fraction of body weight; a longer scale keeps them visible.
 DEFAULT_CONTACT_FORCE_SCALE = 1.0 / 500.0  # m per N
 
-# Translucent blue for the reference ghost (RGBA in [0, 1]).
-GHOST_RGBA = (0.35, 0.6, 1.0, 0.3)
-RESIDUAL_FORCE_RGBA = (1.0, 0.2, 0.1, 1.0)
-RESIDUAL_TORQUE_RGBA = (0.7, 0.2, 1.0, 1.0)
-CONTACT_POINT_RGBA = (1.0, 0.85, 0.0, 1.0)
-CONTACT_NORMAL_RGBA = (0.1, 0.8, 0.2, 1.0)
-CONTACT_FRICTION_RGBA = (0.1, 0.6, 1.0, 1.0)
+# The one colour scheme (rfc_gym.mocap.scene): the simulated humanoid in the model's orange, the
+# reference as a translucent blue ghost (solid-ish blue when drawn alone), as in the videos.
+GHOST_RGBA = scene.REF_RGBA
+REF_SOLID_RGBA = scene.REF_SOLID_RGBA
+RESIDUAL_FORCE_RGBA = scene.RESIDUAL_FORCE_RGBA
+RESIDUAL_TORQUE_RGBA = scene.RESIDUAL_TORQUE_RGBA
+CONTACT_POINT_RGBA = scene.CONTACT_POINT_RGBA
+CONTACT_NORMAL_RGBA = scene.CONTACT_NORMAL_RGBA
+CONTACT_FRICTION_RGBA = scene.CONTACT_FRICTION_RGBA
 ARROW_RADIUS = 0.008  # m, shaft radius of every force / torque arrow
 CONTACT_POINT_RADIUS = 0.015  # m
 BODY_POINT_RGBA = (0.15, 0.15, 0.15, 1.0)

@@ -1,9 +1,12 @@
 """MP4 videos of RFC humanoids: MuJoCo's offscreen OpenGL renderer + imageio-ffmpeg's encoder.
 
 One frame per recorded state (the reset state, then one per env step), at ``1 / env.dt`` frames
-per second (30 for the RFC envs), seen by a camera that follows the root body (world x, y; a fixed
-look-at height keeps the horizon steady through flips). With a reference, the reference pose is
-drawn in the same frame as a translucent ghost.
+per second (30 for the RFC envs), seen by the model's ``track`` camera (it follows the humanoid at
+a fixed world orientation over a chequered floor, so travel shows; ``wide`` is a fixed wide shot;
+see :mod:`rfc_gym.mocap.scene`). The frames are what ``render_mode="rgb_array"`` gives
+(:mod:`rfc_gym.envs.rendering`): the reference pose as a translucent blue ghost, the residual
+force / torque arrows, MuJoCo's contact points and force arrows, a caption (clip, frame, reward)
+and a legend.
 
 Requirements
 ------------
@@ -45,6 +48,8 @@ import gymnasium as gym
 import numpy as np
 
 from rfc_gym._atomic import atomic_path
+from rfc_gym.envs import rendering
+from rfc_gym.mocap import scene
 
 if TYPE_CHECKING:
     import mujoco
@@ -62,8 +67,8 @@ GL_BACKENDS: dict[str, str] = {
     "osmesa": "libOSMesa (Debian/Ubuntu: apt-get install -y libosmesa6)",
     "glfw": "a display (DISPLAY or WAYLAND_DISPLAY; on a server: xvfb-run, or MUJOCO_GL=egl)",
 }
-#: Reference ghost colour in videos (RGBA in [0, 1]): the recordings' ghost blue.
-GHOST_RGBA = (0.35, 0.6, 1.0, 0.35)
+#: Reference ghost colour in videos (RGBA in [0, 1]): the scheme's reference blue.
+GHOST_RGBA = scene.REF_RGBA
 #: Default frame size, pixels; MuJoCo's default offscreen buffer is 640 × 480.
 DEFAULT_WIDTH = 640
 DEFAULT_HEIGHT = 480
@@ -189,8 +194,9 @@ class OffscreenRenderer:
         model: mujoco.MjModel,
         width: int = DEFAULT_WIDTH,
         height: int = DEFAULT_HEIGHT,
-        camera: CameraSettings = CameraSettings(),
+        camera: CameraSettings | str = scene.TRACK_CAMERA,
         backend: str | None = None,
+        contacts: bool = True,
     ) -> None:
         import mujoco
 
@@ -204,51 +210,77 @@ class OffscreenRenderer:
             raise ValueError(f"video size {width}x{height} px: both must be multiples of {MACRO_BLOCK} for H.264")
         self.model = model
         self.width, self.height = int(width), int(height)
-        self.camera_settings = camera
         self.backend = choose_gl_backend(backend)
         self._ctx = _gl_context(self.backend, self.width, self.height)
         self._con = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150.value)
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._con)
         self._scene = mujoco.MjvScene(model, maxgeom=MAX_SCENE_GEOMS)
-        self._option = mujoco.MjvOption()
+        self._option = rendering._scene_option(contacts)
         self._perturb = mujoco.MjvPerturb()
         self._cam = mujoco.MjvCamera()
-        self._cam.type = mujoco.mjtCamera.mjCAMERA_FREE
-        self._cam.distance = camera.distance
-        self._cam.azimuth = camera.azimuth
-        self._cam.elevation = camera.elevation
+        camid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera) if isinstance(camera, str) else -1
+        if isinstance(camera, str) and camid < 0:
+            # A model without the visual scene (rfc_gym.mocap.scene): the following free camera.
+            camera = CameraSettings()
+        self.camera_settings = camera if isinstance(camera, CameraSettings) else None
+        if camid >= 0:
+            self._cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
+            self._cam.fixedcamid = camid
+        else:
+            self._cam.type = mujoco.mjtCamera.mjCAMERA_FREE
+            self._cam.distance = camera.distance
+            self._cam.azimuth = camera.azimuth
+            self._cam.elevation = camera.elevation
         self._rect = mujoco.MjrRect(0, 0, self.width, self.height)
         self._pixels = np.empty((self.height, self.width, 3), dtype=np.uint8)
 
-    def render(self, data: mujoco.MjData, ghost: mujoco.MjData | None = None) -> np.ndarray:
+    def render(
+        self,
+        data: mujoco.MjData,
+        ghost: mujoco.MjData | None = None,
+        env: Any = None,
+        recolor: tuple[float, float, float, float] | None = None,
+        caption: list[str] | None = None,
+    ) -> np.ndarray:
         """The frame of ``data`` (poses from its last ``mj_kinematics`` / step), (H, W, 3) uint8.
 
         :param ghost: a second state of the same model (e.g. the reference pose), drawn
             translucent (:data:`GHOST_RGBA`).
+        :param env: an RFC env (unwrapped): its reference ghost, residual arrows and caption are
+            drawn as ``render_mode="rgb_array"`` draws them (``ghost`` is then a scratch MjData).
+        :param recolor: draw the model's moving geoms in this colour (the reference alone).
+        :param caption: caption lines (with ``env``: :func:`rfc_gym.envs.rendering.caption_lines`).
         """
         import mujoco
 
         self._ctx.make_current()
         cs = self.camera_settings
-        target = np.asarray(data.xpos[cs.track_body], dtype=float)
-        self._cam.lookat[:] = [target[0], target[1], target[2] if cs.lookat_height is None else cs.lookat_height]
+        if cs is not None:
+            target = np.asarray(data.xpos[cs.track_body], dtype=float)
+            self._cam.lookat[:] = [target[0], target[1], target[2] if cs.lookat_height is None else cs.lookat_height]
         mujoco.mjv_updateScene(self.model, data, self._option, None, self._cam,
                                mujoco.mjtCatBit.mjCAT_ALL.value, self._scene)
-        if self._scene.nlight and self.model.vis.headlight.active:
-            # Light 0 is the headlight; brighten it in the scene, not in the (shared) model.
+        if self.model.nlight == 0 and self._scene.nlight and self.model.vis.headlight.active:
+            # A model without lights: brighten the headlight (light 0) in the scene, not the model.
             self._scene.lights[0].ambient[:] = HEADLIGHT_AMBIENT
             self._scene.lights[0].diffuse[:] = HEADLIGHT_DIFFUSE
-        if ghost is not None:
-            first = self._scene.ngeom
-            # Only the moving geoms: one floor is enough.
-            mujoco.mjv_addGeoms(self.model, ghost, self._option, self._perturb,
-                                mujoco.mjtCatBit.mjCAT_DYNAMIC.value, self._scene)
-            for i in range(first, self._scene.ngeom):
-                self._scene.geoms[i].rgba[:] = GHOST_RGBA
+        if recolor is not None:
+            for i in range(self._scene.ngeom):
+                g = self._scene.geoms[i]
+                if g.category == mujoco.mjtCatBit.mjCAT_DYNAMIC.value:
+                    g.rgba[:] = recolor
+        if env is not None:
+            rendering.decorate(env, self._scene, ghost, arrows=True)
+            caption = rendering.caption_lines(env) if caption is None else caption
+        elif ghost is not None:
+            rendering.add_ghost(self.model, ghost, self._scene, GHOST_RGBA)
         mujoco.mjr_render(self._rect, self._scene, self._con)
         mujoco.mjr_readPixels(self._pixels, None, self._rect, self._con)
         # OpenGL's first row is the bottom one.
-        return np.flipud(self._pixels).copy()
+        image = np.flipud(self._pixels).copy()
+        if caption:
+            rendering.draw_caption(image, caption, legend=env is not None)
+        return image
 
     def close(self) -> None:
         if self._ctx is not None:
@@ -339,7 +371,7 @@ class VideoRecorder(gym.Wrapper):
         width: int = DEFAULT_WIDTH,
         height: int = DEFAULT_HEIGHT,
         ghost: bool = True,
-        camera: CameraSettings = CameraSettings(),
+        camera: CameraSettings | str = scene.TRACK_CAMERA,
         backend: str | None = None,
     ) -> None:
         import mujoco
@@ -360,16 +392,8 @@ class VideoRecorder(gym.Wrapper):
         return self._writer.frames
 
     def _frame(self) -> None:
-        import mujoco
-
         base = self.env.unwrapped
-        ghost = None
-        if self._ghost is not None:
-            qpos = np.asarray(base.reference.qpos)
-            self._ghost.qpos[:] = qpos[min(max(int(base.ref_index), 0), len(qpos) - 1)]
-            mujoco.mj_kinematics(base.model, self._ghost)
-            ghost = self._ghost
-        self._writer.append(self._renderer.render(base.data, ghost))
+        self._writer.append(self._renderer.render(base.data, self._ghost, env=base))
 
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
         out = self.env.reset(**kwargs)
@@ -398,20 +422,30 @@ def write_reference_video(
     fps: float,
     width: int = DEFAULT_WIDTH,
     height: int = DEFAULT_HEIGHT,
-    camera: CameraSettings = CameraSettings(),
+    camera: CameraSettings | str = scene.TRACK_CAMERA,
     backend: str | None = None,
+    clip: str = "",
+    first_frame: int = 0,
 ) -> int:
-    """Render the poses ``qpos`` (T, nq) of ``model`` (kinematics only) to an mp4; returns T."""
+    """Render the poses ``qpos`` (T, nq) of ``model`` (kinematics only) to an mp4; returns T.
+
+    The reference is drawn in the scheme's reference blue (:data:`rfc_gym.mocap.scene.REF_SOLID_RGBA`),
+    with a caption naming ``clip`` and the frame (``first_frame + k``).
+    """
     import mujoco
 
     qpos = np.asarray(qpos, dtype=float)
     if qpos.ndim != 2 or qpos.shape[1] != model.nq:
         raise ValueError(f"qpos must be (T, {model.nq}) for this model, got {qpos.shape}")
     data = mujoco.MjData(model)
-    with OffscreenRenderer(model, width, height, camera, backend) as renderer, \
+    last = first_frame + len(qpos) - 1
+    with OffscreenRenderer(model, width, height, camera, backend, contacts=False) as renderer, \
             Mp4Writer(path, width, height, fps) as writer:
-        for q in qpos:
+        for k, q in enumerate(qpos):
             data.qpos[:] = q
             mujoco.mj_kinematics(model, data)
-            writer.append(renderer.render(data))
+            mujoco.mj_comPos(model, data)  # the track camera follows the COM
+            mujoco.mj_camlight(model, data)
+            caption = [f"{clip} reference  frame {first_frame + k}/{last}  t {(first_frame + k) / fps:.2f} s"]
+            writer.append(renderer.render(data, recolor=scene.REF_SOLID_RGBA, caption=caption))
     return len(qpos)
