@@ -43,6 +43,6 @@ for _id, _mode in SYNTHESIS_ENV_IDS.items():
 
 def __getattr__(name: str):
     # `rfc_gym.wrappers` without an explicit import, and without importing it eagerly.
-    if name in ("wrappers", "envs", "mocap", "sb3", "kinematic", "viz", "metrics"):
+    if name in ("wrappers", "envs", "mocap", "sb3", "kinematic", "viz", "metrics", "models"):
         return importlib.import_module(f"rfc_gym.{name}")
     raise AttributeError(f"module 'rfc_gym' has no attribute {name!r}")

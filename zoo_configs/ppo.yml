@@ -20,6 +20,16 @@
 # On CPUs with AMX / AVX512-BF16, policy_kwargs "dict(value_lr_ratio=6.0, compute_dtype='bfloat16')"
 # (or rfc-gym train --compute-dtype bfloat16) makes the policy's layers multiply in bfloat16,
 # about halving the PPO update; float32, the default, is the paper's setting.
+# callback: RL Zoo adds the project's TensorBoard callback, so a Zoo run (with --tensorboard-log DIR)
+# logs the same rfc/* scalars as rfc-gym train: every reward term (rfc/reward_pose, ...,
+# rfc/reward_residual), rfc/residual_force_n, rfc/residual_torque_nm, rfc/episode_length,
+# rfc/unstable_rate. (rfc-gym train adds that callback itself and ignores this key.)
+# Hyperparameter search: RL Zoo's -optimize samples its own network sizes (net_arch tiny / small /
+# medium, tanh / relu) and drops policy_kwargs unless rfc_gym.sb3.zoo_sampler is imported:
+#   python -m rl_zoo3.train --algo ppo --env RFCHumanoid-Implicit-v0 \
+#       --gym-packages rfc_gym rfc_gym.sb3.zoo_sampler -conf zoo_configs/ppo.yml \
+#       --env-kwargs clip:"'cartwheel'" -optimize --n-trials 20 -n 2000000
+# keeps RFCPolicy's (512, 256) ReLU actor / critic and value_lr_ratio and samples the rest.
 # NB: floats in exponent notation need !!float (PyYAML reads a bare 5e-5 as a string).
 
 RFCHumanoid-Implicit-v0: &rfc_ppo
@@ -37,6 +47,7 @@ RFCHumanoid-Implicit-v0: &rfc_ppo
   ent_coef: 0.0
   normalize: "dict(norm_obs=True, norm_reward=False)"
   env_wrapper: rfc_gym.wrappers.residual_regularizer.ResidualRegularizer
+  callback: rfc_gym.sb3.callbacks.RFCTensorboardCallback
 
 RFCHumanoid-Explicit-v0:
   <<: *rfc_ppo

@@ -113,12 +113,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Deterministic rollouts from reference frame 0 and from random frames, with the "
         "standard motion-imitation metrics.",
     )
-    e.add_argument("model", type=Path, metavar="RUN_DIR_OR_MODEL", help="rfc-gym train run folder, RL Zoo run folder or model .zip")
+    e.add_argument("model", type=Path, metavar="RUN_DIR_OR_MODEL",
+                   help="rfc-gym train run folder, shipped model (models/NAME), RL Zoo run folder, or a model .zip")
     e.add_argument("--clip", default=None, help="clip to imitate (default: the run's training clip)")
     e.add_argument("--episodes", type=_positive, default=5, help="episodes per start mode")
     e.add_argument("--seed", type=int, default=0, help="seed of the random start frames")
     e.add_argument("--env", choices=_TRAIN_ENV_IDS, default=None, help="env id (only for a bare model .zip)")
-    e.add_argument("--vec-normalize", type=Path, default=None, help="observation statistics .pkl (bare model only)")
+    e.add_argument("--vec-normalize", type=Path, default=None,
+                   help="observation statistics .pkl of a bare model .zip (checked to be of the same moment)")
+    e.add_argument("--no-normalize", action="store_true",
+                   help="raw observations: the policy was trained without VecNormalize")
     e.add_argument("--json", action="store_true", help="print JSON instead of a table")
     e.set_defaults(func=cmd_eval)
 
@@ -154,9 +158,10 @@ def format_value(value: Any) -> str:
 
 
 def eval_table(report: dict[str, Any], title: str | None = None) -> Table:
-    """A rich table: one row per metric, one column per start mode."""
+    """A rich table: one row per metric, one column per start mode; it fits 80 columns (the model's
+    path, which can be long, is not in it: :func:`eval_sources`)."""
     modes = list(report["results"])
-    table = Table(title=title or f"{report['env_id']} on {report['clip']} ({report['model']})")
+    table = Table(title=title or f"{report['env_id']} on {report['clip']}")
     table.add_column("metric")
     for mode in modes:
         table.add_column(mode, justify="right")
@@ -168,15 +173,24 @@ def eval_table(report: dict[str, Any], title: str | None = None) -> Table:
     return table
 
 
+def eval_sources(report: dict[str, Any]) -> str:
+    """Which files were evaluated: ``model: PATH`` and ``statistics: PATH`` lines."""
+    stats = report.get("statistics") or "none (raw observations)"
+    return f"model: {report['model']}\nstatistics: {stats}"
+
+
 def cmd_eval(args: argparse.Namespace) -> int:
+    from rfc_gym.models import resolve  # noqa: PLC0415
     from rfc_gym.sb3.evaluate import evaluate, finite_or_none  # noqa: PLC0415
 
     report = evaluate(
-        args.model, clip=args.clip, episodes=args.episodes, seed=args.seed, env_id=args.env,
-        vec_normalize=args.vec_normalize,
+        resolve(args.model), clip=args.clip, episodes=args.episodes, seed=args.seed, env_id=args.env,
+        vec_normalize=args.vec_normalize, normalize=not args.no_normalize,
     )
     if args.json:
         print(json.dumps(finite_or_none(report), indent=2))
     else:
-        Console().print(eval_table(report))
+        console = Console()
+        console.print(eval_table(report))
+        console.print(eval_sources(report), highlight=False, soft_wrap=True)
     return 0

@@ -86,13 +86,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "rewards, joint torques. Open it with `rerun OUT.rrd`.",
     )
     p.add_argument("model", metavar="MODEL_OR_RUN",
-                   help="rfc-gym train run folder, RL Zoo run folder, or model .zip")
+                   help="rfc-gym train run folder, shipped model (models/NAME), RL Zoo run folder, or model .zip")
     p.add_argument("--out", required=True, metavar="OUT.rrd", help="recording to write")
     p.add_argument("--clip", default=None, help="clip to track (default: the run's training clip)")
     p.add_argument("--env", default=None, metavar="ID",
                    help="env id, when a model .zip's name does not tell it")
     p.add_argument("--vec-normalize", default=None, metavar="PKL",
-                   help="VecNormalize statistics (default: found next to the model)")
+                   help="VecNormalize statistics of a bare model .zip (default: found next to it; checked)")
+    p.add_argument("--no-normalize", action="store_true",
+                   help="raw observations: the policy was trained without VecNormalize")
     p.add_argument("--episodes", type=_positive, default=1, help="episodes to record (default 1)")
     p.add_argument("--start-frame", type=_start_frame, default=0, metavar="K|random",
                    help="reference frame each episode starts from (default 0)")
@@ -296,6 +298,7 @@ def view_policy(
     env_id: str | None = None,
     vec_normalize: str | Path | None = None,
     max_steps: int | None = None,
+    normalize: bool = True,
     every: int = 1,
     body_frames: bool = False,
     seed: int = 0,
@@ -316,7 +319,9 @@ def view_policy(
     from rfc_gym.sb3.evaluate import load_policy, rollout_episode
     from rfc_gym.wrappers.rerun_recorder import RerunRecorder
 
-    policy = load_policy(model_or_run, env_id=env_id, vec_normalize=vec_normalize)
+    from rfc_gym.models import resolve
+
+    policy = load_policy(resolve(model_or_run), env_id=env_id, vec_normalize=vec_normalize, normalize=normalize)
     clip = clip or policy.clip
     if clip is None:
         raise ValueError(f"{model_or_run} does not record its training clip; pass --clip NAME")
@@ -379,6 +384,7 @@ def cmd_view(args: argparse.Namespace) -> int:
         result = view_policy(
             a.model, a.out, clip=a.clip, episodes=a.episodes, start_frame=a.start_frame,
             env_id=a.env, vec_normalize=a.vec_normalize, max_steps=a.max_steps, every=a.every,
+            normalize=not a.no_normalize,
             body_frames=a.body_frames, seed=a.seed, video=a.video,
             video_size=_video_size(a.video_size), spawn=spawn_possible(a.spawn, a.out),
         )

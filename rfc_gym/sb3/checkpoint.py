@@ -3,8 +3,15 @@
 Layout of a run folder::
 
     RUN_DIR/checkpoint.json                       manifest, written last (atomically)
+    RUN_DIR/model.zip                             the latest model (copy of the newest checkpoint)
+    RUN_DIR/vecnormalize.pkl                      its VecNormalize statistics
     RUN_DIR/checkpoints/model_it000010.zip        SB3 model (PPO.save)
     RUN_DIR/checkpoints/vec_normalize_it000010.pkl VecNormalize statistics (VecNormalize.save)
+
+``model.zip`` + ``vecnormalize.pkl`` are the layout SB3 users expect (``PPO.load(RUN/model.zip)``,
+``VecNormalize.load(RUN/vecnormalize.pkl, venv)``); each is replaced atomically at every
+checkpoint and the manifest records their hashes too, so a reader can tell a pair that a crash
+split (one file replaced, the other not yet) from a complete one.
 
 Every file is written to a temporary name and renamed (:func:`rfc_gym._atomic.atomic_path`), and
 each checkpoint gets new file names, so the manifest, whenever it exists, names a complete and
@@ -18,6 +25,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import shutil
 import time
 import zipfile
 from dataclasses import dataclass
@@ -44,6 +52,9 @@ __all__ = [
 
 MANIFEST_NAME = "checkpoint.json"
 CHECKPOINT_DIR = "checkpoints"
+#: The run root's copies of the latest checkpoint (SB3 / RL Zoo names).
+LATEST_MODEL = "model.zip"
+LATEST_VEC_NORMALIZE = "vecnormalize.pkl"
 #: Bumped when the manifest's meaning changes; older manifests are refused with a clear message.
 MANIFEST_FORMAT = 1
 #: Checkpoints kept on disk (the newest one is what the manifest names; one older as a spare).
@@ -98,6 +109,14 @@ def save_checkpoint(
         with atomic_path(run_dir / norm_rel) as tmp:
             vec_normalize.save(str(tmp))
         files["vec_normalize"] = {"path": norm_rel, "sha256": sha256_file(run_dir / norm_rel)}
+    # The root copies: SB3's usual names, each replaced atomically (copy to a temporary name, rename).
+    for key, name in (("model", LATEST_MODEL), ("vec_normalize", LATEST_VEC_NORMALIZE)):
+        if key in files:
+            with atomic_path(run_dir / name) as tmp:
+                shutil.copyfile(run_dir / files[key]["path"], tmp)
+            files[f"{key}_latest"] = {"path": name, "sha256": files[key]["sha256"]}
+    if "vec_normalize" not in files:
+        (run_dir / LATEST_VEC_NORMALIZE).unlink(missing_ok=True)  # never pair the model with stale statistics
     manifest = {
         "format": MANIFEST_FORMAT,
         **meta,

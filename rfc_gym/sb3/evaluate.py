@@ -5,34 +5,31 @@ rolled out with the policy's mean action; every recorded state (the reset state 
 compared with the reference frame it is aligned with (``env.unwrapped.ref_index``) by
 :func:`rfc_gym.metrics.episode_metrics`, then averaged by :func:`rfc_gym.metrics.aggregate`.
 
-Accepted inputs: an ``rfc-gym train`` run folder (``checkpoint.json``, verified), an RL Zoo run
-folder (``<ENV_ID>.zip`` + ``<ENV_ID>/vecnormalize.pkl``), or a model ``.zip`` (env id from
-``env_id=`` or from a file name that is an env id; statistics from ``vec_normalize=`` or a
-``vecnormalize.pkl`` / ``vec_normalize*.pkl`` next to it).
+Accepted inputs: whatever :func:`rfc_gym.sb3.loading.load_policy` accepts (an ``rfc-gym train``
+run folder or a file in it, a shipped model ``models/NAME``, an RL Zoo run folder or a file in it,
+a model ``.zip`` with its statistics); a model is always paired with the observation statistics
+of the same moment of training, or refused.
 """
 
 from __future__ import annotations
 
 import math
 import os
-import pickle
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from stable_baselines3 import PPO
-from stable_baselines3.common.vec_env import VecNormalize
 
-import rfc_gym
 from rfc_gym.metrics import aggregate, episode_metrics
-from rfc_gym.sb3.checkpoint import CheckpointError, check_model_zip, find_checkpoint, read_checkpoint
+from rfc_gym.sb3.loading import LoadedPolicy, PairingError, load_policy, load_vec_normalize
 
 __all__ = [
     "START_MODES",
     "LoadedPolicy",
+    "PairingError",
     "EpisodeRecord",
     "load_policy",
     "rollout_episode",
@@ -45,84 +42,8 @@ START_MODES: dict[str, int | str] = {"frame0": 0, "random": "random"}
 #: Extra steps allowed beyond the clip length before an episode is cut (a safety cap: the env
 #: truncates at the clip's last frame by itself).
 _STEP_CAP_MARGIN = 10
-_ENV_IDS: tuple[str, ...] = tuple(rfc_gym.ENV_IDS) + tuple(rfc_gym.SYNTHESIS_ENV_IDS)
-#: Env kwargs of the training run that an evaluation does not reuse (it sets its own).
-_EVAL_OVERRIDDEN_KWARGS = ("clip", "start_frame")
-
-
-@dataclass
-class LoadedPolicy:
-    """A model with what it needs to act: observation statistics and its training env setup."""
-
-    model: PPO
-    env_id: str
-    obs_rms: VecNormalize | None
-    env_kwargs: dict[str, Any] = field(default_factory=dict)
-    clip: str | None = None
-    source: str = ""
-
-    def normalize(self, obs: np.ndarray) -> np.ndarray:
-        """Raw env observation → what the policy was trained on."""
-        return obs if self.obs_rms is None else self.obs_rms.normalize_obs(obs)
-
-    def act(self, obs: np.ndarray) -> np.ndarray:
-        """Deterministic (mean) action, clipped to the action space."""
-        action, _ = self.model.predict(self.normalize(obs), deterministic=True)
-        return action
-
-
-def _load_vec_normalize(path: Path) -> VecNormalize:
-    # VecNormalize.load() also wants a venv; only the statistics are needed to normalise.
-    try:
-        with open(path, "rb") as fh:
-            stats = pickle.load(fh)
-    except Exception as exc:  # noqa: BLE001 - any unpickling failure means a damaged file
-        raise CheckpointError(f"cannot read VecNormalize statistics {path} ({exc}); the file is damaged.") from exc
-    if not isinstance(stats, VecNormalize):
-        raise CheckpointError(f"{path} holds a {type(stats).__name__}, not VecNormalize statistics.")
-    stats.training = False
-    stats.norm_reward = False
-    return stats
-
-
-def _env_id_from_name(name: str) -> str | None:
-    return name if name in _ENV_IDS else None
-
-
-def load_policy(
-    path: str | os.PathLike, env_id: str | None = None, vec_normalize: str | os.PathLike | None = None
-) -> LoadedPolicy:
-    """Load a model and its observation statistics (see the module docstring for ``path``)."""
-    path = Path(path)
-    if path.is_dir() and find_checkpoint(path) is not None:
-        ckpt = read_checkpoint(path)
-        stored = ckpt.manifest["env_id"]
-        if env_id is not None and env_id != stored:
-            raise ValueError(f"{path} was trained on {stored}, not {env_id}; drop --env or pass the right run.")
-        model = PPO.load(ckpt.model_path, device="cpu")
-        stats = _load_vec_normalize(ckpt.vec_normalize_path) if ckpt.vec_normalize_path else None
-        kwargs = {k: v for k, v in ckpt.manifest.get("env_kwargs", {}).items() if k not in _EVAL_OVERRIDDEN_KWARGS}
-        return LoadedPolicy(model, stored, stats, kwargs, ckpt.manifest.get("clip"), str(path))
-    if path.is_dir():
-        zips = sorted(p for p in path.glob("*.zip") if _env_id_from_name(p.stem))
-        if len(zips) != 1:
-            raise FileNotFoundError(
-                f"{path} has no checkpoint.json (rfc-gym train run) and {len(zips)} '<ENV_ID>.zip' models "
-                "(RL Zoo run); pass the model .zip itself."
-            )
-        path = zips[0]
-    if not path.is_file():
-        raise FileNotFoundError(f"{path} does not exist; pass an rfc-gym train run folder or a model .zip.")
-    check_model_zip(path)
-    env_id = env_id or _env_id_from_name(path.stem) or _env_id_from_name(path.parent.name.rsplit("_", 1)[0])
-    if env_id is None:
-        raise ValueError(f"cannot tell which env {path} was trained on; pass --env ({', '.join(_ENV_IDS)}).")
-    if vec_normalize is None:
-        candidates = [path.parent / path.stem / "vecnormalize.pkl", *sorted(path.parent.glob("vec_normalize*.pkl"))]
-        found = [c for c in candidates if c.is_file()]
-        vec_normalize = found[0] if found else None
-    stats = _load_vec_normalize(Path(vec_normalize)) if vec_normalize is not None else None
-    return LoadedPolicy(PPO.load(path, device="cpu"), env_id, stats, {}, None, str(path))
+#: Former private name of :func:`rfc_gym.sb3.loading.load_vec_normalize`.
+_load_vec_normalize = load_vec_normalize
 
 
 @dataclass
@@ -275,13 +196,19 @@ def evaluate(
     env_id: str | None = None,
     vec_normalize: str | os.PathLike | None = None,
     start_modes: Sequence[str] = tuple(START_MODES),
+    normalize: bool = True,
 ) -> dict[str, Any]:
-    """Load ``path`` (run folder or model) and evaluate it on ``clip`` (default: its training clip)."""
-    policy = load_policy(path, env_id=env_id, vec_normalize=vec_normalize)
+    """Load ``path`` (run folder or model) and evaluate it on ``clip`` (default: its training clip).
+
+    :param normalize: False: raw observations (a policy trained without VecNormalize).
+    """
+    policy = load_policy(path, env_id=env_id, vec_normalize=vec_normalize, normalize=normalize)
     clip = clip or policy.clip
     if clip is None:
         raise ValueError(f"{path} does not record its training clip; pass --clip NAME.")
-    return evaluate_policy_on(policy, clip, episodes=episodes, seed=seed, start_modes=start_modes)
+    report = evaluate_policy_on(policy, clip, episodes=episodes, seed=seed, start_modes=start_modes)
+    report["statistics"] = None if policy.stats_path is None else str(policy.stats_path)
+    return report
 
 
 def finite_or_none(value: Any) -> Any:

@@ -94,7 +94,8 @@ REGULARIZER_WRAPPER = "rfc_gym.wrappers.residual_regularizer.ResidualRegularizer
 #: TensorBoard run name (SB3 appends _1, _2…; a resumed run continues the latest one).
 TB_LOG_NAME = "PPO"
 #: Zoo keys that describe the run rather than PPO's constructor.
-_ZOO_RUN_KEYS = {"n_timesteps", "n_envs", "policy", "policy_kwargs", "normalize", "env_wrapper", "env_kwargs"}
+#: ("callback": RL Zoo's extra callbacks; rfc-gym train adds RFCTensorboardCallback itself.)
+_ZOO_RUN_KEYS = {"n_timesteps", "n_envs", "policy", "policy_kwargs", "normalize", "env_wrapper", "env_kwargs", "callback"}
 #: PPO constructor keys a YAML entry may set.
 _PPO_KEYS = {
     "learning_rate", "n_steps", "batch_size", "n_epochs", "gamma", "gae_lambda", "clip_range",
@@ -256,11 +257,33 @@ def _wrapper_entries(value: Any) -> list[tuple[str, dict[str, Any]]]:
     return out
 
 
+def _rescale_batch_size(raw: dict[str, Any], yaml_entry: dict[str, Any], overrides: dict[str, Any], path: Path) -> None:
+    """Keep the YAML's mini-batches per epoch when --n-envs / --n-steps change the samples per
+    iteration and --batch-size is not given; refuse a batch larger than an iteration.
+
+    The paper's 50 000 samples in mini-batches of 2048 are ~24 mini-batches per epoch; 4 × 256
+    samples keep ~24 with mini-batches of 42 (SB3 would otherwise train one truncated batch of
+    1024 per epoch and warn).
+    """
+    spi = int(raw.get("n_envs", 1)) * int(raw.get("n_steps", 2048))
+    yaml_spi = int(yaml_entry.get("n_envs", 1)) * int(yaml_entry.get("n_steps", 2048))
+    if overrides.get("batch_size") is None and spi != yaml_spi and "batch_size" in raw:
+        raw["batch_size"] = max(2, min(spi, round(int(yaml_entry["batch_size"]) * spi / yaml_spi)))
+    if int(raw.get("batch_size", 64)) > spi:
+        raise ValueError(
+            f"batch_size {raw['batch_size']} is larger than the {spi} samples of one iteration (n_envs "
+            f"{raw.get('n_envs', 1)} x n_steps {raw.get('n_steps', 2048)}); pass --batch-size <= {spi} "
+            f"(or leave it out: it then keeps {path.name}'s mini-batches per epoch)."
+        )
+
+
 def load_hyperparams(
     env_id: str, config: str | os.PathLike | None = None, overrides: dict[str, int | None] | None = None
 ) -> ZooHyperparams:
     """Read ``env_id``'s entry of the YAML (or its fallback, :func:`hyperparams_entry`) and apply
-    size overrides (None values are ignored).
+    size overrides (None values are ignored). When n_envs / n_steps change the samples per
+    iteration and batch_size is not given, batch_size is rescaled to keep the YAML's number of
+    mini-batches per epoch; a batch_size above the samples per iteration is refused.
 
     :raises ValueError: unknown env id, an override of a non-size key, or a key we do not support.
     """
@@ -279,6 +302,7 @@ def load_hyperparams(
             if int(value) < 1:
                 raise ValueError(f"{key} must be >= 1, got {value}.")
             raw[key] = int(value)
+    _rescale_batch_size(raw, table[entry], overrides or {}, path)
     unknown = set(raw) - _ZOO_RUN_KEYS - _PPO_KEYS
     if unknown:
         raise ValueError(

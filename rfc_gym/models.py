@@ -1,0 +1,147 @@
+"""Pretrained policies in one line: ``model, env = rfc_gym.models.load("cartwheel-implicit")``.
+
+A shipped model is a folder ``models/NAME/`` of the source tree (or of ``$RFC_GYM_MODELS_DIR``)::
+
+    models/NAME/model.zip          the SB3 PPO model (PPO.save)
+    models/NAME/vecnormalize.pkl   its observation statistics (VecNormalize.save), same moment
+    models/NAME/manifest.json      env id, clip, env kwargs, samples trained, SHA-256 of both files
+
+:func:`load` returns the model and a ready :class:`~stable_baselines3.common.vec_env.VecEnv` of the
+env it was trained on: the right id, clip and env kwargs, the residual regulariser (as in training),
+and the observation statistics loaded and frozen (``training=False``, ``norm_reward=False``), so
+that SB3's own tools work on it::
+
+    from stable_baselines3.common.evaluation import evaluate_policy
+    model, env = rfc_gym.models.load("cartwheel-implicit")
+    mean_return, std_return = evaluate_policy(model, env, n_eval_episodes=5)
+
+The same folders work in the CLI (``rfc-gym eval models/NAME``, ``rfc-gym view models/NAME``),
+and ``load`` also takes any run :func:`rfc_gym.sb3.loading.load_policy` accepts (an
+``rfc-gym train`` run, an RL Zoo run, a model .zip). :func:`package` makes a shipped folder from
+an ``rfc-gym train`` run.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+from typing import Any
+
+__all__ = ["MODELS_ENV", "models_dir", "available", "resolve", "load", "make_env", "package"]
+
+#: Environment variable naming another folder of shipped models.
+MODELS_ENV = "RFC_GYM_MODELS_DIR"
+_REPO_MODELS = Path(__file__).resolve().parent.parent / "models"
+
+
+def models_dir() -> Path:
+    """``$RFC_GYM_MODELS_DIR``, else the source tree's ``models/``."""
+    return Path(os.environ[MODELS_ENV]) if os.environ.get(MODELS_ENV) else _REPO_MODELS
+
+
+def available() -> list[str]:
+    """Names of the shipped models (folders with a manifest.json)."""
+    root = models_dir()
+    if not root.is_dir():
+        return []
+    return sorted(p.name for p in root.iterdir() if (p / "manifest.json").is_file())
+
+
+def resolve(name_or_path: str | os.PathLike) -> Path:
+    """A path as given if it exists, else ``models_dir() / name``; an unknown name is an error."""
+    path = Path(name_or_path)
+    if path.exists():
+        return path
+    shipped = models_dir() / str(name_or_path)
+    if shipped.is_dir():
+        return shipped
+    names = available()
+    raise FileNotFoundError(
+        f"no model {str(name_or_path)!r}: not a path, and not in {models_dir()} (shipped: "
+        f"{', '.join(names) or 'none yet'}). Pass a run folder, a model .zip, or one of those names."
+    )
+
+
+def make_env(policy: Any, clip: str | None = None, n_envs: int = 1, seed: int = 0, regularize: bool = True,
+             **env_kwargs: Any):
+    """The VecEnv a :class:`~rfc_gym.sb3.loading.LoadedPolicy` acts in: its env id, clip and kwargs
+    (``env_kwargs`` on top), the residual regulariser where the env has a residual, its statistics."""
+    import gymnasium as gym
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
+
+    import rfc_gym  # noqa: F401 - registers the ids
+    from rfc_gym.wrappers.residual_regularizer import ResidualRegularizer
+
+    kwargs = {**policy.env_kwargs, **env_kwargs, "clip": clip or policy.clip or "cartwheel"}
+
+    def thunk() -> gym.Env:
+        env = gym.make(policy.env_id, **kwargs)
+        if regularize and getattr(env.unwrapped, "residual_mode", "none") != "none":
+            env = ResidualRegularizer(env)
+        return env
+
+    venv: VecEnv = DummyVecEnv([thunk] * int(n_envs))
+    venv.seed(seed)
+    if policy.obs_rms is not None:
+        stats = policy.obs_rms
+        stats.set_venv(venv)  # checks the observation space; training and norm_reward are off
+        return stats
+    return venv
+
+
+def load(name_or_path: str | os.PathLike, clip: str | None = None, n_envs: int = 1, seed: int = 0,
+         normalize: bool = True, **env_kwargs: Any):
+    """(SB3 model, VecEnv) of a shipped model name or any run / model path (module docstring).
+
+    :param clip: clip to act on (default: the one it was trained on).
+    :param env_kwargs: env constructor arguments on top of the training run's.
+    :raises FileNotFoundError: unknown name; :class:`~rfc_gym.sb3.loading.PairingError`: the
+        statistics are missing or from another moment.
+    """
+    from rfc_gym.sb3.loading import load_policy
+
+    policy = load_policy(resolve(name_or_path), normalize=normalize)
+    env = make_env(policy, clip=clip, n_envs=n_envs, seed=seed, **env_kwargs)
+    if env.observation_space.shape != policy.model.observation_space.shape:
+        env.close()
+        raise ValueError(
+            f"{policy.source} expects observations of shape {policy.model.observation_space.shape}, the env gives "
+            f"{env.observation_space.shape}; load it with the env settings it was trained with."
+        )
+    return policy.model, env
+
+
+def package(run_dir: str | os.PathLike, out_dir: str | os.PathLike, notes: str = "") -> Path:
+    """Make a shipped model folder ``out_dir`` from the latest checkpoint of an ``rfc-gym train`` run.
+
+    Copies the verified model and statistics (each written atomically) and writes manifest.json
+    last (atomically). Returns the manifest path.
+    """
+    from rfc_gym._atomic import atomic_path, atomic_write_text
+    from rfc_gym.mocap.data import sha256_file
+    from rfc_gym.sb3.checkpoint import read_checkpoint
+
+    ckpt = read_checkpoint(run_dir)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    files: dict[str, dict[str, str]] = {}
+    for key, src, name in (("model", ckpt.model_path, "model.zip"), ("vec_normalize", ckpt.vec_normalize_path, "vecnormalize.pkl")):
+        if src is None:
+            continue
+        with atomic_path(out / name) as tmp:
+            shutil.copyfile(src, tmp)
+        files[key] = {"path": name, "sha256": sha256_file(out / name)}
+    m = ckpt.manifest
+    manifest = {
+        "format": 1,
+        **{k: m.get(k) for k in ("env_id", "clip", "cvae", "env_kwargs", "num_timesteps", "iteration", "seed",
+                                  "hyperparams", "compute_dtype", "rfc_gym_version")},
+        "source_run": str(Path(run_dir).resolve()),
+        "notes": notes,
+        "files": files,
+    }
+    path = out / "manifest.json"
+    atomic_write_text(path, json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+    return path

@@ -1,0 +1,405 @@
+"""Find a trained model and THE observation statistics it was trained with, or refuse.
+
+A PPO policy trained on normalised observations acts on ``(obs − mean) / std`` of its own
+:class:`~stable_baselines3.common.vec_env.VecNormalize` statistics; with another iteration's
+statistics (or none) it still runs, only worse, and nothing says so. Every loader of rfc_gym
+(``rfc-gym eval`` / ``view``, :func:`rfc_gym.models.load`, the callbacks, the example) goes through
+:func:`load_policy`, which pairs a model with the statistics saved at the same moment or raises
+:class:`PairingError` naming both files.
+
+Accepted ``path``:
+
+==================================================  ===============================================
+``rfc-gym train`` run folder (``checkpoint.json``)   the manifest's model + statistics (SHA-256
+                                                     verified), env id, clip and env kwargs
+``RUN/model.zip`` (+ ``RUN/vecnormalize.pkl``)       the run root's copies, verified against the
+                                                     manifest's hashes
+``RUN/checkpoints/model_itK.zip``                    ``vec_normalize_itK.pkl`` beside it (same K)
+shipped model ``models/NAME`` (``manifest.json``)    like a run folder (:mod:`rfc_gym.models`)
+RL Zoo run folder ``logs/ppo/ENV_ID_N``              ``ENV_ID.zip`` + ``ENV_ID/vecnormalize.pkl``
+                                                     (saved together at the end of training); clip
+                                                     and env kwargs from ``ENV_ID/args.yml`` and
+                                                     ``config.yml``
+RL Zoo ``best_model.zip``                            ``ENV_ID/vecnormalize.pkl`` only if it is of
+                                                     the same moment (RL Zoo overwrites it at the
+                                                     end of training; checked, see below)
+RL Zoo ``rl_model_N_steps.zip``                      ``rl_model_vecnormalize_N_steps.pkl`` (same N)
+any other model ``.zip``                             ``vec_normalize=``, else ``vecnormalize.pkl`` /
+                                                     ``vec_normalize.pkl`` beside it (checked)
+==================================================  ===============================================
+
+"Same moment" where no name says it: VecNormalize counts every observation it normalised
+while training (``obs_rms.count`` = 1e-4 + num_envs per reset + num_envs per step) and the model
+counts its steps (``num_timesteps``, num_envs per step), so statistics saved with their model
+have ``0 < count − num_timesteps ≤`` :data:`MAX_RESET_LAG` × num_envs. Statistics with fewer
+observations than the model's steps are older than the model; far more, newer.
+
+No statistics at all is an error unless the caller says ``normalize=False``
+(``--no-normalize``): the policy was trained on raw observations.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import re
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from stable_baselines3 import PPO
+from stable_baselines3.common.vec_env import VecNormalize
+
+import rfc_gym
+from rfc_gym.sb3.checkpoint import CheckpointError, check_model_zip, find_checkpoint, read_checkpoint
+from rfc_gym.mocap.data import sha256_file
+
+__all__ = [
+    "PairingError", "LoadedPolicy", "load_policy", "load_vec_normalize", "model_num_timesteps",
+    "check_same_moment", "read_zoo_yaml", "SHIPPED_MANIFEST", "MAX_RESET_LAG",
+]
+
+#: The manifest of a shipped model folder (``models/NAME``; :mod:`rfc_gym.models`).
+SHIPPED_MANIFEST = "manifest.json"
+#: A pair saved together has count − num_timesteps ≤ this × num_envs (one reset per learn() call:
+#: a run resumed a few times; RL Zoo's final pair: 1).
+MAX_RESET_LAG = 8
+_ENV_IDS: tuple[str, ...] = tuple(rfc_gym.ENV_IDS) + tuple(rfc_gym.SYNTHESIS_ENV_IDS)
+#: Env kwargs of the training run that an evaluation does not reuse (it sets its own).
+_EVAL_OVERRIDDEN_KWARGS = ("clip", "start_frame", "render_mode")
+_CKPT_RE = re.compile(r"^model_it(\d+)\.zip$")
+_ZOO_CKPT_RE = re.compile(r"^(?P<prefix>.+)_(?P<steps>\d+)_steps\.zip$")
+
+
+class PairingError(CheckpointError):
+    """A model and observation statistics that do not belong together (or statistics missing)."""
+
+
+@dataclass
+class LoadedPolicy:
+    """A model with what it needs to act: observation statistics and its training env setup.
+
+    :ivar stats_path: the statistics file used (None: raw observations, ``normalize=False``).
+    """
+
+    model: PPO
+    env_id: str
+    obs_rms: VecNormalize | None
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    clip: str | None = None
+    source: str = ""
+    model_path: Path | None = None
+    stats_path: Path | None = None
+
+    def normalize(self, obs: np.ndarray) -> np.ndarray:
+        """Raw env observation → what the policy was trained on."""
+        return obs if self.obs_rms is None else self.obs_rms.normalize_obs(obs)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """Deterministic (mean) action, clipped to the action space."""
+        action, _ = self.model.predict(self.normalize(obs), deterministic=True)
+        return action
+
+
+# ------------------------------------------------------------------------------ files
+
+
+def load_vec_normalize(path: str | os.PathLike) -> VecNormalize:
+    """VecNormalize statistics from ``path`` (frozen: ``training`` and ``norm_reward`` off)."""
+    path = Path(path)
+    # VecNormalize.load() also wants a venv; only the statistics are needed to normalise.
+    try:
+        with open(path, "rb") as fh:
+            stats = pickle.load(fh)
+    except Exception as exc:  # noqa: BLE001 - any unpickling failure means a damaged file
+        raise CheckpointError(f"cannot read VecNormalize statistics {path} ({exc}); the file is damaged.") from exc
+    if not isinstance(stats, VecNormalize):
+        raise CheckpointError(f"{path} holds a {type(stats).__name__}, not VecNormalize statistics.")
+    stats.training = False
+    stats.norm_reward = False
+    return stats
+
+
+def model_num_timesteps(path: str | os.PathLike) -> int:
+    """``num_timesteps`` stored in an SB3 model zip (read from its ``data`` JSON, no torch)."""
+    check_model_zip(Path(path))
+    with zipfile.ZipFile(path) as zf:
+        data = json.loads(zf.read("data"))
+    return int(data.get("num_timesteps", 0))
+
+
+def check_same_moment(model_path: Path, stats_path: Path, stats: VecNormalize, hint: str = "") -> None:
+    """Raise :class:`PairingError` unless ``stats`` were saved with the model (module docstring)."""
+    steps = model_num_timesteps(model_path)
+    count = float(stats.obs_rms.count)
+    n = max(int(getattr(stats, "num_envs", 1)), 1)
+    lag = count - steps
+    if 0 < lag <= MAX_RESET_LAG * n + 1:
+        return
+    when = "older than" if lag <= 0 else "newer than"
+    raise PairingError(
+        f"{stats_path} and {model_path} are not from the same moment of training: the statistics have "
+        f"seen {count:.0f} observations, the model {steps} steps ({num_envs_text(n)}), so the statistics are "
+        f"{when} the model. {hint}Pass the statistics saved with this model (--vec-normalize FILE), or "
+        "evaluate the model they belong to."
+    )
+
+
+def num_envs_text(n: int) -> str:
+    return f"{n} env" + ("s" if n != 1 else "")
+
+
+def _verified(path: Path, entry: dict[str, str] | None, manifest_path: Path) -> bool:
+    return entry is not None and path.is_file() and sha256_file(path) == entry.get("sha256")
+
+
+class _ZooLoader(yaml.SafeLoader):
+    """Safe YAML loader that also reads RL Zoo's ``!!python/object/apply:collections.OrderedDict``."""
+
+
+def _ordered_dict(loader: yaml.Loader, node: yaml.Node) -> dict[str, Any]:
+    (pairs,) = loader.construct_sequence(node, deep=True)
+    return {k: v for k, v in pairs}
+
+
+_ZooLoader.add_constructor("tag:yaml.org,2002:python/object/apply:collections.OrderedDict", _ordered_dict)
+
+
+def read_zoo_yaml(path: Path) -> dict[str, Any]:
+    """An RL Zoo ``args.yml`` / ``config.yml`` as a plain dict (no arbitrary Python objects)."""
+    try:
+        value = yaml.load(path.read_text(), Loader=_ZooLoader)  # noqa: S506 - a safe loader subclass
+    except yaml.YAMLError as exc:
+        raise CheckpointError(f"cannot read {path} ({exc}); the RL Zoo run folder is damaged.") from exc
+    return dict(value or {})
+
+
+def _eval_kwargs(kwargs: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in kwargs.items() if k not in _EVAL_OVERRIDDEN_KWARGS}
+
+
+def _default_clip() -> str:
+    import inspect
+
+    from rfc_gym.envs.humanoid_env import RFCHumanoidEnv
+
+    return str(inspect.signature(RFCHumanoidEnv.__init__).parameters["clip"].default)
+
+
+# ------------------------------------------------------------------------------ layouts
+
+
+def _from_manifest(folder: Path, manifest: dict[str, Any], model: Path, stats: Path | None, source: str,
+                   normalize: bool) -> LoadedPolicy:
+    stats_obj = load_vec_normalize(stats) if (stats is not None and normalize) else None
+    return LoadedPolicy(
+        PPO.load(model, device="cpu"), manifest["env_id"], stats_obj, _eval_kwargs(manifest.get("env_kwargs", {})),
+        manifest.get("clip"), source, model, stats if normalize else None,
+    )
+
+
+def _run_folder(path: Path, normalize: bool) -> LoadedPolicy:
+    ckpt = read_checkpoint(path)
+    if ckpt.vec_normalize_path is None and normalize:
+        normalize = False  # trained without normalisation: the manifest says so
+    return _from_manifest(path, ckpt.manifest, ckpt.model_path, ckpt.vec_normalize_path, str(path), normalize)
+
+
+def _shipped_folder(path: Path, normalize: bool) -> LoadedPolicy:
+    manifest_path = path / SHIPPED_MANIFEST
+    try:
+        manifest = json.loads(manifest_path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise CheckpointError(f"cannot read {manifest_path} ({exc}); the shipped model folder is damaged.") from exc
+    files = manifest.get("files", {})
+    model = path / files.get("model", {}).get("path", "model.zip")
+    if not _verified(model, files.get("model"), manifest_path):
+        raise CheckpointError(f"{model} is missing or does not match the SHA-256 in {manifest_path}; reinstall the model.")
+    stats = None
+    if "vec_normalize" in files:
+        stats = path / files["vec_normalize"]["path"]
+        if not _verified(stats, files["vec_normalize"], manifest_path):
+            raise PairingError(
+                f"{stats} is missing or does not match the SHA-256 in {manifest_path}, so it is not the statistics "
+                f"of {model}; reinstall the model."
+            )
+    return _from_manifest(path, manifest, model, stats, str(path), normalize and stats is not None)
+
+
+def _file_in_run(path: Path, run: Path, normalize: bool) -> LoadedPolicy:
+    """``RUN/model.zip`` or ``RUN/checkpoints/model_itK.zip``: statistics of the same checkpoint."""
+    ckpt_manifest = json.loads((run / "checkpoint.json").read_text())
+    files = ckpt_manifest.get("files", {})
+    has_stats = "vec_normalize" in files
+    if path.parent == run:
+        stats = run / "vecnormalize.pkl"
+        if not _verified(path, files.get("model_latest"), run / "checkpoint.json"):
+            raise PairingError(
+                f"{path} is not the model that {run / 'checkpoint.json'} names as the latest (its SHA-256 differs): "
+                f"a checkpoint was interrupted while {path.name} and {stats.name} were being replaced, or a file was "
+                f"copied in. Evaluate the run folder {run} (its manifest names a verified pair)."
+            )
+        if has_stats and normalize and not _verified(stats, files.get("vec_normalize_latest"), run / "checkpoint.json"):
+            raise PairingError(
+                f"{stats} is not the statistics of {path} (missing, or its SHA-256 differs from "
+                f"{run / 'checkpoint.json'}). Evaluate the run folder {run} instead."
+            )
+    else:
+        m = _CKPT_RE.match(path.name)
+        stats = path.parent / f"vec_normalize_it{m.group(1)}.pkl" if m else path.with_suffix(".pkl")
+        if has_stats and normalize and not stats.is_file():
+            others = sorted(p.name for p in path.parent.glob("vec_normalize_it*.pkl"))
+            raise PairingError(
+                f"{path} needs its own observation statistics {stats}, which do not exist (found: "
+                f"{', '.join(others) or 'none'}; statistics of another iteration would normalise wrongly). "
+                f"Evaluate the run folder {run}, or a checkpoint whose statistics exist."
+            )
+    use = has_stats and normalize
+    return LoadedPolicy(
+        PPO.load(path, device="cpu"), ckpt_manifest["env_id"], load_vec_normalize(stats) if use else None,
+        _eval_kwargs(ckpt_manifest.get("env_kwargs", {})), ckpt_manifest.get("clip"), str(path), path,
+        stats if use else None,
+    )
+
+
+def _zoo_env_folder(run: Path) -> Path | None:
+    """The ``ENV_ID/`` folder of an RL Zoo run (it holds args.yml / config.yml / vecnormalize.pkl)."""
+    found = [p for p in run.iterdir() if p.is_dir() and ((p / "args.yml").is_file() or (p / "config.yml").is_file())]
+    return found[0] if len(found) == 1 else None
+
+
+def _zoo_settings(env_dir: Path) -> tuple[str, dict[str, Any], dict[str, Any]]:
+    """(env id, env kwargs, hyperparameters) of an RL Zoo run, as rl_zoo3.enjoy reads them."""
+    args = read_zoo_yaml(env_dir / "args.yml") if (env_dir / "args.yml").is_file() else {}
+    config = read_zoo_yaml(env_dir / "config.yml") if (env_dir / "config.yml").is_file() else {}
+    kwargs = dict(config.get("env_kwargs") or {})
+    kwargs.update(args.get("env_kwargs") or {})
+    env_id = str(args.get("env") or env_dir.name)
+    return env_id, kwargs, config
+
+
+def _zoo_file(path: Path, env_dir: Path, normalize: bool, vec_normalize: Path | None) -> LoadedPolicy:
+    env_id, kwargs, config = _zoo_settings(env_dir)
+    trained_normalized = bool(config.get("normalize", (env_dir / "vecnormalize.pkl").is_file()))
+    final = env_dir / "vecnormalize.pkl"
+    stats: Path | None = None
+    if normalize and trained_normalized:
+        m = _ZOO_CKPT_RE.match(path.name)
+        if vec_normalize is not None:
+            stats = vec_normalize
+        elif path.name == f"{env_dir.name}.zip":
+            stats = final  # saved together at the end of training
+        elif m and path.name != "best_model.zip":
+            stats = path.parent / f"{m['prefix']}_vecnormalize_{m['steps']}_steps.pkl"
+            if not stats.is_file():
+                raise PairingError(
+                    f"{path} needs the statistics of the same step, {stats}, which do not exist: RL Zoo saves "
+                    f"checkpoints without them, and {final} is from the end of training (another moment). Evaluate "
+                    f"the final model {path.parent / (env_dir.name + '.zip')}, or pass --vec-normalize FILE."
+                )
+        else:
+            stats = final
+            if not stats.is_file():
+                raise PairingError(f"{path}: the run was trained with normalisation but {stats} does not exist.")
+            check_same_moment(path, stats, load_vec_normalize(stats), hint=(
+                "RL Zoo saves ENV_ID/vecnormalize.pkl with each new best model and overwrites it at the end of "
+                "training. " if path.name == "best_model.zip" else ""))
+    stats_obj = load_vec_normalize(stats) if stats is not None else None
+    if stats_obj is not None and vec_normalize is not None:
+        check_same_moment(path, stats, stats_obj)
+    clip = kwargs.get("clip") or _default_clip()
+    return LoadedPolicy(PPO.load(path, device="cpu"), env_id, stats_obj, _eval_kwargs(kwargs), clip, str(path),
+                        path, stats)
+
+
+def _zoo_run(path: Path, env_dir: Path, normalize: bool, vec_normalize: Path | None) -> LoadedPolicy:
+    final = path / f"{env_dir.name}.zip"
+    if not final.is_file():
+        zips = sorted(p.name for p in path.glob("*.zip"))
+        raise FileNotFoundError(
+            f"{path} is an RL Zoo run without its final model {final.name} (training did not finish?); pass one "
+            f"of its models: {', '.join(zips) or 'none'}."
+        )
+    return _zoo_file(final, env_dir, normalize, vec_normalize)
+
+
+def _bare_file(path: Path, env_id: str | None, normalize: bool, vec_normalize: Path | None) -> LoadedPolicy:
+    env_id = env_id or (path.stem if path.stem in _ENV_IDS else None)
+    if env_id is None:
+        raise ValueError(f"cannot tell which env {path} was trained on; pass --env ({', '.join(_ENV_IDS)}).")
+    stats_path: Path | None = None
+    if normalize:
+        candidates = [vec_normalize] if vec_normalize is not None else [
+            path.parent / path.stem / "vecnormalize.pkl", path.parent / "vecnormalize.pkl",
+            path.parent / "vec_normalize.pkl",
+        ]
+        found = [c for c in candidates if c.is_file()]
+        if not found:
+            raise PairingError(
+                f"no observation statistics for {path} (looked for {', '.join(str(c) for c in candidates)}). "
+                "A policy trained with VecNormalize acts wrongly on raw observations: pass --vec-normalize FILE "
+                "(python: vec_normalize=...), or --no-normalize (normalize=False) if it was trained without."
+            )
+        stats_path = found[0]
+    stats = load_vec_normalize(stats_path) if stats_path is not None else None
+    if stats is not None:
+        check_same_moment(path, stats_path, stats)
+    return LoadedPolicy(PPO.load(path, device="cpu"), env_id, stats, {}, None, str(path), path, stats_path)
+
+
+def load_policy(
+    path: str | os.PathLike,
+    env_id: str | None = None,
+    vec_normalize: str | os.PathLike | None = None,
+    normalize: bool = True,
+) -> LoadedPolicy:
+    """Load a model and the observation statistics it was trained with (see the module docstring).
+
+    :param env_id: only for a model whose env cannot be told otherwise; a run's own must agree.
+    :param vec_normalize: statistics file for a model ``.zip`` (checked to be of the same moment).
+    :param normalize: False: use raw observations (a policy trained without VecNormalize).
+    :raises PairingError: the model's statistics are missing or from another moment (both named).
+    """
+    path = Path(path)
+    if vec_normalize is not None and not normalize:
+        raise ValueError("give either vec_normalize (--vec-normalize) or normalize=False (--no-normalize), not both.")
+    vec = Path(vec_normalize) if vec_normalize is not None else None
+    if vec is not None and not vec.is_file():
+        raise FileNotFoundError(f"--vec-normalize {vec} does not exist.")
+    if not path.exists():
+        raise FileNotFoundError(
+            f"{path} does not exist; pass an rfc-gym train run folder, a shipped model (models/NAME), an RL Zoo "
+            "run folder (logs/ppo/ENV_ID_1) or a model .zip."
+        )
+    if path.is_dir():
+        if vec is not None:
+            raise ValueError(f"{path} is a folder with its own statistics; --vec-normalize is only for a model .zip.")
+        if find_checkpoint(path) is not None:
+            policy = _run_folder(path, normalize)
+        elif (path / SHIPPED_MANIFEST).is_file():
+            policy = _shipped_folder(path, normalize)
+        elif (env_dir := _zoo_env_folder(path)) is not None:
+            policy = _zoo_run(path, env_dir, normalize, None)
+        else:
+            raise FileNotFoundError(
+                f"{path} is not a run: it has no checkpoint.json (rfc-gym train), no {SHIPPED_MANIFEST} (shipped "
+                "model) and no ENV_ID/args.yml (RL Zoo); pass the model .zip itself."
+            )
+    else:
+        if path.suffix != ".zip":
+            raise ValueError(f"{path} is not a model: expected an SB3 model .zip or a run folder.")
+        run = next((p for p in (path.parent, path.parent.parent) if find_checkpoint(p) is not None), None)
+        env_dir = _zoo_env_folder(path.parent)
+        if run is not None and vec is None:
+            policy = _file_in_run(path, run, normalize)
+        elif env_dir is not None:
+            policy = _zoo_file(path, env_dir, normalize, vec)
+        else:
+            policy = _bare_file(path, env_id, normalize, vec)
+    if env_id is not None and env_id != policy.env_id:
+        raise ValueError(f"{path} was trained on {policy.env_id}, not {env_id}; drop --env or pass the right run.")
+    return policy
