@@ -59,7 +59,7 @@ def resolve(name_or_path: str | os.PathLike) -> Path:
         return shipped
     names = available()
     raise FileNotFoundError(
-        f"no model {str(name_or_path)!r}: not a path, and not in {models_dir()} (shipped: "
+        f"{name_or_path} does not exist, and no shipped model has that name in {models_dir()} (shipped: "
         f"{', '.join(names) or 'none yet'}). Pass a run folder, a model .zip, or one of those names."
     )
 

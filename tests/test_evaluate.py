@@ -135,8 +135,20 @@ def test_eval_of_a_bare_zip_needs_an_env_id(run_dir: Path, tmp_path: Path):
     bare.write_bytes(model.read_bytes())
     with pytest.raises(ValueError, match="--env"):
         load_policy(bare)
-    # With --env it loads, and picks up the vec_normalize*.pkl lying next to the model.
+    # With --env but no statistics: refused (a normalised policy on raw observations acts wrongly),
+    # unless the caller says the policy was trained without normalisation.
+    from rfc_gym.sb3.loading import PairingError
+
+    with pytest.raises(PairingError, match="--no-normalize"):
+        load_policy(bare, env_id=ENV_ID)
+    assert load_policy(bare, env_id=ENV_ID, normalize=False).obs_rms is None
+    # An iteration-numbered statistics file beside a renamed model is not guessed at; given
+    # explicitly (the same checkpoint) it is used, and so is a vecnormalize.pkl beside it.
     stats = next((run_dir / "checkpoints").glob("vec_normalize_it*.pkl"))
     (tmp_path / stats.name).write_bytes(stats.read_bytes())
-    policy = load_policy(bare, env_id=ENV_ID)
+    with pytest.raises(PairingError):
+        load_policy(bare, env_id=ENV_ID)
+    policy = load_policy(bare, env_id=ENV_ID, vec_normalize=tmp_path / stats.name)
     assert policy.obs_rms is not None and policy.env_id == ENV_ID
+    (tmp_path / "vecnormalize.pkl").write_bytes(stats.read_bytes())
+    assert load_policy(bare, env_id=ENV_ID).stats_path == tmp_path / "vecnormalize.pkl"

@@ -14,7 +14,8 @@ import pytest
 from gymnasium.vector import AutoresetMode
 
 import rfc_gym  # noqa: F401  (registers the ids)
-from rfc_gym.envs.vector import RFCHumanoidVectorEnv, make_sb3_vec_env
+from rfc_gym.envs.vector import RFCHumanoidVectorEnv
+from rfc_gym.sb3.vec_env import make_sb3_vec_env
 
 CLIP = "cartwheel"
 N = 3

@@ -13,6 +13,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from rich import box
 from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
@@ -67,6 +68,8 @@ def cmd_export(args: argparse.Namespace) -> int:
     from rfc_gym.mocap.clips import resolve_skeleton
     from rfc_gym.mocap.humanoid import build_humanoid
 
+    if Path(args.out).suffix.lower() != ".xml":
+        raise ValueError(f"--out {args.out}: the file written is MJCF XML; name it e.g. {Path(args.out).with_suffix('.xml')}")
     skel_path = resolve_skeleton(args.skeleton, data_dir=args.data_dir)
     skeleton = read_asf(skel_path)
     hum = build_humanoid(skeleton, actuator=args.actuator)
@@ -104,18 +107,23 @@ def print_humanoid(hum, console: Console) -> None:
 
     joints, bodies = humanoid_table(hum)
 
-    jt = Table(title=f"Joints ({len(joints)} hinges, qpos[7 + i] in this order)")
+    # Fits 80 columns (a terminal's default, and what rich uses when stdout is not one): units go
+    # in the title, the bone is the joint name's prefix, and the axis is three plain numbers.
+    jt = Table(
+        title=f"Joints ({len(joints)} hinges, qpos[7 + i] in this order; axis: world, rest pose; "
+        "kp N·m/rad, kd N·m·s/rad, torque limit N·m; src: from the ASF or added)",
+        box=box.SIMPLE_HEAD, pad_edge=False,
+    )
     for col, justify in (
-        ("joint", "left"), ("bone", "left"), ("axis (world, rest)", "left"), ("range (deg)", "right"),
-        ("from ASF", "left"), ("kp (N·m/rad)", "right"), ("kd (N·m·s/rad)", "right"),
-        ("torque limit (N·m)", "right"),
+        ("joint", "left"), ("axis", "left"), ("range (deg)", "right"), ("src", "left"),
+        ("kp", "right"), ("kd", "right"), ("limit", "right"),
     ):
-        jt.add_column(col, justify=justify)  # type: ignore[arg-type]
+        jt.add_column(col, justify=justify, no_wrap=True)  # type: ignore[arg-type]
     for j in joints:
-        rng = "free" if j["range_deg"] is None else f"{j['range_deg'][0]:.1f} … {j['range_deg'][1]:.1f}"
-        axis = "(" + ", ".join(f"{a:+.3f}" for a in j["axis"]) + ")"
+        rng = "free" if j["range_deg"] is None else f"{j['range_deg'][0]:.0f} … {j['range_deg'][1]:.0f}"
+        axis = " ".join(f"{a:+.2f}" for a in j["axis"])
         jt.add_row(
-            j["joint"], j["bone"], axis, rng, "yes" if j["from_asf"] else "added",
+            j["joint"], axis, rng, "asf" if j["from_asf"] else "added",
             f"{j['kp']:g}", f"{j['kd']:g}", f"{j['torque_limit']:g}",
         )
     console.print(jt)

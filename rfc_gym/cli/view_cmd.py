@@ -14,7 +14,8 @@ id). Recordings and videos are written atomically (complete, or not at all). ``-
 streams to a live rerun viewer, only where a display exists. ``--video`` needs an OpenGL backend
 and imageio-ffmpeg: see :mod:`rfc_gym.viz.video`.
 
-Also here: :func:`write_samples_rrd`, the ``.rrd`` writer of ``rfc-gym cvae sample``.
+The recording helpers (and :func:`write_samples_rrd`, the ``.rrd`` writer of ``rfc-gym cvae
+sample``) live in :mod:`rfc_gym.viz.recording`; they are re-exported here.
 """
 
 from __future__ import annotations
@@ -25,22 +26,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-if TYPE_CHECKING:  # heavy imports stay inside the functions: `rfc-gym --help` must be quick
-    import mujoco
-
-    from rfc_gym.cli.cvae_cmd import SampleSet
-    from rfc_gym.mocap.reference import ReferenceMotion
+from rfc_gym.viz.recording import log_poses, open_stream, reference_model, write_samples_rrd
 
 __all__ = [
     "register", "add_data_view", "cmd_view", "cmd_data_view", "ViewResult", "view_policy",
     "view_reference", "write_samples_rrd", "spawn_possible", "reference_model",
 ]
 
-#: Colours of CVAE samples in ``.rrd`` files (RGBA in [0, 1]), cycled.
-SAMPLE_PALETTE: tuple[tuple[float, float, float, float], ...] = (
-    (0.95, 0.45, 0.2, 0.85), (0.3, 0.75, 0.35, 0.85), (0.85, 0.3, 0.7, 0.85),
-    (0.95, 0.8, 0.2, 0.85), (0.3, 0.8, 0.85, 0.85),
-)
 _NO_DISPLAY = (
     "--spawn: no display here (DISPLAY and WAYLAND_DISPLAY are unset), so no viewer is opened; the "
     "recording is still written to {out}. Open it on a machine with a display: rerun {out}"
@@ -139,8 +131,17 @@ def _video_size(text: str) -> tuple[int, int]:
     return size
 
 
+def check_suffix(path: str | Path | None, suffix: str, flag: str) -> None:
+    """Refuse ``path`` unless it ends in ``suffix`` (what the writer produces), naming the fix."""
+    if path is not None and Path(path).suffix.lower() != suffix:
+        raise ValueError(f"{flag} {path}: the file written is a {suffix} file; name it e.g. {Path(path).with_suffix(suffix)}")
+
+
 def _run(func: Any, args: argparse.Namespace) -> int:
     from rfc_gym.viz.video import VideoError, mujoco_gl_problem
+
+    check_suffix(args.out, ".rrd", "--out")
+    check_suffix(getattr(args, "video", None), ".mp4", "--video")
 
     problem = mujoco_gl_problem()
     if problem is not None:
@@ -164,52 +165,6 @@ def spawn_possible(spawn: bool, out: str | Path) -> bool:
         print(_NO_DISPLAY.format(out=out), file=sys.stderr)
         return False
     return spawn
-
-
-def reference_model(reference: ReferenceMotion) -> mujoco.MjModel:
-    """The humanoid model of ``reference`` (its own skeleton, the default physical table)."""
-    from rfc_gym.mocap.asf import read_asf
-    from rfc_gym.mocap.humanoid import build_humanoid
-
-    model = build_humanoid(read_asf(reference.skeleton_path)).model
-    if model.nq != reference.qpos.shape[1]:
-        raise ValueError(
-            f"the humanoid of {reference.skeleton_path} has nq={model.nq} but the clip "
-            f"{reference.clip_name!r} has qpos of width {reference.qpos.shape[1]}"
-        )
-    return model
-
-
-def _open_stream(path: Path, name: str, spawn: bool) -> Any:
-    """A new recording stream writing to ``path`` (and to a spawned viewer)."""
-    import rerun as rr
-
-    from rfc_gym.viz import rerun_log as rl
-
-    rec = rl.new_recording(name)
-    blueprint = rl.default_blueprint()
-    if spawn:
-        rec.spawn(connect=False)
-        rec.set_sinks(rr.FileSink(str(path)), rr.GrpcSink(), default_blueprint=blueprint)
-    else:
-        rec.save(str(path), default_blueprint=blueprint)
-    return rec
-
-
-def _log_poses(rec: Any, model: Any, root: str, qpos: Any, frames: Any, fps: float,
-               rgba: Any = None, include_fixed: bool = True) -> None:
-    """Static layout of ``model`` under ``root``, then pose ``qpos[i]`` at step ``frames[i]``."""
-    import mujoco
-
-    from rfc_gym.viz import rerun_log as rl
-
-    layout = rl.log_humanoid_static(rec, model, root, rgba=rgba, include_fixed=include_fixed)
-    data = mujoco.MjData(model)
-    for frame, q in zip(frames, qpos):
-        data.qpos[:] = q
-        mujoco.mj_kinematics(model, data)
-        rl.set_time(rec, int(frame), float(frame) / fps)
-        rl.log_humanoid_pose(rec, layout, model, data)
 
 
 # ------------------------------------------------------------------------------- data view
@@ -249,10 +204,10 @@ def view_reference(
                               clip=ref.clip_name, first_frame=frames.start)
     out = Path(out)
     with atomic_path(out, suffix=".rrd") as tmp:
-        rec = _open_stream(tmp, f"{ref.clip_name} reference", spawn)
+        rec = open_stream(tmp, f"{ref.clip_name} reference", spawn)
         try:
             # The reference in the scheme's reference blue, as everywhere (rfc_gym.mocap.scene).
-            _log_poses(rec, model, rl.REF_ROOT, qpos, frames, ref.fps, rgba=rl.REF_SOLID_RGBA)
+            log_poses(rec, model, rl.REF_ROOT, qpos, frames, ref.fps, rgba=rl.REF_SOLID_RGBA)
             rec.flush()
         finally:
             rec.disconnect()
@@ -396,50 +351,3 @@ def cmd_view(args: argparse.Namespace) -> int:
         return 0
 
     return _run(run, args)
-
-
-# ------------------------------------------------------------------------------- cvae samples
-
-
-def write_samples_rrd(path: str | Path, samples: SampleSet) -> None:
-    """``rfc-gym cvae sample --out X.rrd``: the clip's frames and each sampled continuation.
-
-    ``world/ref/...``: the clip's own frames over the window (ghost colour); ``world/samples/<i>``:
-    sample i (its first ``p`` frames are the observed ones, shared by all samples), one colour per
-    sample. Step ``k`` is clip frame ``samples.start + k``; ``sim_time`` = that frame / fps, s.
-    The humanoid is rebuilt from the clip's default skeleton (written atomically).
-    """
-    import numpy as np
-    import rerun as rr
-
-    from rfc_gym._atomic import atomic_path
-    from rfc_gym.mocap.reference import load_reference
-    from rfc_gym.viz import rerun_log as rl
-
-    ref = load_reference(samples.clip)
-    model = reference_model(ref)
-    qpos = np.asarray(samples.qpos, dtype=float)
-    if qpos.shape[-1] != model.nq:
-        raise ValueError(
-            f"samples have qpos of width {qpos.shape[-1]} but the default skeleton's humanoid of "
-            f"{samples.clip!r} has nq={model.nq}; write them as .npz instead"
-        )
-    with atomic_path(Path(path), suffix=".rrd") as tmp:
-        rec = _open_stream(tmp, f"{samples.clip} CVAE samples", spawn=False)
-        try:
-            past = len(samples.past_qpos)
-            rec.log("world/samples", rr.AnyValues(
-                past_frames=past, future_frames=qpos.shape[1] - past, start_frame=samples.start,
-                doc="each sample: the clip's first past_frames frames, then its continuation",
-            ), static=True)
-            ref_frames = range(samples.start, samples.start + len(samples.reference_qpos))
-            _log_poses(rec, model, rl.REF_ROOT, samples.reference_qpos, ref_frames, samples.fps,
-                       rgba=rl.GHOST_RGBA, include_fixed=True)
-            frames = range(samples.start, samples.start + qpos.shape[1])
-            for i, q in enumerate(qpos):
-                color = SAMPLE_PALETTE[i % len(SAMPLE_PALETTE)]
-                _log_poses(rec, model, f"world/samples/{i}", q, frames, samples.fps, rgba=color,
-                           include_fixed=False)
-            rec.flush()
-        finally:
-            rec.disconnect()

@@ -349,7 +349,7 @@ def load_hyperparams(
 
 def _fast_vec_env_factory() -> Any | None:
     try:
-        module = importlib.import_module("rfc_gym.envs.vector")
+        module = importlib.import_module("rfc_gym.sb3.vec_env")
     except ImportError:
         return None
     return getattr(module, "make_sb3_vec_env", None)
@@ -360,7 +360,7 @@ def make_train_env(
 ) -> VecEnv:
     """The base (unwrapped) vector env of the rollout: THE place that picks the implementation.
 
-    :param kind: ``"fast"`` the RFC vector env (``rfc_gym.envs.vector.make_sb3_vec_env``),
+    :param kind: ``"fast"`` the RFC vector env (``rfc_gym.sb3.vec_env.make_sb3_vec_env``),
         ``"dummy"`` / ``"subproc"`` SB3's DummyVecEnv / SubprocVecEnv over ``gym.make(env_id)``,
         ``"auto"`` fast when available and the id is an RFC (mocap) id, else dummy. The
         synthesis ids wrap a Gymnasium env (the CVAE proposes each env's reference), which the
@@ -378,7 +378,7 @@ def make_train_env(
     fast = _fast_vec_env_factory() if kind in ("auto", "fast") and env_id in ENV_IDS else None
     if kind == "fast" and fast is None:
         raise ValueError(
-            "the fast RFC vector env (rfc_gym.envs.vector.make_sb3_vec_env) is not available in this "
+            "the fast RFC vector env (rfc_gym.sb3.vec_env.make_sb3_vec_env) is not available in this "
             "install; use --vec-env dummy or subproc."
         )
     if fast is not None:

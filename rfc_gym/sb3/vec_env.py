@@ -1,7 +1,8 @@
 """Stable-Baselines3 ``VecEnv`` adapter of the RFC vector env (:mod:`rfc_gym.envs.vector`).
 
-Made by :func:`rfc_gym.envs.vector.make_sb3_vec_env`; kept here so that importing the Gymnasium
-vector env does not import SB3 and torch.
+Made by :func:`make_sb3_vec_env`; kept here (not in :mod:`rfc_gym.envs.vector`) so that the env
+layer never imports the SB3 layer, and importing the Gymnasium vector env does not import SB3 and
+torch.
 """
 
 from __future__ import annotations
@@ -166,3 +167,28 @@ def _rows(values: np.ndarray) -> list[Any]:
     # 1-D: Python scalars (or the objects of an object array); N-D: one array row per env.
     return values.tolist() if values.ndim == 1 else list(values)
 
+
+def make_sb3_vec_env(
+    env_id: str, n_envs: int, seed: int | None = None, num_threads: int | None = None, **env_kwargs: Any
+):
+    """SB3 ``VecEnv`` of ``n_envs`` RFC humanoids of ``env_id`` (one of ``rfc_gym.ENV_IDS``, with or
+    without a ``"rfc_gym:"`` prefix), stepped by one :class:`RFCHumanoidVectorEnv`
+    (:class:`RFCSB3VecEnv`).
+
+    :param seed: sub-env i is seeded with ``seed + i`` at the first ``reset()`` (as SB3's
+        ``make_vec_env``); the action space is seeded with ``seed``.
+    :param num_threads: physics threads (None: :func:`default_num_threads`).
+    :param env_kwargs: the single env's kwargs (``clip=…``, …) and ``vector_info_details``.
+    """
+    import rfc_gym
+
+    name = env_id.split(":", 1)[1] if ":" in env_id else env_id
+    if name not in rfc_gym.ENV_IDS:
+        raise ValueError(f"unknown RFC env id {env_id!r}; valid ids: {', '.join(rfc_gym.ENV_IDS)}")
+    kwargs = {**gym.spec(name).kwargs, **env_kwargs}
+    venv = RFCHumanoidVectorEnv(n_envs, num_threads=num_threads, autoreset_mode=AutoresetMode.SAME_STEP, **kwargs)
+    sb3 = RFCSB3VecEnv(venv)
+    if seed is not None:
+        sb3.seed(int(seed))
+        sb3.action_space.seed(int(seed))
+    return sb3
