@@ -1,10 +1,15 @@
 """Train RFC-Implicit to imitate the CMU cartwheel (90_02) with PPO, top to bottom in one file.
 
 This is what ``rfc-gym train --env RFCHumanoid-Implicit-v0 --clip cartwheel`` does, minus the
-checkpoint / resume machinery, written out so every piece is visible:
+periodic checkpoints and resume, written out so every piece is visible:
 
     python examples/train_cartwheel.py                 # small budget (~minutes on a laptop)
     python examples/train_cartwheel.py --paper         # the paper's 1e8 samples (days)
+    rfc-gym eval runs/example_cartwheel                # the run it writes, like any rfc-gym run
+
+It writes an ``rfc-gym train`` run folder with :func:`rfc_gym.sb3.checkpoint.save_checkpoint`:
+``model.zip`` and ``vecnormalize.pkl`` (SB3's usual pair), the numbered checkpoint they copy,
+and ``checkpoint.json`` naming them with their hashes. Only public API is used.
 
 The hyper-parameters are read from zoo_configs/ppo.yml (the RL Zoo file, the project's single
 source of them) and used by name below; only the budget and sizes change with the flags.
@@ -18,14 +23,14 @@ from pathlib import Path
 
 import yaml
 from rich.console import Console
+from rich.table import Table
 from stable_baselines3 import PPO
 from stable_baselines3.common.utils import set_random_seed
 from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
-from rfc_gym._atomic import atomic_path
-from rfc_gym.cli.train_cmd import eval_table
 from rfc_gym.sb3.callbacks import IterationTimer, RFCTensorboardCallback, TorchThreadsPerPhase
-from rfc_gym.sb3.evaluate import LoadedPolicy, evaluate_policy_on
+from rfc_gym.sb3.checkpoint import save_checkpoint
+from rfc_gym.sb3.evaluate import evaluate
 from rfc_gym.sb3.policy import RFCPolicy
 from rfc_gym.sb3.train import find_config, make_train_env
 from rfc_gym.sb3.vec_regularizer import VecResidualRegularizer
@@ -51,6 +56,8 @@ hp = yaml.safe_load(find_config().read_text())[ENV_ID]
 n_envs = hp["n_envs"] if args.paper else SMALL["n_envs"]
 n_steps = hp["n_steps"] if args.paper else SMALL["n_steps"]
 timesteps = args.timesteps or (int(float(hp["n_timesteps"])) if args.paper else SMALL["timesteps"])
+# Same number of mini-batches per epoch as the paper (50 000 / 2048 ≈ 24) at any iteration size.
+batch_size = round(hp["batch_size"] * n_envs * n_steps / (hp["n_envs"] * hp["n_steps"]))
 set_random_seed(args.seed)
 
 # ---------------------------------------------------------------- environment stack
@@ -66,7 +73,7 @@ model = PPO(
     learning_rate=hp["learning_rate"],  # actor lr 5e-5
     policy_kwargs={"value_lr_ratio": 6.0},  # critic lr = 6 × 5e-5 = 3e-4
     n_steps=n_steps,
-    batch_size=hp["batch_size"],
+    batch_size=batch_size,
     n_epochs=hp["n_epochs"],
     gamma=hp["gamma"],
     gae_lambda=hp["gae_lambda"],
@@ -87,13 +94,25 @@ threads = TorchThreadsPerPhase(rollout_threads=args.threads)
 model.learn(total_timesteps=timesteps, callback=[threads, timer, RFCTensorboardCallback(timer)], progress_bar=True)
 
 # ---------------------------------------------------------------- save (atomically) and evaluate
-args.out.mkdir(parents=True, exist_ok=True)
-with atomic_path(args.out / "model.zip") as tmp:
-    model.save(tmp)
-with atomic_path(args.out / "vec_normalize.pkl") as tmp:
-    env.save(str(tmp))
-env.training = False  # freeze the statistics for evaluation
-policy = LoadedPolicy(model=model, env_id=ENV_ID, obs_rms=env, source=str(args.out / "model.zip"))
-report = evaluate_policy_on(policy, CLIP, episodes=3, seed=args.seed)
-Console().print(eval_table(report))
+# An rfc-gym run folder: files written atomically, the manifest last (so a crash leaves the
+# previous complete run or this one), model and statistics of the same moment together.
+iteration = model.num_timesteps // (n_envs * n_steps)
+save_checkpoint(args.out, model, env, iteration, {
+    "env_id": ENV_ID, "clip": CLIP, "env_kwargs": {"clip": CLIP}, "seed": args.seed,
+    "n_envs": n_envs, "n_steps": n_steps, "batch_size": model.batch_size,
+    "samples_per_iteration": n_envs * n_steps, "total_timesteps": timesteps,
+    "obs_shape": list(env.observation_space.shape), "action_shape": list(env.action_space.shape),
+})
 env.close()
+print(f"wrote {args.out}/model.zip, {args.out}/vecnormalize.pkl and {args.out}/checkpoint.json")
+
+# Deterministic rollouts from frame 0 and from random frames, with the model and the statistics
+# read back from the run (exactly what `rfc-gym eval RUN` does).
+report = evaluate(args.out, episodes=3, seed=args.seed)
+table = Table(title=f"{ENV_ID} on {CLIP}, {timesteps} samples")
+table.add_column("metric")
+for mode in report["results"]:
+    table.add_column(mode, justify="right")
+for key in ("mpjpe_global_mm", "rotation_error_rad", "success_rate", "completion", "residual_force_mean_n", "return"):
+    table.add_row(key, *(f"{report['results'][m]['aggregate'][key]:.4g}" for m in report["results"]))
+Console().print(table)

@@ -208,7 +208,7 @@ def eval_table(report: dict[str, Any], title: str | None = None) -> Table:
 def eval_sources(report: dict[str, Any]) -> str:
     """Which files were evaluated: ``model: PATH`` and ``statistics: PATH`` lines."""
     stats = report.get("statistics") or "none (raw observations)"
-    return f"model: {report['model']}\nstatistics: {stats}"
+    return f"model: {report.get('model_file') or report['model']}\nstatistics: {stats}"
 
 
 def cmd_eval(args: argparse.Namespace) -> int:

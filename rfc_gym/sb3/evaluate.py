@@ -207,6 +207,7 @@ def evaluate(
     if clip is None:
         raise ValueError(f"{path} does not record its training clip; pass --clip NAME.")
     report = evaluate_policy_on(policy, clip, episodes=episodes, seed=seed, start_modes=start_modes)
+    report["model_file"] = None if policy.model_path is None else str(policy.model_path)
     report["statistics"] = None if policy.stats_path is None else str(policy.stats_path)
     return report
 
