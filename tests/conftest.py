@@ -18,6 +18,15 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+# Headless test runs render through MuJoCo's EGL backend (Mesa's libEGL) unless told otherwise;
+# MUJOCO_GL must be set before MuJoCo is first imported. Render tests skip, saying why, where no
+# backend works (tests/test_render.py: gl_problem).
+if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) and "MUJOCO_GL" not in os.environ:
+    import ctypes.util
+
+    if ctypes.util.find_library("EGL") is not None:
+        os.environ["MUJOCO_GL"] = "egl"
+
 SHARED = Path("/work/shared/cmu_mocap")
 SKELETON_08 = SHARED / "subjects" / "08" / "08.asf"
 
@@ -251,3 +260,36 @@ def references(cmu_env):
     from rfc_gym.mocap.reference import load_reference
 
     return {name: load_reference(name, skeleton="08") for name in CLIP_IDS}
+
+
+# ------------------------------------------------------------------------ RL Zoo run
+
+#: The env kwargs of the tiny RL Zoo run: a non-default clip and a different observation (no
+#: phase), so a loader that ignored the run's args.yml would pick the wrong clip and fail on shapes.
+ZOO_ENV_ID = "RFCHumanoid-Implicit-v0"
+ZOO_KWARGS = {"clip": "jump_kick", "obs_include_phase": False}
+ZOO_STEPS = 256
+
+
+@pytest.fixture(scope="session")
+def zoo_run(cmu_env, tmp_path_factory):
+    """A real RL Zoo run of 256 samples (2 iterations of 128, one env), with an evaluation and a
+    checkpoint every 128 steps (best_model.zip, rl_model_*_steps.zip) and TensorBoard logs.
+    Returns the run folder ``logs/ppo/RFCHumanoid-Implicit-v0_1``."""
+    import subprocess
+    import sys
+
+    pytest.importorskip("rl_zoo3")
+    logs = tmp_path_factory.mktemp("zoo") / "logs"
+    config = Path(__file__).resolve().parent.parent / "zoo_configs" / "ppo.yml"
+    kwargs = [f"{k}:{v!r}" for k, v in ZOO_KWARGS.items()]
+    cmd = [
+        sys.executable, "-m", "rl_zoo3.train", "--algo", "ppo", "--env", ZOO_ENV_ID, "--gym-packages", "rfc_gym",
+        "-conf", str(config), "--env-kwargs", *kwargs, "-n", str(ZOO_STEPS),
+        "--hyperparams", "n_steps:128", "batch_size:64", "n_envs:1", "-f", str(logs), "--eval-freq", "128",
+        "--eval-episodes", "1", "--n-eval-envs", "1", "--save-freq", "128", "--seed", "0", "-tb", str(logs / "tb"),
+    ]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.run(cmd, cwd=logs.parent, env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    return logs / "ppo" / f"{ZOO_ENV_ID}_1"

@@ -40,8 +40,14 @@ RENDER_MODES = ("rgb_array", "human")
 #: Arrow length per unit of residual force / torque (m per N, m per N·m); rerun's defaults.
 FORCE_SCALE = 1.0 / 500.0
 TORQUE_SCALE = 1.0 / 100.0
+#: MuJoCo 4.0.1's renderer draws an mjGEOM_ARROW of ``size[2]`` = L only L / 2 long (measured: a
+#: capsule connector between the same points spans them, the arrow half; tests/test_render.py
+#: checks drawn lengths against a projection), so arrows are given twice their vector.
+ARROW_DRAW_FACTOR = 2.0
+#: Contact force arrows (MuJoCo's own, mjVIS_CONTACTFORCE), m per N: rerun's contact scale.
+CONTACT_FORCE_SCALE = 1.0 / 500.0
 #: Shaft radius of the residual arrows, m.
-ARROW_WIDTH = 0.012
+ARROW_WIDTH = 0.03
 #: Scene slots: two humanoids (~40 geoms each), contacts and arrows fit many times over.
 MAX_GEOMS = 2000
 
@@ -60,6 +66,12 @@ def _gl_help() -> str:
         "on a headless machine set MUJOCO_GL=egl (Debian/Ubuntu: apt-get install -y libegl1 "
         "libgl1-mesa-dri) or MUJOCO_GL=osmesa (apt-get install -y libosmesa6) before Python starts"
     )
+
+
+def set_contact_force_scale(model: mujoco.MjModel) -> None:
+    """MuJoCo draws a contact force f as an arrow of ``f × vis.map.force / stat.meanmass`` m; make
+    that :data:`CONTACT_FORCE_SCALE` m per N (a visual setting of the model; physics untouched)."""
+    model.vis.map.force = float(model.stat.meanmass) * CONTACT_FORCE_SCALE * ARROW_DRAW_FACTOR
 
 
 def _scene_option(contacts: bool) -> mujoco.MjvOption:
@@ -99,7 +111,7 @@ def add_arrows(scn: mujoco.MjvScene, origins: np.ndarray, vectors: np.ndarray, r
         g = scn.geoms[scn.ngeom]
         mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_ARROW, np.zeros(3), np.zeros(3), np.zeros(9),
                             np.asarray(rgba, dtype=np.float32))
-        mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_ARROW, width, p, p + v)
+        mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_ARROW, width, p, p + ARROW_DRAW_FACTOR * v)
         g.segid = -1
         scn.ngeom += 1
         n += 1
@@ -232,6 +244,7 @@ class FrameRenderer:
                 f"cannot create MuJoCo's offscreen renderer (MUJOCO_GL={os.environ.get('MUJOCO_GL', 'unset')}: "
                 f"{type(exc).__name__}: {exc}); {_gl_help()}."
             ) from exc
+        set_contact_force_scale(model)
         self.model = model
         self.camera = camera
         self.caption = bool(caption)
@@ -277,6 +290,7 @@ class HumanViewer:
         import mujoco
         import mujoco.viewer
 
+        set_contact_force_scale(model)
         try:
             self._viewer = mujoco.viewer.launch_passive(model, data, show_left_ui=False, show_right_ui=False)
         except Exception as exc:  # noqa: BLE001

@@ -145,8 +145,9 @@ def add_visual_scene(spec: mujoco.MjSpec, ground: str = "ground", root_body: str
 
     spec.visual.global_.offwidth, spec.visual.global_.offheight = OFFSCREEN_SIZE
     spec.visual.quality.shadowsize = 4096
-    # Contact force arrows (mjVIS_CONTACTFORCE): length = force / meanmass × map.force. 
-    spec.visual.map.force = 0.02
+    # Contact force arrows (mjVIS_CONTACTFORCE): length = force × map.force / meanmass; ~1 m per
+    # 500 N for this humanoid (meanmass ≈ 2.8 kg); the renderers set it exactly from meanmass.
+    spec.visual.map.force = 0.005
     spec.visual.scale.forcewidth = 0.03
     spec.visual.scale.contactwidth = 0.06
     spec.visual.scale.contactheight = 0.01

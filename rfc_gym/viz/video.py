@@ -208,6 +208,7 @@ class OffscreenRenderer:
             )
         if width % MACRO_BLOCK or height % MACRO_BLOCK:
             raise ValueError(f"video size {width}x{height} px: both must be multiples of {MACRO_BLOCK} for H.264")
+        rendering.set_contact_force_scale(model)
         self.model = model
         self.width, self.height = int(width), int(height)
         self.backend = choose_gl_backend(backend)
