@@ -87,15 +87,19 @@ def test_quick_start_has_a_small_consistent_budget() -> None:
     spi = hp.samples_per_iteration
     assert hp.n_timesteps >= spi  # at least one iteration
     assert 2 <= hp.ppo_kwargs["batch_size"] <= spi
-    # The paper's ~24 mini-batches per epoch (50 000 / 2048), kept within rounding.
-    assert spi / hp.ppo_kwargs["batch_size"] == pytest.approx(50_000 / 2048, rel=0.1)
+    # The paper's ~24 mini-batches per epoch (50 000 / 2048), kept within rounding, no truncated one.
+    assert spi / hp.ppo_kwargs["batch_size"] == pytest.approx(50_000 / 2048, rel=0.34)
+    assert spi % hp.ppo_kwargs["batch_size"] == 0
 
 
 def test_size_flags_rescale_or_refuse_batch_size() -> None:
     from rfc_gym.sb3.train import load_hyperparams
 
+    hp = load_hyperparams("RFCHumanoid-Implicit-v0", overrides={"n_envs": 50, "n_steps": 100})
+    assert hp.ppo_kwargs["batch_size"] == 200  # the divisor of 5000 nearest 2048 × 5000 / 50 000 = 204.8
     hp = load_hyperparams("RFCHumanoid-Implicit-v0", overrides={"n_envs": 4, "n_steps": 256})
-    assert hp.ppo_kwargs["batch_size"] == 42  # round(2048 × 1024 / 50 000) = round(41.94)
+    batch = hp.ppo_kwargs["batch_size"]
+    assert 1024 % batch == 0 and abs(batch / (2048 * 1024 / 50_000) - 1) <= 0.25  # 32 (target 41.9)
     assert load_hyperparams("RFCHumanoid-Implicit-v0").ppo_kwargs["batch_size"] == 2048  # the paper's, untouched
     given = load_hyperparams("RFCHumanoid-Implicit-v0", overrides={"n_envs": 4, "n_steps": 256, "batch_size": 128})
     assert given.ppo_kwargs["batch_size"] == 128

@@ -261,14 +261,19 @@ def _rescale_batch_size(raw: dict[str, Any], yaml_entry: dict[str, Any], overrid
     """Keep the YAML's mini-batches per epoch when --n-envs / --n-steps change the samples per
     iteration and --batch-size is not given; refuse a batch larger than an iteration.
 
-    The paper's 50 000 samples in mini-batches of 2048 are ~24 mini-batches per epoch; 4 × 256
-    samples keep ~24 with mini-batches of 42 (SB3 would otherwise train one truncated batch of
-    1024 per epoch and warn).
+    The paper's 50 000 samples in mini-batches of 2048 are ~24 mini-batches per epoch; 50 × 100
+    samples keep 25 with mini-batches of 200 (a divisor of the iteration within ~25 % of
+    2048 × 5000 / 50 000 = 205; SB3 would otherwise train one truncated batch of 5000 per epoch
+    and warn).
     """
     spi = int(raw.get("n_envs", 1)) * int(raw.get("n_steps", 2048))
     yaml_spi = int(yaml_entry.get("n_envs", 1)) * int(yaml_entry.get("n_steps", 2048))
     if overrides.get("batch_size") is None and spi != yaml_spi and "batch_size" in raw:
-        raw["batch_size"] = max(2, min(spi, round(int(yaml_entry["batch_size"]) * spi / yaml_spi)))
+        target = int(yaml_entry["batch_size"]) * spi / yaml_spi
+        # A divisor of the iteration near the target (SB3 warns about, and trains, a truncated last
+        # mini-batch otherwise), else the target itself.
+        divisors = [d for d in range(2, spi + 1) if spi % d == 0 and 0.75 * target <= d <= 1.34 * target]
+        raw["batch_size"] = min(divisors, key=lambda d: abs(d - target)) if divisors else max(2, min(spi, round(target)))
     if int(raw.get("batch_size", 64)) > spi:
         raise ValueError(
             f"batch_size {raw['batch_size']} is larger than the {spi} samples of one iteration (n_envs "
