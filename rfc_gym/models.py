@@ -67,8 +67,10 @@ def resolve(name_or_path: str | os.PathLike) -> Path:
 def make_env(policy: Any, clip: str | None = None, n_envs: int = 1, seed: int = 0, regularize: bool = True,
              **env_kwargs: Any):
     """The VecEnv a :class:`~rfc_gym.sb3.loading.LoadedPolicy` acts in: its env id, clip and kwargs
-    (``env_kwargs`` on top), the residual regulariser where the env has a residual, its statistics."""
+    (``env_kwargs`` on top), the residual regulariser where the env has a residual (the reward of
+    training), SB3's Monitor, and its statistics."""
     import gymnasium as gym
+    from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
     import rfc_gym  # noqa: F401 - registers the ids
@@ -80,7 +82,7 @@ def make_env(policy: Any, clip: str | None = None, n_envs: int = 1, seed: int = 
         env = gym.make(policy.env_id, **kwargs)
         if regularize and getattr(env.unwrapped, "residual_mode", "none") != "none":
             env = ResidualRegularizer(env)
-        return env
+        return Monitor(env)  # episode returns / lengths for SB3's evaluate_policy
 
     venv: VecEnv = DummyVecEnv([thunk] * int(n_envs))
     venv.seed(seed)

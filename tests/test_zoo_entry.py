@@ -85,7 +85,7 @@ def test_optimize_sampler_keeps_rfcpolicy_network() -> None:
     optuna = pytest.importorskip("optuna")
     from rl_zoo3.hyperparams_opt import HYPERPARAMS_SAMPLER, sample_ppo_params
 
-    params = {"batch_size_pow": 6, "n_steps_pow": 8, "one_minus_gamma": 0.05, "one_minus_gae_lambda": 0.05,
+    params = {"batch_size_pow": 6, "n_steps_pow": 8, "one_minus_gamma": 0.02, "one_minus_gae_lambda": 0.05,
               "learning_rate": 3e-4, "ent_coef": 1e-6, "clip_range": 0.2, "n_epochs": 10, "max_grad_norm": 0.5,
               "net_arch": "tiny", "activation_fn": "tanh"}
     zoo_own = sample_ppo_params(optuna.trial.FixedTrial(params), 6, 1, {})
