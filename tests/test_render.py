@@ -275,3 +275,16 @@ def test_one_colour_scheme_everywhere(tmp_path: Path, cmu_env, humanoid08) -> No
     want = [round(c * 255) for c in scene.REF_SOLID_RGBA]
     packed = (want[0] << 24) | (want[1] << 16) | (want[2] << 8) | want[3]
     assert {int(c) for c in colors} == {packed}
+
+
+def test_vector_envs_and_render_mode(gl, cmu_env) -> None:
+    # SyncVectorEnv renders each sub-env; the fast vector env refuses render_mode, saying what works.
+    venv = gym.make_vec("RFCHumanoid-Implicit-v0", num_envs=2, vectorization_mode="sync", clip="cartwheel",
+                        render_mode="rgb_array", width=W, height=H)
+    venv.reset(seed=0)
+    frames = venv.render()
+    assert len(frames) == 2 and all(f.shape == (H, W, 3) for f in frames)
+    venv.close()
+    with pytest.raises(ValueError, match="vectorization_mode='sync'"):
+        gym.make_vec("RFCHumanoid-Implicit-v0", num_envs=2, vectorization_mode="vector_entry_point", clip="cartwheel",
+                     render_mode="rgb_array")

@@ -119,6 +119,11 @@ class RFCHumanoidVectorEnv(gym.vector.VectorEnv):
         self.autoreset_mode = mode
         self.vector_info_details = bool(vector_info_details)
         self.metadata = {**type(self).metadata, "autoreset_mode": mode}
+        if env_kwargs.get("render_mode") is not None:
+            raise ValueError(
+                f"render_mode={env_kwargs['render_mode']!r}: the fast vector env does not render. Render a single env "
+                "(gym.make(id, render_mode='rgb_array')), or vectorise with gym.make_vec(..., vectorization_mode='sync')."
+            )
         self.render_mode = None
 
         # Env 0 is a real single env: it validates the kwargs and owns the spaces, the reference
