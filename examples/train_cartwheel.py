@@ -37,13 +37,15 @@ from rfc_gym.sb3.vec_regularizer import VecResidualRegularizer
 
 ENV_ID = "RFCHumanoid-Implicit-v0"
 CLIP = "cartwheel"
-# Small default budget: 20 iterations of 50 envs × 80 steps = 80 000 samples.
-SMALL = {"timesteps": 80_000, "n_envs": 50, "n_steps": 80}
+# Small default budget: 20 iterations of 50 envs × 100 steps = 100 000 samples, in mini-batches of
+# 200 (25 per epoch, as the paper's 50 000 / 2048 ≈ 24).
+SMALL = {"timesteps": 100_000, "n_envs": 50, "n_steps": 100, "batch_size": 200}
 
 # ---------------------------------------------------------------- arguments
 parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
 parser.add_argument("--paper", action="store_true", help="the paper's budget: 2000 iterations × 50 000 samples")
 parser.add_argument("--timesteps", type=int, default=None, help="override the total samples")
+parser.add_argument("--n-envs", type=int, default=None, help="override the number of humanoids per iteration")
 parser.add_argument("--seed", type=int, default=0)
 parser.add_argument("--out", type=Path, default=Path("runs/example_cartwheel"))
 parser.add_argument("--threads", type=int, default=1,
@@ -53,11 +55,10 @@ args = parser.parse_args()
 
 # ---------------------------------------------------------------- hyper-parameters (from the YAML)
 hp = yaml.safe_load(find_config().read_text())[ENV_ID]
-n_envs = hp["n_envs"] if args.paper else SMALL["n_envs"]
+n_envs = args.n_envs or (hp["n_envs"] if args.paper else SMALL["n_envs"])
 n_steps = hp["n_steps"] if args.paper else SMALL["n_steps"]
 timesteps = args.timesteps or (int(float(hp["n_timesteps"])) if args.paper else SMALL["timesteps"])
-# Same number of mini-batches per epoch as the paper (50 000 / 2048 ≈ 24) at any iteration size.
-batch_size = round(hp["batch_size"] * n_envs * n_steps / (hp["n_envs"] * hp["n_steps"]))
+batch_size = min(hp["batch_size"] if args.paper else SMALL["batch_size"], n_envs * n_steps)
 set_random_seed(args.seed)
 
 # ---------------------------------------------------------------- environment stack

@@ -112,3 +112,19 @@ def test_readme_states_the_paper_budget() -> None:
     quick = text[text.index("## Quick start") : text.index("## ", text.index("## Quick start") + 5)]
     assert re.search(r"1e8|10⁸|100 million", quick) and "17 h" in quick
     assert "docs/frame.png" in text and (REPO / "docs" / "frame.png").is_file()
+
+
+def test_example_uses_public_api_and_writes_a_run_eval_accepts(tmp_path: Path, cmu_env) -> None:
+    import subprocess
+    import sys
+
+    example = REPO / "examples" / "train_cartwheel.py"
+    private = {m for m in imported_modules(example) if m.startswith("rfc_gym")
+               and (any(part.startswith("_") for part in m.split(".")) or m.startswith("rfc_gym.cli"))}
+    assert not private, f"the example imports private / CLI modules: {sorted(private)}"
+    out = tmp_path / "run"
+    proc = subprocess.run([sys.executable, str(example), "--timesteps", "400", "--n-envs", "4", "--out", str(out)],
+                          capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert {"model.zip", "vecnormalize.pkl", "checkpoint.json"} <= {p.name for p in out.iterdir()}
+    assert main(["eval", str(out), "--episodes", "1"]) == 0
