@@ -34,11 +34,19 @@
 # entry named exactly like --env: to train a preset there, copy it into a file of its own under
 # the env id (-conf that file). No preset is defined here until one is measured.
 # Periodic evaluation (frame 0, completion, MPJPE, residual; OUT/evaluations.jsonl): rfc-gym
-# train runs it every 5 iterations (--eval-every). With RL Zoo add to an entry
-#   callback:
-#     - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
-# (it reads the env id and clip from the training env; evaluations.jsonl goes to the TensorBoard
-# run folder, or to log_dir: DIR given among its kwargs).
+# train runs it every 5 iterations (--eval-every); RL Zoo runs it from the entry's callback list
+# below (it reads the env id and clip from the training env; evaluations.jsonl goes to the
+# TensorBoard run folder, or to log_dir: DIR given among its kwargs).
+# callback: RL Zoo adds the project's TensorBoard callback, so a Zoo run (with --tensorboard-log DIR)
+# logs the same rfc/* scalars as rfc-gym train: every reward term (rfc/reward_pose, ...,
+# rfc/reward_residual), rfc/residual_force_n, rfc/residual_torque_nm, rfc/episode_length,
+# rfc/unstable_rate. (rfc-gym train adds that callback itself and ignores this key.)
+# Hyperparameter search: RL Zoo's -optimize samples its own network sizes (net_arch tiny / small /
+# medium, tanh / relu) and drops policy_kwargs unless rfc_gym.sb3.zoo_sampler is imported:
+#   python -m rl_zoo3.train --algo ppo --env RFCHumanoid-Implicit-v0 \
+#       --gym-packages rfc_gym rfc_gym.sb3.zoo_sampler -conf zoo_configs/ppo.yml \
+#       --env-kwargs clip:"'cartwheel'" -optimize --n-trials 20 -n 2000000
+# keeps RFCPolicy's (512, 256) ReLU actor / critic and value_lr_ratio and samples the rest.
 # NB: floats in exponent notation need !!float (PyYAML reads a bare 5e-5 as a string).
 
 RFCHumanoid-Implicit-v0: &rfc_ppo
@@ -57,6 +65,9 @@ RFCHumanoid-Implicit-v0: &rfc_ppo
   ent_coef: 0.0
   normalize: "dict(norm_obs=True, norm_reward=False)"
   env_wrapper: rfc_gym.wrappers.residual_regularizer.ResidualRegularizer
+  callback:
+    - rfc_gym.sb3.callbacks.RFCTensorboardCallback
+    - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
 
 RFCHumanoid-Explicit-v0:
   <<: *rfc_ppo

@@ -142,18 +142,54 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Deterministic rollouts from reference frame 0 and from random frames, with the "
         "standard motion-imitation metrics.",
     )
-    e.add_argument("model", type=Path, metavar="RUN_DIR_OR_MODEL", help="rfc-gym train run folder, RL Zoo run folder or model .zip")
+    e.add_argument("model", type=Path, metavar="RUN_DIR_OR_MODEL",
+                   help="rfc-gym train run folder, shipped model (models/NAME), RL Zoo run folder, or a model .zip")
     e.add_argument("--clip", default=None, help="clip to imitate (default: the run's training clip)")
     e.add_argument("--episodes", type=_positive, default=5, help="episodes per start mode")
     e.add_argument("--seed", type=int, default=0, help="seed of the random start frames")
     e.add_argument("--env", choices=_TRAIN_ENV_IDS, default=None, help="env id (only for a bare model .zip)")
-    e.add_argument("--vec-normalize", type=Path, default=None, help="observation statistics .pkl (bare model only)")
+    e.add_argument("--vec-normalize", type=Path, default=None,
+                   help="observation statistics .pkl of a bare model .zip (checked to be of the same moment)")
+    e.add_argument("--no-normalize", action="store_true",
+                   help="raw observations: the policy was trained without VecNormalize")
     e.add_argument("--json", action="store_true", help="print JSON instead of a table")
     e.set_defaults(func=cmd_eval)
 
 
+def env_kwarg_names(env_id: str) -> list[str]:
+    """Constructor kwargs ``gym.make(env_id, ...)`` accepts (the synthesis ids: theirs and the RFC env's)."""
+    import inspect  # noqa: PLC0415
+
+    from rfc_gym.envs.humanoid_env import RFCHumanoidEnv  # noqa: PLC0415
+
+    names = [p for p in inspect.signature(RFCHumanoidEnv.__init__).parameters if p != "self"]
+    if env_id in rfc_gym.SYNTHESIS_ENV_IDS:
+        from rfc_gym.wrappers.kinematic_targets import make_synthesis_env  # noqa: PLC0415
+
+        names += [p.name for p in inspect.signature(make_synthesis_env).parameters.values()
+                  if p.kind is not inspect.Parameter.VAR_KEYWORD and p.name not in names]
+    return names
+
+
+def check_env_kwargs(env_id: str, kwargs: dict[str, Any]) -> None:
+    """Refuse an unknown env kwarg, naming the nearest valid ones (before anything is built)."""
+    import difflib  # noqa: PLC0415
+
+    valid = env_kwarg_names(env_id)
+    for key in kwargs:
+        if key not in valid:
+            near = difflib.get_close_matches(key, valid, n=3, cutoff=0.5)
+            hint = f"did you mean {' or '.join(near)}? " if near else ""
+            raise ValueError(
+                f"--env-kwarg {key}: {env_id} has no such constructor argument; {hint}valid: {', '.join(valid)} "
+                "(rfc_gym/envs/humanoid_env.py lists what each means)."
+            )
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     from rfc_gym.sb3.train import TrainConfig, synthesis_env_id, train  # noqa: PLC0415 - torch/SB3 only when needed
+
+    check_env_kwargs(synthesis_env_id(args.env) if args.cvae is not None else args.env, dict(args.env_kwarg))
 
     env_name = synthesis_env_id(args.env) if args.cvae is not None else args.env
     env_kwargs = dict(args.env_kwarg)
@@ -206,9 +242,10 @@ def format_value(value: Any) -> str:
 
 
 def eval_table(report: dict[str, Any], title: str | None = None) -> Table:
-    """A rich table: one row per metric, one column per start mode."""
+    """A rich table: one row per metric, one column per start mode; it fits 80 columns (the model's
+    path, which can be long, is not in it: :func:`eval_sources`)."""
     modes = list(report["results"])
-    table = Table(title=title or f"{report['env_id']} on {report['clip']} ({report['model']})")
+    table = Table(title=title or f"{report['env_id']} on {report['clip']}")
     table.add_column("metric")
     for mode in modes:
         table.add_column(mode, justify="right")
@@ -230,15 +267,22 @@ def training_clip(model: Path) -> str | None:
     return clip if isinstance(clip, str) else None
 
 
+def eval_sources(report: dict[str, Any]) -> str:
+    """Which files were evaluated: ``model: PATH`` and ``statistics: PATH`` lines."""
+    stats = report.get("statistics") or "none (raw observations)"
+    return f"model: {report.get('model_file') or report['model']}\nstatistics: {stats}"
+
+
 def cmd_eval(args: argparse.Namespace) -> int:
+    from rfc_gym.models import resolve  # noqa: PLC0415
     from rfc_gym.sb3.evaluate import evaluate, finite_or_none  # noqa: PLC0415
 
     trained = training_clip(args.model)
     other = args.clip is not None and trained is not None and args.clip != trained
     try:
         report = evaluate(
-            args.model, clip=args.clip, episodes=args.episodes, seed=args.seed, env_id=args.env,
-            vec_normalize=args.vec_normalize,
+            resolve(args.model), clip=args.clip, episodes=args.episodes, seed=args.seed, env_id=args.env,
+            vec_normalize=args.vec_normalize, normalize=not args.no_normalize,
         )
     except ValueError as exc:
         if other:
@@ -253,8 +297,10 @@ def cmd_eval(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(finite_or_none(report), indent=2))
     else:
+        console = Console()
         title = f"{report['env_id']} on {report['clip']} ({report['model']}" + (f", trained on {trained})" if other else ")")
-        Console().print(eval_table(report, title=title))
+        console.print(eval_table(report, title=title))
+        console.print(eval_sources(report), highlight=False, soft_wrap=True)
         print_first_crossings(args.model)
     return 0
 

@@ -109,9 +109,12 @@ REGULARIZER_WRAPPER = "rfc_gym.wrappers.residual_regularizer.ResidualRegularizer
 #: TensorBoard run name (SB3 appends _1, _2…; a resumed run continues the latest one).
 TB_LOG_NAME = "PPO"
 #: Zoo keys that describe the run rather than PPO's constructor.
+#: ("callback": RL Zoo's extra callbacks; rfc-gym train adds RFCTensorboardCallback itself.)
 _ZOO_RUN_KEYS = {"n_timesteps", "n_envs", "policy", "policy_kwargs", "normalize", "env_wrapper", "env_kwargs", "callback"}
 #: The only YAML ``callback`` rfc-gym train understands (it builds its own from --eval-every).
 EVAL_CALLBACK = "rfc_gym.sb3.eval_callback.ImitationEvalCallback"
+#: The YAML's TensorBoard callback for RL Zoo runs; rfc-gym train builds its own instead.
+TB_CALLBACK = "rfc_gym.sb3.callbacks.RFCTensorboardCallback"
 #: A preset name: the suffix of a YAML entry ``<ENV_ID>-<PRESET>``.
 _PRESET_RE = re.compile(r"^[A-Za-z0-9_]+$")
 #: Default number of iterations between periodic evaluations (``--eval-every``).
@@ -300,6 +303,31 @@ def _wrapper_entries(value: Any) -> list[tuple[str, dict[str, Any]]]:
     return out
 
 
+def _rescale_batch_size(raw: dict[str, Any], yaml_entry: dict[str, Any], overrides: dict[str, Any], path: Path) -> None:
+    """Keep the YAML's mini-batches per epoch when --n-envs / --n-steps change the samples per
+    iteration and --batch-size is not given; refuse a batch larger than an iteration.
+
+    The paper's 50 000 samples in mini-batches of 2048 are ~24 mini-batches per epoch; 50 × 100
+    samples keep 25 with mini-batches of 200 (a divisor of the iteration within ~25 % of
+    2048 × 5000 / 50 000 = 205; SB3 would otherwise train one truncated batch of 5000 per epoch
+    and warn).
+    """
+    spi = int(raw.get("n_envs", 1)) * int(raw.get("n_steps", 2048))
+    yaml_spi = int(yaml_entry.get("n_envs", 1)) * int(yaml_entry.get("n_steps", 2048))
+    if overrides.get("batch_size") is None and spi != yaml_spi and "batch_size" in raw:
+        target = int(yaml_entry["batch_size"]) * spi / yaml_spi
+        # A divisor of the iteration near the target (SB3 warns about, and trains, a truncated last
+        # mini-batch otherwise), else the target itself.
+        divisors = [d for d in range(2, spi + 1) if spi % d == 0 and 0.75 * target <= d <= 1.34 * target]
+        raw["batch_size"] = min(divisors, key=lambda d: abs(d - target)) if divisors else max(2, min(spi, round(target)))
+    if int(raw.get("batch_size", 64)) > spi:
+        raise ValueError(
+            f"batch_size {raw['batch_size']} is larger than the {spi} samples of one iteration (n_envs "
+            f"{raw.get('n_envs', 1)} x n_steps {raw.get('n_steps', 2048)}); pass --batch-size <= {spi} "
+            f"(or leave it out: it then keeps {path.name}'s mini-batches per epoch)."
+        )
+
+
 def load_hyperparams(
     env_id: str,
     config: str | os.PathLike | None = None,
@@ -308,6 +336,9 @@ def load_hyperparams(
 ) -> ZooHyperparams:
     """Read ``env_id``'s entry of the YAML (``<ENV_ID>-<PRESET>`` with ``preset``; or the
     fallback of :func:`hyperparams_entry`) and apply size overrides (None values are ignored).
+    When n_envs / n_steps change the samples per iteration and batch_size is not given,
+    batch_size is rescaled to keep the YAML's number of mini-batches per epoch; a batch_size
+    above the samples per iteration is refused.
 
     :raises ValueError: unknown env id or preset, an override of a non-size key, or a key we do
         not support.
@@ -336,6 +367,7 @@ def load_hyperparams(
             if int(value) < 1:
                 raise ValueError(f"{key} must be >= 1, got {value}.")
             raw[key] = int(value)
+    _rescale_batch_size(raw, table[entry], overrides or {}, path)
     unknown = set(raw) - _ZOO_RUN_KEYS - _PPO_KEYS
     if unknown:
         raise ValueError(
@@ -344,12 +376,14 @@ def load_hyperparams(
         )
     eval_callback_kwargs = None
     for name, kwargs in _wrapper_entries(raw.get("callback")):
-        eval_callback_kwargs = kwargs
+        if name == TB_CALLBACK:
+            continue  # rfc-gym train adds its own (with its timer)
         if name != EVAL_CALLBACK:
             raise ValueError(
                 f"{path} entry {entry!r} names callback {name!r}; rfc-gym train runs only its own "
-                f"({EVAL_CALLBACK}, set with --eval-every). Remove it or train with RL Zoo."
+                f"({TB_CALLBACK}, and {EVAL_CALLBACK} set with --eval-every). Remove it or train with RL Zoo."
             )
+        eval_callback_kwargs = kwargs
     env_kwargs = raw.get("env_kwargs") or {}
     if not isinstance(env_kwargs, dict):
         raise ValueError(f"{path} entry {entry!r}: env_kwargs must be a mapping (KEY: VALUE), got {env_kwargs!r}.")
@@ -395,7 +429,7 @@ def load_hyperparams(
 
 def _fast_vec_env_factory() -> Any | None:
     try:
-        module = importlib.import_module("rfc_gym.envs.vector")
+        module = importlib.import_module("rfc_gym.sb3.vec_env")
     except ImportError:
         return None
     return getattr(module, "make_sb3_vec_env", None)
@@ -406,7 +440,7 @@ def make_train_env(
 ) -> VecEnv:
     """The base (unwrapped) vector env of the rollout: THE place that picks the implementation.
 
-    :param kind: ``"fast"`` the RFC vector env (``rfc_gym.envs.vector.make_sb3_vec_env``),
+    :param kind: ``"fast"`` the RFC vector env (``rfc_gym.sb3.vec_env.make_sb3_vec_env``),
         ``"dummy"`` / ``"subproc"`` SB3's DummyVecEnv / SubprocVecEnv over ``gym.make(env_id)``,
         ``"auto"`` fast when available and the id is an RFC (mocap) id, else dummy. The
         synthesis ids wrap a Gymnasium env (the CVAE proposes each env's reference), which the
@@ -424,7 +458,7 @@ def make_train_env(
     fast = _fast_vec_env_factory() if kind in ("auto", "fast") and env_id in ENV_IDS else None
     if kind == "fast" and fast is None:
         raise ValueError(
-            "the fast RFC vector env (rfc_gym.envs.vector.make_sb3_vec_env) is not available in this "
+            "the fast RFC vector env (rfc_gym.sb3.vec_env.make_sb3_vec_env) is not available in this "
             "install; use --vec-env dummy or subproc."
         )
     if fast is not None:
