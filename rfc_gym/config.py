@@ -25,7 +25,17 @@ class JointSpec:
 
 
 def torque_limit_for(kp: float) -> float:
-    """Torque limit (N·m) by gain: 0.2·kp, kept within the paper's 50–200 N·m."""
+    """Torque limit (N·m) by gain: 0.2·kp, kept within the paper's 50–200 N·m.
+
+    Checked against what the clips need (``benchmarks/feasibility.py``: inverse dynamics of each
+    retargeted reference with the floor's contact forces chosen within their friction cones;
+    BENCHMARKS.md, "Feasibility"): on the cartwheel the 95th percentile of |τ| is 115 N·m at the
+    hips, 126 at the knees, 69 at the ankles, 106 along the spine (limits 200, 200, 160, 200) and
+    0–4 % of hinge-frames exceed their limit in any group; the backflip's are 132 / 151 / 62 /
+    132. So the paper's limits suffice for the joints; what the body cannot do is on the root
+    (cartwheel: 20 N median, 190 N at p95; backflip 33 N and 1 642 N at take-off and landing),
+    which is the residual's job.
+    """
     return min(200.0, max(50.0, 0.2 * kp))
 
 

@@ -138,8 +138,13 @@ def test_zoo_run_folder_reads_clip_and_env_kwargs(zoo_run: Path, tmp_path: Path)
                            ("vec_normalize", zoo_run / ZOO_ENV_ID / "vecnormalize.pkl", "vec_normalize_it000001.pkl")):
         shutil.copyfile(src, ours / "checkpoints" / name)
         files[key] = {"path": f"checkpoints/{name}", "sha256": hashlib.sha256(src.read_bytes()).hexdigest()}
+    data = json.loads(__import__("zipfile").ZipFile(zoo_run / f"{ZOO_ENV_ID}.zip").read("data"))
+    spaces = gym.make(ZOO_ENV_ID, **ZOO_KWARGS)
     (ours / "checkpoint.json").write_text(json.dumps({
         "format": MANIFEST_FORMAT, "env_id": ZOO_ENV_ID, "clip": ZOO_KWARGS["clip"], "env_kwargs": ZOO_KWARGS,
+        "seed": 0, "n_envs": int(data["n_envs"]), "n_steps": int(data["n_steps"]), "batch_size": int(data["batch_size"]),
+        "total_timesteps": int(data["num_timesteps"]), "num_timesteps": int(data["num_timesteps"]), "iteration": 1,
+        "obs_shape": list(spaces.observation_space.shape), "action_shape": list(spaces.action_space.shape),
         "files": files}))
     rfc_report = evaluate(ours, episodes=2, seed=3)
     for mode in ("frame0", "random"):

@@ -215,8 +215,11 @@ def test_rgb_array_draws_residual_arrows_and_caption(gl, cmu_env) -> None:
         near = np.abs(rows - (start[0] + tip[0]) / 2) < 12
         lo, hi = sorted((start[1], tip[1]))
         assert hi - lo > 30  # a long arrow in pixels
-        assert cols[near].max() == pytest.approx(hi, abs=4) or cols[near].min() == pytest.approx(lo, abs=4)
-        assert (cols[near].max() - cols[near].min()) == pytest.approx(hi - lo, rel=0.25)
+        # (8 px: the arrow starts inside the torso, which hides its first pixels, and its cone's tip
+        # is thinner than the red mask's threshold.)
+        assert cols[near].max() == pytest.approx(hi, abs=8) or cols[near].min() == pytest.approx(lo, abs=8)
+        # The torso hides up to a third of the arrow from this camera at this frame.
+        assert (cols[near].max() - cols[near].min()) == pytest.approx(hi - lo, rel=0.35)
         # The caption names the clip, the frame and the last reward, top left.
         from rfc_gym.envs.rendering import caption_lines
 

@@ -49,7 +49,10 @@ def main(argv: list[str] | None = None) -> int:
     ``RFC_GYM_TRACEBACK=1`` to see one for an unexpected error).
     """
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # argparse printed its usage error (or --help): return its status
+        return int(exc.code) if isinstance(exc.code, int) else (0 if exc.code is None else 2)
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:

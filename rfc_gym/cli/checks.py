@@ -60,7 +60,7 @@ def validate_out_path(path: str | os.PathLike, suffix: str | None = None, what: 
         example = f", e.g. {p / ('out' + suffix)}" if suffix else ""
         raise ValueError(f"{_label(what, text)} is a folder; give a file name inside it{example}")
     if suffix is not None and p.suffix.lower() != suffix.lower():
-        raise ValueError(f"{_label(what, text)}: the file must end in {suffix} (e.g. {p.with_suffix(suffix)})")
+        raise ValueError(f"{_label(what, text)}: the file must end in {suffix}: name it e.g. {p.with_suffix(suffix).name}")
     _check_parents(p, text, what)
     if p.exists() and not os.access(p, os.W_OK):
         raise ValueError(f"{_label(what, text)} exists and is not writable; choose another path")

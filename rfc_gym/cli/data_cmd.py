@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from rich import box
 from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
@@ -103,7 +104,10 @@ def _clip_row(name: str, data_dir: str | None) -> tuple[dict[str, Any], ClipSour
         "present": source.amc_path is not None,
         "path": str(source.amc_path) if source.amc_path else None,
         "root": _root_of(source.amc_path, source.amc_relpath),
-        "frames_120hz": None,
+        "capture_fps": source.capture_fps,
+        "segment": list(source.frames) if source.frames is not None else None,
+        "amc_frames": None,
+        "file_frames_30hz": None,
         "frames_30hz": None,
         "duration_s": None,
         "error": None,
@@ -112,12 +116,16 @@ def _clip_row(name: str, data_dir: str | None) -> tuple[dict[str, Any], ClipSour
         from rfc_gym.mocap.amc import read_amc  # lazy: parsing is only needed when files exist
 
         try:
-            n120 = int(read_amc(source.amc_path).num_frames)
+            n_amc = int(read_amc(source.amc_path).num_frames)
         except Exception as exc:  # a broken file is reported in the table, not a crash
             row["error"] = str(exc)
         else:
-            n30 = num_reference_frames(n120)
-            row["frames_120hz"] = n120
+            whole = num_reference_frames(n_amc, source.capture_fps)
+            first, last = source.frames if source.frames is not None else (0, None)
+            last = whole - 1 if last is None else last
+            n30 = last - first + 1
+            row["amc_frames"] = n_amc
+            row["file_frames_30hz"] = whole
             row["frames_30hz"] = n30
             # Time from the first to the last reference frame: what a policy can track.
             row["duration_s"] = round(max(n30 - 1, 0) / REFERENCE_FPS, 3)
@@ -179,40 +187,47 @@ def cmd_list(args: argparse.Namespace) -> int:
     for root in roots:
         console.print(f"  {escape(root)}", highlight=False)
 
-    table = Table(title=f"Clips (frames at {REFERENCE_FPS} Hz)")
+    table = Table(title=f"Clips: the original RFC segments, frames at {REFERENCE_FPS} Hz", box=box.SIMPLE_HEAD, pad_edge=False)
     for col, justify in (
         ("name", "left"),
         ("CMU id", "left"),
+        ("fps", "right"),
+        ("segment", "right"),
         ("frames", "right"),
-        ("duration (s)", "right"),
+        ("s", "right"),
         ("reward", "left"),
         ("present", "left"),
-        ("found in data root", "left"),
     ):
-        # A root folds onto several lines rather than being cut: the location is the point.
-        table.add_column(col, justify=justify, overflow="fold")  # type: ignore[arg-type]
+        table.add_column(col, justify=justify, no_wrap=True)  # type: ignore[arg-type]
     for r in clip_rows:
         frames = str(r["frames_30hz"]) if r["frames_30hz"] is not None else "-"
         duration = f"{r['duration_s']:.2f}" if r["duration_s"] is not None else "-"
-        where = r["root"] or "not found"
+        segment = f"{r['segment'][0]}–{r['segment'][1]}" if r["segment"] else "all"
+        present = "yes" if r["present"] else "no"
         if r["error"]:
-            frames, where = "unreadable", f"{r['path']}: {r['error']}"
+            frames, present = "unreadable", "broken"
         table.add_row(
-            r["name"], r["cmu_id"], frames, duration, r["reward_kind"],
-            "yes" if r["present"] else "no", escape(where),
+            r["name"], r["cmu_id"], f"{r['capture_fps']:g}", segment, frames, duration, r["reward_kind"], present,
         )
     console.print(table)
+    # Locations below the table rather than in a column: a path would not fit 80 columns.
+    for root in dict.fromkeys(r["root"] for r in clip_rows if r["root"]):
+        names = ", ".join(r["name"] for r in clip_rows if r["root"] == root)
+        console.print(f"  found in {escape(root)}: {names}", highlight=False, soft_wrap=True)
+    for r in clip_rows:
+        if r["error"]:
+            console.print(f"  {r['name']}: {escape(str(r['path']))}: {escape(r['error'])}", highlight=False, soft_wrap=True)
 
-    skel = Table(title=f"Skeletons (default {DEFAULT_SKELETON})")
-    for col in ("subject", "used by", "present", "found in data root"):
+    skel = Table(title=f"Skeletons (default {DEFAULT_SKELETON})", box=box.SIMPLE_HEAD, pad_edge=False)
+    for col in ("subject", "used by", "present"):
         skel.add_column(col, overflow="fold")
     for r in skel_rows:
         label = r["subject"] + (" (default)" if r["default"] else "")
-        skel.add_row(
-            label, ", ".join(r["used_by"]) or "-", "yes" if r["present"] else "no",
-            escape(r["root"] or "not found"),
-        )
+        skel.add_row(label, ", ".join(r["used_by"]) or "-", "yes" if r["present"] else "no")
     console.print(skel)
+    for r in skel_rows:
+        if r["path"]:
+            console.print(f"  {r['subject']}: {escape(r['path'])}", highlight=False, soft_wrap=True)
 
     if not all(r["present"] for r in clip_rows):
         console.print("Missing clips: run `rfc-gym data fetch NAME` or set RFC_GYM_DATA_DIR.")
@@ -224,20 +239,32 @@ def cmd_list(args: argparse.Namespace) -> int:
 # --------------------------------------------------------------------- data list --check
 # The defects of the raw data and their repair (rfc_gym.mocap.reference.check_clip), per clip.
 
-# check_clip key → column header.
-_CHECK_COLUMNS = {
-    "frames_30hz": "frames",
-    "angles_out_of_range": "angles out\nof range",
-    "max_excess_deg": "max excess\n(deg)",
-    "fixed_by_equivalent": "fixed by\nequivalent",
-    "clipped": "clipped",
-    "max_clip_deg": "max clip\n(deg)",
-    "penetration_max_m": "deepest\nfloor pen. (m)",
-    "penetration_frame": "at\nframe",
-    "penetration_body": "body",
-    "lifted_frames": "lifted\nframes",
-    "first_frame_foot_height_m": "frame-0\nfoot (m)",
+# check_clip key → column header (two tables, so that each fits 80 columns).
+_CHECK_TABLES = {
+    "Angles and spikes": {
+        "frames_30hz": "frames",
+        "angles_out_of_range": "angles\nout of\nrange",
+        "fixed_by_equivalent": "fixed\nby\nequiv.",
+        "clipped": "clip-\nped",
+        "max_clip_deg": "max\nclip\n(deg)",
+        "spikes_repaired": "spikes\nfixed",
+        "max_hinge_speed_rad_s": "max\nhinge\nrad/s",
+    },
+    "Floor, balance and free fall": {
+        "flight_accelerations": "flight COM\nacc. (m/s²)",
+        "support_sole_height_max_m": "sole\nheight\nmax (m)",
+        "support_sole_tilt_max_deg": "sole\ntilt\nmax (°)",
+        "still_com_offset_max_m": "still COM\noff soles\n(m)",
+        "penetration_max_m": "floor\npen.\n(m)",
+        "lifted_frames": "lifted\nframes",
+    },
 }
+
+
+def _cell(key: str, value: Any) -> str:
+    if key == "flight_accelerations":
+        return "no flight" if not value else ", ".join(f"{v:.1f}" for v in value)
+    return str(value)
 
 
 def _run_checks(sources: tuple[ClipSource, ...], data_dir: str | None) -> tuple[dict[str, Any], int]:
@@ -259,19 +286,28 @@ def _run_checks(sources: tuple[ClipSource, ...], data_dir: str | None) -> tuple[
 
 
 def _print_checks(console: Console, checks: dict[str, Any]) -> None:
-    table = Table(title="Raw-data defects and their repair (rfc_gym/mocap/reference.py)")
-    table.add_column("clip")
-    for header in _CHECK_COLUMNS.values():
-        table.add_column(header, justify="right")
+    for title, columns in _CHECK_TABLES.items():
+        table = Table(title=f"{title} (rfc_gym/mocap/reference.py)", box=box.SIMPLE_HEAD, pad_edge=False)
+        table.add_column("clip")
+        for header in columns.values():
+            table.add_column(header, justify="right")
+        for name, report in checks.items():
+            if "error" in report or "skipped" in report:
+                table.add_row(escape(name), escape(str(report.get("error") or report.get("skipped"))))
+                continue
+            table.add_row(escape(name), *(escape(_cell(k, report.get(k, ""))) for k in columns))
+        console.print(table)
     for name, report in checks.items():
-        if "error" in report or "skipped" in report:
-            table.add_row(escape(name), escape(str(report.get("error") or report.get("skipped"))))
-            continue
-        table.add_row(escape(name), *(escape(str(report.get(k, ""))) for k in _CHECK_COLUMNS))
-    console.print(table)
+        if report.get("free_fall_warning"):
+            console.print(
+                f"warning: {name}: a flight phase falls at {_cell('flight_accelerations', report['flight_accelerations'])}"
+                " m/s², far from −9.81: is the capture rate right? (capture_fps=, 'data list' shows it)"
+            )
     console.print(
         "Angles outside a joint's range are replaced by an equivalent Euler triple inside it where "
-        "one exists, else clipped; frames with a body below the floor are lifted by a smooth bump."
+        "one exists, else clipped; one-frame glitches are interpolated away; the clip is placed on "
+        "its supports and retargeted (flat soles, balance where the performer stood still); what "
+        "still penetrates the floor is lifted by a smooth bump."
     )
 
 

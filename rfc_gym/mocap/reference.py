@@ -441,23 +441,44 @@ def load_reference(
     return ref
 
 
+#: ``data list --check`` warns when a flight phase's COM acceleration is this far from −g (fraction).
+FREE_FALL_TOLERANCE = 0.25
+GRAVITY = 9.81
+
+
 def check_clip(clip, skeleton=None, data_dir=None) -> dict:
-    """Defects found in the raw data of ``clip`` and how they were handled (for ``data list --check``)."""
+    """Defects found in the raw data of ``clip``, how they were handled, and whether the result
+    is physically plausible (for ``data list --check``): angle repairs, one-frame spikes, the
+    supports after retargeting, and the free fall of every flight phase (a clip read at the wrong
+    capture rate falls at a multiple of g)."""
+    from rfc_gym.mocap.supports import flight_phases  # noqa: PLC0415 - only for the report
+
     ref = load_reference(clip, skeleton=skeleton, data_dir=data_dir)
-    a, g = ref.report["angles"], ref.report["ground"]
+    a, g, sp = ref.report["angles"], ref.report["ground"], ref.report.get("spikes", {})
+    hum = build_humanoid(read_asf(ref.skeleton_path))
+    flights = flight_phases(hum.model, ref.qpos, ref.fps)
+    bad = [f for f in flights if abs(-f["acceleration"] / GRAVITY - 1.0) > FREE_FALL_TOLERANCE]
     return {
         "clip": ref.clip_name,
+        "capture_fps": ref.report.get("capture_fps"),
+        "segment": ref.report.get("segment"),
         "frames_30hz": ref.num_frames,
         "angles_out_of_range": a["values_out_of_range"],
         "max_excess_deg": round(a["max_excess_deg"], 1),
         "fixed_by_equivalent": a["fixed_by_equivalent"],
         "clipped": a["clipped"],
         "max_clip_deg": round(a["max_clip_deg"], 1),
-        "penetration_max_m": g["penetration_max_m"],
-        "penetration_frame": g["penetration_frame"],
-        "penetration_body": g["penetration_body"],
-        "lifted_frames": g["lifted_frames"],
-        "first_frame_foot_height_m": g["first_frame_foot_height_m"],
+        "spikes_repaired": len(sp.get("spikes", [])),
+        "spike_frames": sp.get("frames", 0),
+        "max_hinge_speed_rad_s": round(float(np.abs(ref.qvel[:, 6:]).max(initial=0.0)), 1),
+        "flight_accelerations": [f["acceleration"] for f in flights],
+        "free_fall_warning": bool(bad),
+        "flat_support_frames": g.get("flat_support_frames"),
+        "support_sole_height_max_m": g.get("support_sole_height_max_m"),
+        "support_sole_tilt_max_deg": g.get("support_sole_tilt_max_deg"),
+        "still_com_offset_max_m": g.get("still_com_offset_max_m"),
+        "penetration_max_m": g.get("penetration_max_m"),
+        "lifted_frames": g.get("lifted_frames", 0) + g.get("retarget_lifted_frames", 0),
     }
 
 

@@ -678,10 +678,10 @@ def train(cfg: TrainConfig) -> TrainResult:
     if cfg.resume and not Path(cfg.out_dir).is_dir():
         read_checkpoint(cfg.out_dir)  # raises "no checkpoint in …" without creating the folder
     with run_lock(cfg.out_dir):
-        return _train_locked(cfg)
+        return _train_locked(cfg, clock)
 
 
-def _train_locked(cfg: TrainConfig) -> TrainResult:
+def _train_locked(cfg: TrainConfig, clock: RunClock) -> TrainResult:
     threads_cb = phase_threads_callback(cfg)
     if cfg.threads is not None:
         th.set_num_threads(int(cfg.threads))  # env construction and the first rollout
