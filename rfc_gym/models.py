@@ -115,11 +115,21 @@ def load(name_or_path: str | os.PathLike, clip: str | None = None, n_envs: int =
     return policy.model, env
 
 
-def package(run_dir: str | os.PathLike, out_dir: str | os.PathLike, notes: str = "") -> Path:
+def package(
+    run_dir: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    notes: str = "",
+    commit: str | None = None,
+    eval_report: dict | None = None,
+) -> Path:
     """Make a shipped model folder ``out_dir`` from the latest checkpoint of an ``rfc-gym train`` run.
 
     Copies the verified model and statistics (each written atomically) and writes manifest.json
-    last (atomically). Returns the manifest path.
+    last (atomically). The manifest carries the env id, clip, env kwargs, recipe (hyperparams),
+    seed, samples, the run's wall-clock (``train_wall_s``) and its periodic evaluation summary
+    (first crossings of the targets), the commit it was trained from and, if given, an
+    ``rfc-gym eval --json`` report of the checkpoint (``eval``: what the shipped-model test
+    compares against). Returns the manifest path.
     """
     from rfc_gym._atomic import atomic_path, atomic_write_text
     from rfc_gym.mocap.data import sha256_file
@@ -139,9 +149,12 @@ def package(run_dir: str | os.PathLike, out_dir: str | os.PathLike, notes: str =
     manifest = {
         "format": 1,
         **{k: m.get(k) for k in ("env_id", "clip", "cvae", "env_kwargs", "num_timesteps", "iteration", "seed",
-                                  "hyperparams", "compute_dtype", "rfc_gym_version")},
+                                  "hyperparams", "hyperparams_entry", "preset", "compute_dtype", "rfc_gym_version",
+                                  "train_wall_s", "evaluation")},
         "source_run": str(Path(run_dir).resolve()),
+        "commit": commit,
         "notes": notes,
+        "eval": eval_report,
         "files": files,
     }
     path = out / "manifest.json"

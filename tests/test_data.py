@@ -13,6 +13,8 @@ from pathlib import Path
 
 import pytest
 
+from conftest import SEGMENTS
+
 import rfc_gym.cli
 from rfc_gym.mocap.data import cache_root, data_roots, find_data_file, sha256_file
 from rfc_gym.mocap.errors import DataNotFoundError
@@ -250,14 +252,18 @@ def test_data_list_json_reports_all_clips_with_independent_frame_counts(monkeypa
     for name, cmu_id in CLIP_IDS.items():
         r = rows[name]
         amc = SHARED / "subjects" / cmu_id[:2] / f"{cmu_id}.amc"
-        n120 = count_frames_120hz(amc)
+        n_amc = count_frames_120hz(amc)
+        fps, first, last = SEGMENTS[name]
         assert r["cmu_id"] == cmu_id and r["present"] and r["path"] == str(amc)
         assert r["root"] == str(SHARED)
-        assert r["frames_120hz"] == n120
-        assert r["frames_30hz"] == len(range(0, n120, 4))
-        assert r["duration_s"] == pytest.approx((len(range(0, n120, 4)) - 1) / 30, abs=1e-3)
-    # Hand value for the cartwheel: 23433 lines = 3 header + 781 frames x 30 lines.
-    assert rows["cartwheel"]["frames_120hz"] == 781 and rows["cartwheel"]["frames_30hz"] == 196
+        assert (r["capture_fps"], r["segment"]) == (fps, [first, last])
+        assert r["amc_frames"] == n_amc
+        assert r["file_frames_30hz"] == len(range(0, n_amc, fps // 30))
+        assert r["frames_30hz"] == last - first + 1
+        assert r["duration_s"] == pytest.approx((last - first) / 30, abs=1e-3)
+    # Hand value for the cartwheel file: 23433 lines = 3 header + 781 frames x 30 lines.
+    assert rows["cartwheel"]["amc_frames"] == 781 and rows["cartwheel"]["file_frames_30hz"] == 196
+    assert rows["cartwheel"]["frames_30hz"] == 85
     skel = {s["subject"]: s for s in report["skeletons"]}
     assert skel["08"]["present"] and skel["08"]["default"] and skel["01"]["present"]
     assert not skel["90"]["present"] and not skel["05"]["present"] and not skel["88"]["present"]
@@ -270,8 +276,10 @@ def test_data_list_table(monkeypatch, capsys):
     out = capsys.readouterr().out
     for name, cmu_id in CLIP_IDS.items():
         line = next(l for l in out.splitlines() if f" {name} " in l)
-        assert cmu_id in line and " yes " in line and str(SHARED) in line
-    assert re.search(r"cartwheel\s*│\s*90_02\s*│\s*196\s*│\s*6\.50\s*│\s*world", out)
+        assert cmu_id in line and " yes " in line
+    assert f"found in {SHARED}" in out
+    assert re.search(r"cartwheel\s+90_02\s+120\s+66–150\s+85\s+2\.80\s+world", out)
+    assert re.search(r"backflip\s+88_01\s+60\s+0–100\s+101\s+3\.33\s+world", out)
 
 
 def test_data_list_nothing_present(monkeypatch, capsys):
