@@ -301,3 +301,29 @@ def zoo_run(cmu_env, tmp_path_factory):
     proc = subprocess.run(cmd, cwd=logs.parent, env=env, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     return logs / "ppo" / f"{ZOO_ENV_ID}_1"
+
+
+# ------------------------------------------------------------------------ tiny training runs
+
+
+def tiny_train_config(out, **kw):
+    """A ``TrainConfig`` of the smallest real run: 2 envs × 16 steps per iteration (32 samples),
+    mini-batch 32, a checkpoint every iteration, no TensorBoard, single-threaded, DummyVecEnv."""
+    from rfc_gym.sb3.train import TrainConfig
+
+    base = dict(
+        env_id="RFCHumanoid-Implicit-v0", clip="cartwheel", out_dir=out, n_envs=2, n_steps=16, batch_size=32,
+        checkpoint_every=1, progress_bar=False, tensorboard=False, verbose=0, threads=1, update_threads=1,
+        vec_env="dummy",
+    )
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def copy_run(run: Path, tmp_path: Path) -> Path:
+    """A writable copy of a finished run folder (tests that damage a run work on a copy)."""
+    import shutil
+
+    dst = tmp_path / "run"
+    shutil.copytree(run, dst)
+    return dst

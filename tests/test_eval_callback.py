@@ -40,6 +40,7 @@ from rfc_gym.sb3.eval_callback import (  # noqa: E402
 )
 from rfc_gym.sb3.evaluate import evaluate  # noqa: E402
 from rfc_gym.sb3.train import TrainConfig, train  # noqa: E402
+from conftest import tiny_train_config as tiny  # noqa: E402
 
 ENV_ID = "RFCHumanoid-Implicit-v0"
 CLIP = "cartwheel"
@@ -47,14 +48,6 @@ N_ENVS, N_STEPS, BATCH = 2, 16, 32
 PER_ITER = N_ENVS * N_STEPS
 
 
-def tiny(out: Path, **kw) -> TrainConfig:
-    base = dict(
-        env_id=ENV_ID, clip=CLIP, out_dir=out, n_envs=N_ENVS, n_steps=N_STEPS, batch_size=BATCH,
-        checkpoint_every=1, progress_bar=False, tensorboard=False, verbose=0, threads=1, update_threads=1,
-        vec_env="dummy",
-    )
-    base.update(kw)
-    return TrainConfig(**base)
 
 
 # ------------------------------------------------------------------ targets, by hand

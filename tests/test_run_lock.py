@@ -31,6 +31,7 @@ import rfc_gym.cli  # noqa: E402
 from rfc_gym.sb3.checkpoint import MANIFEST_NAME, CheckpointError  # noqa: E402
 from rfc_gym.sb3.run_lock import LOCK_NAME, RunLockedError, lock_holder, run_lock  # noqa: E402
 from rfc_gym.sb3.train import TrainConfig, train  # noqa: E402
+from conftest import copy_run, tiny_train_config as tiny  # noqa: E402
 
 ENV_ID = "RFCHumanoid-Implicit-v0"
 PER_ITER = 32
@@ -38,14 +39,6 @@ PER_ITER = 32
 pytestmark = pytest.mark.usefixtures("cmu_env")
 
 
-def tiny(out: Path, **kw) -> TrainConfig:
-    base = dict(
-        env_id=ENV_ID, clip="cartwheel", out_dir=out, n_envs=2, n_steps=16, batch_size=32,
-        checkpoint_every=1, progress_bar=False, tensorboard=False, verbose=0, threads=1, update_threads=1,
-        vec_env="dummy",
-    )
-    base.update(kw)
-    return TrainConfig(**base)
 
 
 @pytest.fixture(scope="module")
@@ -55,10 +48,6 @@ def finished_run(tmp_path_factory, cmu_env) -> Path:
     return out
 
 
-def copy_run(run: Path, tmp_path: Path) -> Path:
-    dst = tmp_path / "run"
-    shutil.copytree(run, dst)
-    return dst
 
 
 def _python(code: str) -> subprocess.Popen:

@@ -26,6 +26,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv  # noqa: E402
 
 from rfc_gym.sb3.checkpoint import MANIFEST_NAME, CheckpointError, check_model_zip, read_checkpoint  # noqa: E402
 from rfc_gym.sb3.train import TrainConfig, find_config, train  # noqa: E402
+from conftest import copy_run, tiny_train_config as tiny  # noqa: E402
 
 ENV_ID = "RFCHumanoid-Implicit-v0"
 CLIP = "cartwheel"
@@ -37,14 +38,6 @@ PER_ITER = N_ENVS * N_STEPS  # 32 samples per iteration
 RMS_EPS = 1e-4
 
 
-def tiny(out: Path, **kw) -> TrainConfig:
-    base = dict(
-        env_id=ENV_ID, clip=CLIP, out_dir=out, n_envs=N_ENVS, n_steps=N_STEPS, batch_size=BATCH,
-        checkpoint_every=1, progress_bar=False, tensorboard=False, verbose=0, threads=1, update_threads=1,
-        vec_env="dummy",
-    )
-    base.update(kw)
-    return TrainConfig(**base)
 
 
 def obs_count(path: Path) -> float:
@@ -60,10 +53,6 @@ def one_iteration_run(tmp_path_factory, cmu_env) -> Path:
     return out
 
 
-def copy_run(run: Path, tmp_path: Path) -> Path:
-    dst = tmp_path / "run"
-    shutil.copytree(run, dst)
-    return dst
 
 
 def cli(argv: list[str]) -> int:

@@ -96,18 +96,17 @@ def clean_runs(flags: np.ndarray) -> np.ndarray:
         if 1 < b - a <= MAX_GAP + 1:
             f[a:b] = True
     out = np.zeros(n, dtype=bool)
-    t = 0
-    while t < n:
-        if not f[t]:
-            t += 1
-            continue
-        e = t
-        while e + 1 < n and f[e + 1]:
-            e += 1
+    for t, e in runs(f):
         if e - t + 1 >= MIN_RUN:
             out[t : e + 1] = True
-        t = e + 1
     return out
+
+
+def runs(flags: np.ndarray) -> list[tuple[int, int]]:
+    """The runs of consecutive True frames of a 1-D bool array, as (first, last), inclusive."""
+    f = np.concatenate([[False], np.asarray(flags, dtype=bool), [False]])
+    edges = np.flatnonzero(f[1:] != f[:-1])
+    return [(int(a), int(b) - 1) for a, b in zip(edges[::2], edges[1::2])]
 
 
 def detect_supports(model: mujoco.MjModel, qpos: np.ndarray, fps: float) -> dict:
@@ -286,14 +285,7 @@ def flight_phases(model: mujoco.MjModel, qpos: np.ndarray, fps: float) -> list[d
         com_z[t] = data.subtree_com[1, 2]
         air[t] = min(geoms.lowest(data, g)[2] for g in geoms.body_geoms) > FLIGHT_CLEARANCE
     out = []
-    t = 0
-    while t < T:
-        if not air[t]:
-            t += 1
-            continue
-        e = t
-        while e + 1 < T and air[e + 1]:
-            e += 1
+    for t, e in runs(air):
         if e - t + 1 >= MIN_FLIGHT_FRAMES:
             apex = t + int(np.argmax(com_z[t : e + 1]))
             lo, hi = max(t, apex - APEX_HALF_WIDTH), min(e, apex + APEX_HALF_WIDTH)
@@ -301,5 +293,4 @@ def flight_phases(model: mujoco.MjModel, qpos: np.ndarray, fps: float) -> list[d
                 times = np.arange(lo, hi + 1) / fps
                 c2 = np.polyfit(times, com_z[lo : hi + 1], 2)[0]
                 out.append({"first": int(t), "last": int(e), "acceleration": round(float(2.0 * c2), 2)})
-        t = e + 1
     return out
