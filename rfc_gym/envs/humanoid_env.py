@@ -18,10 +18,11 @@ data_dir                  None             extra CMU data root (see ``rfc-gym da
 reward                    None             "world" (DeepMimic) or "local" (EgoPose); None: the
                                            clip's registry default
 residual                  (set by the id)  "implicit", "explicit" or "none"
-residual_scale            1000.0           wrench = action × scale (N, N·m); 1000 so that |a| = 1
-                                           holds 1.7× the body's weight (578 N), as the paper's
-                                           unclipped ×100 output could; the regulariser scores
-                                           the wrench in the paper's units (N / 100) regardless
+residual_scale            100.0            wrench = action × scale (N, N·m), the paper's unit
+residual_bound            10.0             Box bound of the wrench components (action units):
+                                           ±1000 N holds 1.7× the body's weight (578 N), as the
+                                           paper's never-clipped output could; joint targets and
+                                           contact points stay in [-1, 1]
 residual_bodies           None             Explicit: body names (default: every body)
 contact_scale             1.0              Explicit: contact point = action × scale (m, body frame)
 frame_skip                15               physics steps (1/450 s) per env step (30 Hz)
@@ -79,6 +80,7 @@ from gymnasium.error import ResetNeeded
 
 from rfc_gym.config import DEFAULT_HUMANOID, REWARDS, HumanoidConfig, RewardSpec
 from rfc_gym.envs.observations import OBS_FRAMES, observation_structure, write_observation
+from rfc_gym.envs.residual import RESIDUAL_BOUND, action_bounds
 from rfc_gym.envs.rewards import ImitationReward
 from rfc_gym.envs.simulation import MAX_QPOS_NORM, MAX_QVEL_NORM, HumanoidSim, SimOptions
 from rfc_gym.mocap.reference import ReferenceMotion, load_reference
@@ -177,7 +179,8 @@ class RFCHumanoidEnv(gym.Env):
         data_dir: str | None = None,
         reward: str | None = None,
         residual: str = "implicit",
-        residual_scale: float = 1000.0,
+        residual_scale: float = 100.0,
+        residual_bound: float = RESIDUAL_BOUND,
         residual_bodies: list[str] | tuple[str, ...] | None = None,
         contact_scale: float = 1.0,
         frame_skip: int = 15,
@@ -219,6 +222,7 @@ class RFCHumanoidEnv(gym.Env):
             raise ValueError(f"obs_frame must be one of {OBS_FRAMES}, got {obs_frame!r}")
         start_frame = check_start_frame(start_frame, ref.num_frames)
         residual_scale = check_number("residual_scale", residual_scale, 0.0, unit="N or N·m per action unit")
+        residual_bound = check_number("residual_bound", residual_bound, 0.0, low_inclusive=False, unit="action units")
         contact_scale = check_number("contact_scale", contact_scale, 0.0, unit="m per action unit")
         gain_multiplier = check_number("gain_multiplier", gain_multiplier, 0.0, unit="factor on every kp and kd")
         termination_margin = check_number("termination_margin", termination_margin, 0.0, unit="m")
@@ -255,13 +259,16 @@ class RFCHumanoidEnv(gym.Env):
         self.obs_include_phase = bool(obs_include_phase)
         self.residual_mode = residual
         self.residual_scale = float(residual_scale)
+        self.residual_bound = float(residual_bound)
         self.num_joint_actions = self.sim.nj
         self.residual_body_names = list(self.sim.residual_body_names)
         self.dt = self.sim.model.opt.timestep * frame_skip
         self.observation_structure = observation_structure(self.sim.nj, self.obs_include_phase)
         obs_dim = next(reversed(self.observation_structure.values())).stop
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(obs_dim,), dtype=np.float32)
-        self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(self.sim.action_size,), dtype=np.float32)
+        low, high = action_bounds(self.sim.nj, residual, len(self.residual_body_names), self.residual_bound)
+        self.action_space = gym.spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
+        self._action_low, self._action_high = low, high
         self._min_root_z = ref.min_root_height - self.termination_margin
         self._imitation: ImitationReward | None = None  # built on first use for self.reference
         self._obs_dim = obs_dim
@@ -428,10 +435,10 @@ class RFCHumanoidEnv(gym.Env):
         # overflowed, in which case the element-wise check decides).
         if not math.isfinite(np.add.reduce(a)) and not np.isfinite(a).all():
             raise ValueError(f"action contains non-finite values at indices {np.flatnonzero(~np.isfinite(a)).tolist()}")
-        # Actions live in [-1, 1]; anything outside is clipped, as SB3 does for Box spaces
+        # Anything outside the action Box is clipped, as SB3 does for Box spaces
         # (= np.clip for finite values, in two ufunc calls: ~60 % of np.clip's cost).
-        out = np.maximum(a, -1.0)
-        return np.minimum(out, 1.0, out=out)
+        out = np.maximum(a, self._action_low)
+        return np.minimum(out, self._action_high, out=out)
 
     def reward_function(self) -> ImitationReward:
         """The reward against the current reference (its tables built once per reference)."""

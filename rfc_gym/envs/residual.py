@@ -12,8 +12,13 @@
   moving with the body, entirely in C. The site position and gear are model fields, so every env
   owns its model copy.
 
-Actions are the policy's [-1, 1] values; wrenches are multiplied by ``residual_scale`` (paper: 100)
-and contact points by ``contact_scale`` (metres, default 1).
+Actions: joint targets and contact points in [-1, 1]; wrench components in
+[−``residual_bound``, ``residual_bound``] (default 10). Wrenches are multiplied by
+``residual_scale`` (the paper's 100, N or N·m per unit) and contact points by ``contact_scale``
+(metres, default 1). The paper's residual output is never clipped; SB3 clips every action to its
+Box, so the wrench part of the Box must be wide enough to hold the body up (10 × 100 N = 1000 N
+≥ 1.7 × this humanoid's weight), while the unit, the fixed exploration std (0.1 → 10 N) and the
+regulariser stay exactly the paper's.
 """
 
 from __future__ import annotations
@@ -27,6 +32,22 @@ import numpy as np
 RESIDUAL_MODES = ("none", "implicit", "explicit")
 EXPLICIT_PER_BODY = 9  # contact point (3), force (3), torque (3)
 IMPLICIT_SIZE = 6  # force (3), torque (3)
+
+
+#: Default bound of the wrench components of the action (action units; ×residual_scale N).
+RESIDUAL_BOUND = 10.0
+
+
+def action_bounds(num_joints: int, mode: str, num_bodies: int, residual_bound: float) -> tuple[np.ndarray, np.ndarray]:
+    """(low, high) of the action Box: ±1 for joint targets and contact points, ±residual_bound for
+    the residual wrench components (force and torque)."""
+    high = np.ones(num_joints + residual_action_size(mode, num_bodies))
+    if mode == "implicit":
+        high[num_joints:] = residual_bound
+    elif mode == "explicit":
+        per_body = high[num_joints:].reshape(num_bodies, EXPLICIT_PER_BODY)
+        per_body[:, 3:9] = residual_bound
+    return -high, high
 
 
 def residual_action_size(mode: str, num_bodies: int) -> int:

@@ -177,6 +177,10 @@ class RFCHumanoidVectorEnv(gym.vector.VectorEnv):
         return self._proto.residual_scale
 
     @property
+    def residual_bound(self) -> float:
+        return self._proto.residual_bound
+
+    @property
     def dt(self) -> float:
         return self._proto.dt
 
@@ -342,8 +346,8 @@ class RFCHumanoidVectorEnv(gym.vector.VectorEnv):
         if not finite.all():
             bad = np.argwhere(~finite)
             raise ValueError(f"actions contain non-finite values at (env, index) {bad[:10].tolist()}")
-        # Actions live in [-1, 1]; anything outside is clipped, as the single env (and SB3) do.
-        return np.clip(a, -1.0, 1.0)
+        # Anything outside the action Box is clipped, as the single env (and SB3) do.
+        return np.clip(a, self.single_action_space.low, self.single_action_space.high)
 
     def _run_physics(self, active: np.ndarray) -> None:
         """Step the cores ``active``: the calling thread takes the first chunk, the pool the rest."""

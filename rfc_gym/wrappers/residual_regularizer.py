@@ -10,10 +10,10 @@ The RFC paper adds to the imitation reward r_im a term that keeps the residual f
 
 ξ_j and η_r are in the paper's units, newtons (and N·m) / 100: the paper's policy outputs them
 and the env multiplies by 100 (Supplement). Our env's wrench is ``action × residual_scale``
-(default 1000 N, so that |a| = 1 can hold the body's weight, which the paper's unclipped output
-could), so the regulariser scores ``action × residual_scale / 100``: the same penalty for the
-same physical force whatever the action scale (with ``residual_scale=100`` this is exactly the
-action). Contact points e_j are the normalised action components (``contact_scale`` 1 m). The env clips the
+(default 100, the paper's; the wrench part of the action Box is ±10 so that it can hold the
+body's weight, which the paper's unclipped output could), so the regulariser scores
+``action × residual_scale / 100``: the same penalty for the same physical force whatever the
+action scale (with the default scale, exactly the action). Contact points e_j are the normalised action components (``contact_scale`` 1 m). The env clips the
 action to its ``action_space`` before applying it, so the regulariser is computed on the clipped
 action: it penalises what was applied, and an out-of-range policy mean cannot earn an
 arbitrarily small (or large) penalty for components that had no effect beyond the bound.
