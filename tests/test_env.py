@@ -45,7 +45,15 @@ def test_spaces_and_attributes(env_id):
     assert nj == u.model.nq - 7 == u.model.nv - 6
     n_res = RESIDUAL_SIZE.get(env_id, 9 * len(u.residual_body_names))
     assert u.action_space.shape == (nj + n_res,)
-    assert np.all(u.action_space.low == -1) and np.all(u.action_space.high == 1)
+    # Joint targets (and Explicit contact points) in [-1, 1]; wrench components in [-10, 10].
+    high = np.ones(nj + n_res)
+    if env_id == "RFCHumanoid-Implicit-v0":
+        high[nj:] = 10.0
+    elif env_id == "RFCHumanoid-Explicit-v0":
+        for j in range(len(u.residual_body_names)):
+            high[nj + 9 * j + 3 : nj + 9 * j + 9] = 10.0
+    np.testing.assert_array_equal(u.action_space.high, high)
+    np.testing.assert_array_equal(u.action_space.low, -high)
     # root height 1, root quat 4, hinges J, root lin/ang velocity 6, hinge velocities J, phase 1
     assert u.observation_space.shape == (1 + 4 + nj + 6 + nj + 1,)
     assert u.dt == pytest.approx(1.0 / 30.0)

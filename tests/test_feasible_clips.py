@@ -187,9 +187,10 @@ def _root_steering(env, kp=2000.0, kd=200.0, kp_rot=300.0, kd_rot=40.0) -> tuple
         c, s = math.cos(yaw), math.sin(yaw)
         to_heading = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
         residual = np.concatenate([to_heading @ force, to_heading @ torque]) / env.residual_scale
-        clipped += int(np.abs(residual).max() > 1.0)
+        bound = env.action_space.high[env.num_joint_actions :]
+        clipped += int((np.abs(residual) > bound).any())
         action = np.zeros(env.action_space.shape)
-        action[env.num_joint_actions :] = np.clip(residual, -1.0, 1.0)
+        action[env.num_joint_actions :] = np.clip(residual, -bound, bound)
         _, _, terminated, truncated, _ = env.step(action)
         steps += 1
         if terminated or truncated:
@@ -204,8 +205,8 @@ def test_a_root_wrench_in_range_completes_the_cartwheel():
 
 
 def test_the_old_residual_range_cannot():
-    """The same controller clipped to the old ±100 N / 100 N·m range falls."""
-    env = gym.make("RFCHumanoid-Implicit-v0", clip="cartwheel", residual_scale=100.0).unwrapped
+    """The same controller clipped to the old ±100 N / 100 N·m range (Box bound 1) falls."""
+    env = gym.make("RFCHumanoid-Implicit-v0", clip="cartwheel", residual_bound=1.0).unwrapped
     steps, completed, clipped = _root_steering(env)
     assert not completed and clipped > 0, (steps, clipped)
 

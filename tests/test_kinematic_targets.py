@@ -113,7 +113,7 @@ def test_reward_is_local_and_regularizer_stacks(cvae):
     _, r0, *_, info0 = plain.step(a)
     _, r1, *_, info1 = reg.step(a)
     assert {"reward_pose", "reward_ee", "reward_root_pose", "reward_root_vel"} <= set(info0)
-    # r_reg scores the wrench in the paper's units, N / 100: action × residual_scale / 100.
+    # r_reg scores the wrench in the paper's units, N / 100: action × residual_scale / 100 (= 1).
     unit = reg.unwrapped.residual_scale / 100.0
     assert r1 - r0 == pytest.approx(0.1 * math.exp(-unit**2 * (0.25 + 0.04 + 0.01 + 0.09 + 0.16)), abs=1e-6)
 

@@ -844,8 +844,7 @@ def test_recorder_on_real_env(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -
     if "RFC_GYM_DATA_DIR" not in os.environ and shared.is_dir():
         monkeypatch.setenv("RFC_GYM_DATA_DIR", str(shared))
     path = tmp_path / "cartwheel.rrd"
-    # residual_scale 100: random actions at 1000 N per body would blow the humanoid up in 5 steps.
-    env = RerunRecorder(gym.make("RFCHumanoid-Explicit-v0", clip="cartwheel", residual_scale=100.0), path)
+    env = RerunRecorder(gym.make("RFCHumanoid-Explicit-v0", clip="cartwheel"), path)
     base = env.unwrapped
     rng = np.random.default_rng(0)
     env.reset(seed=0)

@@ -19,9 +19,10 @@ import pytest
 import rfc_gym  # noqa: F401  (registers the ids)
 
 CLIP = "cartwheel"
-# Residual action → N (N·m): the env's default, 1000 so that |a| = 1 holds the body's weight with
-# margin (issue 11; the paper's ×100 output was never clipped).
-SCALE = 1000.0
+# Residual action → N (N·m): the paper's scale, the env's default. The wrench part of the action
+# Box is ±10, so that the residual can hold the body's weight (issue 11).
+SCALE = 100.0
+BOUND = 10.0
 # A standing frame (every clip starts standing) and one mid-clip frame, for a non-trivial pose.
 FRAMES = (0, 60)
 
@@ -42,11 +43,23 @@ def _free_floating(env_id: str, gain_multiplier: float = 0.0, **kwargs):
 
 
 def test_residual_range_holds_the_weight():
-    """|a| = 1 of the implicit force (and of each explicit body's force) is ≥ 1.5 m·g."""
+    """The largest force the action Box allows, per axis of the implicit force and of each
+    explicit body's force, is ≥ 1.5 m·g; joint targets and contact points stay in [-1, 1]."""
     for env_id in ("RFCHumanoid-Implicit-v0", "RFCHumanoid-Explicit-v0"):
         env = gym.make(env_id, clip=CLIP).unwrapped
         weight = float(mujoco.mj_getTotalmass(env.model)) * 9.81
-        assert env.residual_scale == SCALE >= 1.5 * weight, (env_id, env.residual_scale, weight)
+        high = env.action_space.high.astype(float)
+        np.testing.assert_array_equal(env.action_space.low, -env.action_space.high)
+        residual = high[env.num_joint_actions :].reshape(len(env.residual_body_names), -1)
+        force = residual[:, 0:3] if env_id.endswith("Implicit-v0") else residual[:, 3:6]
+        assert env.residual_scale == SCALE and (force * SCALE >= 1.5 * weight).all(), (env_id, force, weight)
+        assert (high[: env.num_joint_actions] == 1.0).all()
+        if env_id.endswith("Explicit-v0"):
+            assert (residual[:, 0:3] == 1.0).all()  # contact points, metres
+        # SB3 clips to the Box; so does the env: beyond the bound is the bound.
+        a = np.zeros(env.action_space.shape)
+        a[env.num_joint_actions + (0 if env_id.endswith("Implicit-v0") else 3)] = 3 * BOUND
+        assert env._check_action(a)[env.num_joint_actions + (0 if env_id.endswith("Implicit-v0") else 3)] == BOUND
 
 
 def _set_state(env, qpos: np.ndarray, qvel: np.ndarray) -> None:
@@ -104,7 +117,7 @@ def _expected_displacement(acc: np.ndarray, env) -> np.ndarray:
 def test_implicit_vertical_force_moves_com_by_newton(frame):
     env = _free_floating("RFCHumanoid-Implicit-v0")
     mass = env.model.body_mass.sum()
-    a = 0.07  # 70 N: small enough that the limbs barely move (armature is not momentum-free)
+    a = 0.7  # 70 N: small enough that the limbs barely move (armature is not momentum-free)
     disp, vel, angmom = _step_from_rest(env, env.reference.qpos[frame], np.array([0, 0, a, 0, 0, 0]))
     acc = np.array([0.0, 0.0, SCALE * a / mass])
     np.testing.assert_allclose(vel, acc * env.dt, rtol=0.01, atol=0.01 * np.abs(acc).max() * env.dt)
@@ -121,7 +134,7 @@ def test_implicit_horizontal_force_is_in_the_heading_frame(yaw):
     mass = env.model.body_mass.sum()
     qpos = env.reference.qpos[0].copy()
     qpos[3:7] = _quat_yaw_pitch(yaw, 0.4)
-    a = -0.08
+    a = -0.8
     disp, vel, _ = _step_from_rest(env, qpos, np.array([a, 0, 0, 0, 0, 0]))
     acc = SCALE * a / mass * np.array([math.cos(yaw), math.sin(yaw), 0.0])
     tol = 0.01 * np.linalg.norm(acc)
@@ -138,7 +151,7 @@ def test_implicit_torque_is_in_the_heading_frame():
     within the step: the joints keep their PD gains here, making the body turn as one piece
     (with kp = 0 the light pelvis alone would turn ~10° and drag the torque with it)."""
     env = _free_floating("RFCHumanoid-Implicit-v0", gain_multiplier=1.0, target_mode="reference")
-    yaw, b = 0.6, 0.05
+    yaw, b = 0.6, 0.5
     qpos = env.reference.qpos[0].copy()
     qpos[3:7] = _quat_yaw_pitch(yaw, -0.3)
     disp, vel, angmom = _step_from_rest(env, qpos, np.array([0, 0, 0, b, 0, 0]))
@@ -186,9 +199,8 @@ def test_explicit_info_reports_world_wrench():
     bodies = ["root", "lradius"]
     env = gym.make("RFCHumanoid-Explicit-v0", clip=CLIP, residual_bodies=bodies, start_frame=0).unwrapped
     env.reset(seed=0)
-    # Wrenches of tens of N: large ones would turn the forearm visibly within the step.
-    residual = np.array([[0.1, 0.0, 0.0, 0.05, -0.02, 0.03, 0.0, 0.04, -0.01],
-                         [0.0, 0.05, 0.0, -0.03, 0.06, 0.01, 0.02, 0.0, 0.03]])
+    residual = np.array([[0.1, 0.0, 0.0, 0.5, -0.2, 0.3, 0.0, 0.4, -0.1],
+                         [0.0, 0.05, 0.0, -0.3, 0.6, 0.1, 0.2, 0.0, 0.3]])
     action = np.concatenate([np.zeros(env.num_joint_actions), residual.ravel()])
     _, _, _, _, info = env.step(action)
     d, m = env.data, env.model

@@ -241,12 +241,11 @@ def test_vec_regularizer_reward_by_hand(cmu_env):
     plain.reset(), wrapped.reset()
     n = plain.action_space.shape[0]
     actions = np.zeros((2, n))
-    # r_reg scores η in the paper's units (N / 100): η = action × residual_scale (1000 N) / 100.
-    # env 0: action (0.01, −0.02, 0.03, 0, 0.05, −0.01) → η = (0.1, −0.2, 0.3, 0, 0.5, −0.1),
-    # ‖η‖² = 0.40 → r_reg = e^−0.40
-    actions[0, -6:] = [0.01, -0.02, 0.03, 0.0, 0.05, -0.01]
-    # env 1: action (2, 0, …) is clipped to (1, 0, …) by the env: η = (10, 0, …) → r_reg = e^−100
-    actions[1, -6] = 2.0
+    # r_reg scores η in the paper's units (N / 100): η = action × residual_scale (100 N) / 100.
+    # env 0: η = (0.1, −0.2, 0.3, 0, 0.5, −0.1), ‖η‖² = 0.40 → r_reg = e^−0.40
+    actions[0, -6:] = [0.1, -0.2, 0.3, 0.0, 0.5, -0.1]
+    # env 1: η = (20, 0, …) is clipped to the Box bound (10, 0, …) by the env: r_reg = e^−100
+    actions[1, -6] = 20.0
     _, r_plain, _, _ = plain.step(actions)
     _, r_wrapped, _, infos = wrapped.step(actions)
     expected = np.array([math.exp(-0.40), math.exp(-100.0)])
@@ -398,7 +397,7 @@ def test_subproc_residual_layout_without_pickling_the_simulation(cmu_env):
         layout = residual_action_layout(venv, {"clip": CLIP, "residual_scale": 50.0})
         # Implicit: one residual body (the root), 52 hinge actions before the 6 residual ones.
         assert (layout.mode, layout.num_joint_actions, layout.num_bodies, layout.scale) == ("implicit", NH, 1, 50.0)
-        assert residual_action_layout(venv).scale == 1000.0  # the env's default (issue 11)
+        assert residual_action_layout(venv).scale == 100.0  # the env's default (paper: 100)
     finally:
         venv.close()
 

@@ -78,10 +78,7 @@ def _assert_same(vec_step, single_row, reward_keys):
 @pytest.mark.parametrize("threads", [1, 2])
 def test_same_transitions_as_single_envs_through_autoreset(env_id, threads, reference):
     # Start 4 frames before the clip's end: every env truncates at step 3 and autoresets at step 4.
-    # residual_scale 100: uniform random actions at the default 1000 N per body would blow the
-    # Explicit humanoid up before its episode ends (this test is about the vector env's bookkeeping).
-    kwargs = dict(clip=CLIP, reference=reference, start_frame=reference.num_frames - 4, init_noise=0.05,
-                  residual_scale=100.0)
+    kwargs = dict(clip=CLIP, reference=reference, start_frame=reference.num_frames - 4, init_noise=0.05)
     rng = np.random.default_rng(0)
     venv = RFCHumanoidVectorEnv(N, num_threads=threads, residual=_mode(env_id), **kwargs)
     actions = rng.uniform(-1.0, 1.0, (10, N) + venv.single_action_space.shape)
