@@ -1,26 +1,26 @@
-"""Reference motion: AMC frames (120 Hz) → MuJoCo ``qpos``/``qvel`` at 30 Hz plus the forward-
-kinematics features the rewards need, with the raw data's defects repaired and reported.
+"""Reference motion: AMC frames → MuJoCo ``qpos``/``qvel`` at 30 Hz plus the forward-kinematics
+features the rewards need, with the raw data's defects repaired and reported.
 
-Pipeline (one way): AMC values → keep every k-th frame (120/30 = 4; Euler angles are never
-interpolated) → hinge angles in radians onto the humanoid's hinges and the root as a unit
-quaternion (w, x, y, z), sign-continuous → out-of-range angles repaired → FK → vertical placement
-(lowest foot point on the ground, local lift where a body would be below the floor) → ``qvel`` by
-``mj_differentiatePos`` → features. The result is cached on disk (atomic ``.npz``), keyed by the
-input files' hashes, the humanoid config and :data:`REFERENCE_VERSION`.
+Pipeline (one way): AMC values at the clip's capture rate → one-frame glitches interpolated away
+(:mod:`rfc_gym.mocap.spikes`) → the segment's frames, every k-th (k = capture fps / 30; Euler
+angles are never interpolated) → hinge angles in radians onto the humanoid's hinges and the root
+as a unit quaternion (w, x, y, z), sign-continuous → out-of-range angles repaired → vertical
+placement on the supports (:mod:`rfc_gym.mocap.supports`) → retargeting to this body: flat soles,
+reachable feet, balance (:mod:`rfc_gym.mocap.retarget`) → ``qvel`` by ``mj_differentiatePos`` →
+features. The result is cached on disk (atomic ``.npz``), keyed by the input files' hashes, the
+segment and rates, the humanoid config, the source of the modules that compute it and
+:data:`REFERENCE_VERSION`.
 
-Defect handling (the CMU data is imperfect, and the clips are mapped onto another subject's
-skeleton, whose ASF limits were measured on that subject):
+Angles out of the joint range (the clips are mapped onto another subject's skeleton, whose ASF
+limits were measured on that subject): for each bone, try the equivalent Euler triples — every
+angle ± 2π, and for three-hinge bones the twin solution (a + π, π − b, c + π) of ``Rz·Ry·Rx`` — and
+take the one with the smallest range violation; what is still outside is clipped to the range.
+The pose then stays reachable by the simulated humanoid, so reference-state initialisation never
+starts inside a joint limit (which would be a violent first step).
 
-* **Angles out of the joint range.** For each bone, try the equivalent Euler triples — every angle
-  ± 2π, and for three-hinge bones the twin solution (a + π, π − b, c + π) of ``Rz·Ry·Rx`` — and take
-  the one with the smallest range violation; what is still outside is clipped to the range. The
-  pose then stays reachable by the simulated humanoid, so reference-state initialisation never
-  starts inside a joint limit (which would be a violent first step).
-* **Floor penetration.** The whole clip is shifted so that the lowest foot point of its first frame
-  touches the ground (all eight clips start standing; a percentile over the clip was tried and left
-  the first frame of ballet1 12 cm in the air, because the clip's floor height drifts once mapped
-  onto skeleton 08); frames in which any geom is then below the floor are lifted by a smooth bump (running max over ±``LIFT_WINDOW`` frames, then a moving average of the
-  same width, which is never below the needed lift) instead of lifting the whole clip.
+With ``HumanoidConfig.foot = None`` (the old capsule feet, kept to compare) the clip is only
+shifted so that its first frame's lowest foot point touches the ground and lifted by a smooth bump
+where a body is below the floor (:func:`place_on_ground`).
 """
 
 from __future__ import annotations

@@ -8,21 +8,22 @@ placement (:mod:`rfc_gym.mocap.supports`), per frame, with MuJoCo's own Jacobian
 
 1. **Flat-foot supports** are the support frames of a foot whose captured sole is within
    :data:`FLAT_TILT` of level, or :data:`STILL_FLAT_TILT` where the performer stands still
-   (beyond it the performer is rising on the toes or pushing off, and the sole stays as captured). Their weight fades in and out over :data:`FADE` frames inside
-   each run.
+   (beyond it the performer is rising on the toes or pushing off, and the sole stays as
+   captured). Their weight fades in and out over :data:`FADE` frames inside each run.
 2. **Reach.** The root height is changed so that the *highest* flat foot's level sole is on the
    floor (its ankle at the sole depth): every other flat foot is then at or below its goal, so its
    leg only has to bend to reach it, never to stretch beyond straight (smoothed over time); but
-   no lower than keeps the other supports (tilted feet, hands) out of the floor.
-3. **Leg IK** (damped Gauss–Newton on the hip, knee and ankle hinges of that leg; the root and
+   no lower than keeps the hands and the rest of the upper body out of the floor.
+3. **Leg IK** (Levenberg–Marquardt on the hip, knee and ankle hinges of that leg; the root and
    everything else as captured): the foot's orientation level with its heading kept, the ankle
-   at the sole depth above the floor and where it was horizontally; knees are not allowed to
-   hyperextend past straight.
+   at the sole depth above the floor and where it was horizontally; knees may not hyperextend
+   past straight, and a nearly straight knee is also tried bent (:data:`KNEE_RESTART`). A foot
+   that is not a flat support but near the floor (pivoting, on its toes) is held where the placed
+   clip had it, its leg bending by what the pelvis was lowered.
 4. **Balance** where the performer stood still (whole-body COM speed under
    :data:`~rfc_gym.mocap.supports.STILL_SPEED`, faded over :data:`STILL_FADE` frames): the pelvis
-   moves horizontally until the COM is within :data:`BALANCE_RADIUS` of the line between the
-   flat soles' centres, the legs re-solved (and the pelvis lowered where a foot is then out of
-   reach).
+   moves horizontally until the COM is within :data:`BALANCE_RADIUS` of the line between the flat
+   soles' centres, the legs re-solved (and the pelvis lowered where a foot is then out of reach).
 5. The joint-space corrections are smoothed over time (Gaussian, :data:`CORRECTION_SIGMA`
    frames), so tasks switching on and off never make the reference jump (its finite-difference
    velocity is the env's target); what then still penetrates the floor is lifted locally.
@@ -63,8 +64,8 @@ REACH_SIGMA = 2.0
 #: Smoothing (Gaussian sigma, frames) of the joint-space corrections over time.
 CORRECTION_SIGMA = 1.5
 #: Where the performer stood still, the COM is brought within this distance (m, horizontal) of
-#: the line between the supporting soles' centres (well inside the soles' 9 cm half-width... of
-#: the support polygon of two 25 × 9 cm soles).
+#: the line between the supporting soles' centres: inside the support polygon of two 25 × 9 cm
+#: soles with a margin.
 BALANCE_RADIUS = 0.03
 #: Pelvis shifts per still frame (each followed by the legs' re-solve).
 BALANCE_ITERATIONS = 4

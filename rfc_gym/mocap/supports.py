@@ -17,9 +17,8 @@ whole stretches of the clip for one low shin. So:
    the floor drift without jumps where the deciding support changes.
 3. **What still penetrates** (a hand, a knee in a roll) is lifted by a smooth local bump.
 
-What this does not do yet is retarget the joint angles themselves (soles flat on the floor in
-support, the centre of mass over the feet where the performer stood still): with skeleton 08 the
-cartwheel's first frame stands with the soles 15–19° toes-up.
+The joint angles themselves (soles flat on the floor, balance) are retargeted afterwards by
+:mod:`rfc_gym.mocap.retarget`.
 
 World frame, Z-up, metres.
 """
