@@ -3,6 +3,7 @@
 import gymnasium as gym
 import mujoco
 import numpy as np
+import pytest
 
 import rfc_gym  # noqa: F401
 
@@ -50,3 +51,15 @@ def test_native_position_actuator_force_is_pd():
     # The range mapping: action −1 → lower limit, +1 → upper limit.
     rng = np.array([h.range for h in env.sim.humanoid.hinges])
     np.testing.assert_allclose(u, rng[:, 0] + (action + 1) / 2 * (rng[:, 1] - rng[:, 0]), atol=1e-12)
+
+
+@pytest.mark.parametrize("mode", ["reference", "neutral"])
+def test_target_modes(mode):
+    """reference: u = next reference angle + 0.5·a; neutral (the paper's): u = rest pose (0) + 0.5·a."""
+    env = gym.make("RFCHumanoid-NoResidual-v0", clip="cartwheel", target_mode=mode, start_frame=3).unwrapped
+    env.reset(seed=0)
+    a = np.random.default_rng(4).uniform(-1, 1, env.action_space.shape)
+    ref_next = env.reference.qpos[4, 7:]
+    env.sim.apply_action(a, ref_next)
+    expected = (ref_next if mode == "reference" else 0.0) + 0.5 * a
+    np.testing.assert_allclose(env.sim.target, expected, atol=1e-12)

@@ -9,6 +9,9 @@ Action mapping (joint part, per hinge i, a_i ∈ [-1, 1]):
 * ``target_mode="range"`` (the policy outputs absolute target angles): u_i = c_i + a_i · s_i with
   c_i the centre and s_i the half-width of the hinge's range (rad), so the action spans the
   joint's range (its zero action is a crouch).
+* ``target_mode="neutral"`` (the paper's mapping, PD target = a_ref + a_scale · a):
+  u_i = 0 + a_i · ``reference_target_scale`` (rad) about the fixed neutral pose, the skeleton's
+  rest pose (all hinges 0: standing, arms out).
 
 Controllers:
 
@@ -27,7 +30,7 @@ import mujoco
 import numpy as np
 
 CONTROLLERS = ("native", "stable_pd")
-TARGET_MODES = ("range", "reference")
+TARGET_MODES = ("reference", "range", "neutral")
 
 
 class StablePD:

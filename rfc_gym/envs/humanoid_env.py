@@ -39,9 +39,10 @@ controller                "native"         "native" (MuJoCo position servos, imp
                                            with the same implicit damping
 target_mode               "reference"      joint action → target: "reference" (next reference
                                            angle + action × reference_target_scale; measured to
-                                           learn far faster, issue 12) or "range" (span each
-                                           joint's range: the policy outputs absolute targets)
-reference_target_scale    0.5              rad per unit action in target_mode="reference"
+                                           learn far faster, issue 12), "range" (span each
+                                           joint's range: absolute targets) or "neutral" (the
+                                           paper's: rest pose + action × reference_target_scale)
+reference_target_scale    0.5              rad per unit action ("reference", "neutral")
 config                    DEFAULT_HUMANOID the humanoid's physical table (rfc_gym.config)
 render_mode               None             "rgb_array" (frames with the reference ghost, residual
                                            and contact arrows, caption) or "human" (MuJoCo's

@@ -203,6 +203,7 @@ class HumanoidSim:
         self._frame_skip = options.frame_skip
         self._native = options.controller == "native"
         self._range_targets = options.target_mode == "range"
+        self._neutral_targets = options.target_mode == "neutral"
         self._mode = options.residual
         # With the pyramidal cone and condim 3 everywhere, contacts() decodes all at once.
         self._pyramid3 = all_pyramidal_condim3(m)
@@ -227,6 +228,10 @@ class HumanoidSim:
         a_joint = action[:nj]
         if self._range_targets:
             self.target = self.target_center + a_joint * self.target_half
+        elif self._neutral_targets:
+            # The paper's mapping: a fixed neutral pose (the skeleton's rest pose, all hinges 0)
+            # plus a scaled action.
+            self.target = a_joint * self.options.reference_target_scale
         else:
             self.target = ref_next_hinges + a_joint * self.options.reference_target_scale
         if self._native:
