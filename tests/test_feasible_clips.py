@@ -228,3 +228,15 @@ def test_spike_detection_on_synthetic_angles():
     turn = smooth.copy()
     turn[100:] += 80.0  # the same jump, but it stays: a real (if abrupt) change of course
     assert find_spikes(np.stack([turn, 0 * t, 0 * t], axis=1), fps) == []
+
+
+def test_env_takes_a_segment_and_a_capture_rate():
+    env = gym.make("RFCHumanoid-NoResidual-v0", clip="90_02", frames=(66, 150)).unwrapped
+    same = gym.make("RFCHumanoid-NoResidual-v0", clip="cartwheel").unwrapped
+    assert env.reference.num_frames == 85
+    np.testing.assert_allclose(env.reference.qpos, same.reference.qpos)
+    # 88_01 has 202 AMC frames: every 2nd at its 60 fps (101), every 4th if said to be 120 fps (51).
+    assert gym.make("RFCHumanoid-NoResidual-v0", clip="88_01").unwrapped.reference.num_frames == 101
+    assert gym.make("RFCHumanoid-NoResidual-v0", clip="88_01", capture_fps=120).unwrapped.reference.num_frames == 51
+    with pytest.raises(ValueError, match="outside the file, which has 196 frames"):
+        gym.make("RFCHumanoid-NoResidual-v0", clip="90_02", frames=(150, 400))

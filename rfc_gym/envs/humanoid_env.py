@@ -15,6 +15,11 @@ clip                      "cartwheel"      registry name, CMU id ("90_02") or pa
 skeleton                  None             .asf path or subject id; None: the clip's own
                                            subject if present, else 08
 data_dir                  None             extra CMU data root (see ``rfc-gym data list``)
+frames                    None             (first, last) 30 Hz frames of the file, inclusive;
+                                           None: the clip's registry segment, or the whole file
+                                           (also ``clip="90_02[66:151]"``, a slice)
+capture_fps               None             the AMC's frame rate for files the registry does not
+                                           know (default 120; must be a multiple of 30)
 reward                    None             "world" (DeepMimic) or "local" (EgoPose); None: the
                                            clip's registry default
 residual                  (set by the id)  "implicit", "explicit" or "none"
@@ -178,6 +183,8 @@ class RFCHumanoidEnv(gym.Env):
         clip: str = "cartwheel",
         skeleton: str | None = None,
         data_dir: str | None = None,
+        frames: tuple[int, int | None] | None = None,
+        capture_fps: float | None = None,
         reward: str | None = None,
         residual: str = "implicit",
         residual_scale: float = 100.0,
@@ -211,7 +218,9 @@ class RFCHumanoidEnv(gym.Env):
         self.last_residual = None
         #: The last step's reward (None after a reset); shown in the rendered caption.
         self.last_reward = None
-        self.reference = reference if reference is not None else load_reference(clip, skeleton=skeleton, data_dir=data_dir, config=config)
+        self.reference = reference if reference is not None else load_reference(
+            clip, skeleton=skeleton, data_dir=data_dir, config=config, frames=frames, capture_fps=capture_fps
+        )
         ref = self.reference
         if ref.num_frames < 2:
             raise ValueError(f"clip {ref.clip_name!r} has {ref.num_frames} frame(s); need at least 2")
