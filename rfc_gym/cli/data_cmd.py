@@ -25,7 +25,6 @@ from rfc_gym.mocap.clips import (
     ClipSource,
     asf_relpath,
     is_subject_id,
-    num_reference_frames,
     resolve_clip,
     resolve_skeleton,
 )
@@ -117,12 +116,10 @@ def _clip_row(name: str, data_dir: str | None) -> tuple[dict[str, Any], ClipSour
 
         try:
             n_amc = int(read_amc(source.amc_path).num_frames)
-        except Exception as exc:  # a broken file is reported in the table, not a crash
+            first, last, whole = source.segment_bounds(n_amc)
+        except Exception as exc:  # a broken file (or a segment it lacks) is reported, not a crash
             row["error"] = str(exc)
         else:
-            whole = num_reference_frames(n_amc, source.capture_fps)
-            first, last = source.frames if source.frames is not None else (0, None)
-            last = whole - 1 if last is None else last
             n30 = last - first + 1
             row["amc_frames"] = n_amc
             row["file_frames_30hz"] = whole

@@ -156,40 +156,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     e.set_defaults(func=cmd_eval)
 
 
-def env_kwarg_names(env_id: str) -> list[str]:
-    """Constructor kwargs ``gym.make(env_id, ...)`` accepts (the synthesis ids: theirs and the RFC env's)."""
-    import inspect  # noqa: PLC0415
-
-    from rfc_gym.envs.humanoid_env import RFCHumanoidEnv  # noqa: PLC0415
-
-    names = [p for p in inspect.signature(RFCHumanoidEnv.__init__).parameters if p != "self"]
-    if env_id in rfc_gym.SYNTHESIS_ENV_IDS:
-        from rfc_gym.wrappers.kinematic_targets import make_synthesis_env  # noqa: PLC0415
-
-        names += [p.name for p in inspect.signature(make_synthesis_env).parameters.values()
-                  if p.kind is not inspect.Parameter.VAR_KEYWORD and p.name not in names]
-    return names
-
-
-def check_env_kwargs(env_id: str, kwargs: dict[str, Any]) -> None:
-    """Refuse an unknown env kwarg, naming the nearest valid ones (before anything is built)."""
-    import difflib  # noqa: PLC0415
-
-    valid = env_kwarg_names(env_id)
-    for key in kwargs:
-        if key not in valid:
-            near = difflib.get_close_matches(key, valid, n=3, cutoff=0.5)
-            hint = f"did you mean {' or '.join(near)}? " if near else ""
-            raise ValueError(
-                f"--env-kwarg {key}: {env_id} has no such constructor argument; {hint}valid: {', '.join(valid)} "
-                "(rfc_gym/envs/humanoid_env.py lists what each means)."
-            )
-
-
 def cmd_train(args: argparse.Namespace) -> int:
     from rfc_gym.sb3.train import TrainConfig, synthesis_env_id, train  # noqa: PLC0415 - torch/SB3 only when needed
-
-    check_env_kwargs(synthesis_env_id(args.env) if args.cvae is not None else args.env, dict(args.env_kwarg))
 
     env_name = synthesis_env_id(args.env) if args.cvae is not None else args.env
     env_kwargs = dict(args.env_kwarg)

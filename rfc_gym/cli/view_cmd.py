@@ -24,7 +24,7 @@ import argparse
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from rfc_gym.cli.checks import out_file
 from rfc_gym.viz.recording import log_poses, open_stream, reference_model, write_samples_rrd

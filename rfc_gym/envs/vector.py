@@ -56,7 +56,7 @@ from rfc_gym.envs.humanoid_env import RFCHumanoidEnv, check_number, check_start_
 from rfc_gym.envs.observations import write_observation
 from rfc_gym.envs.simulation import HumanoidSim
 
-__all__ = ["RFCHumanoidVectorEnv", "make_sb3_vec_env", "default_num_threads"]
+__all__ = ["RFCHumanoidVectorEnv", "default_num_threads"]
 
 # Default thread count cap: past a few threads the serial (GIL-bound) per-env Python work, not the
 # physics, limits the speed-up, and SB3 / torch want cores of their own between rollouts.

@@ -242,6 +242,24 @@ class ClipSource:
         """Whether this is one of the named clips of :data:`CLIPS`."""
         return self.name in CLIPS and CLIPS[self.name].cmu_id == self.cmu_id
 
+    def segment_bounds(self, num_amc_frames: int) -> tuple[int, int, int]:
+        """``(first, last, total)``: the segment's first and last 30 Hz frames (inclusive) in a file
+        of ``num_amc_frames`` AMC frames at :attr:`capture_fps`, and the file's 30 Hz frame count.
+
+        :raises ValueError: the segment is outside the file; names the clip, its frame count and
+            the allowed range.
+        """
+        total = num_reference_frames(num_amc_frames, self.capture_fps)
+        first, last = self.frames if self.frames is not None else (0, None)
+        last = total - 1 if last is None else last
+        if not (0 <= first < last <= total - 1):
+            raise ValueError(
+                f"clip {self.name!r}: frames ({first}, {last}) are outside the file, which has {total} "
+                f"frames at {REFERENCE_FPS} Hz ({num_amc_frames} AMC frames at {self.capture_fps:g} fps); "
+                f"choose 0 ≤ first < last ≤ {total - 1}"
+            )
+        return first, last, total
+
     def find_amc(
         self, data_dir: str | os.PathLike | None = None, download: DownloadPolicy = None
     ) -> Path:

@@ -325,20 +325,8 @@ def _cache_key(source: ClipSource, asf: Path, amc: Path, config: HumanoidConfig,
 
 def segment_amc_frames(source: ClipSource, num_amc_frames: int, stride: int) -> np.ndarray:
     """AMC frame indices of ``source``'s segment: 30 Hz frames ``first … last`` of the file, i.e.
-    AMC frames ``first·stride, (first+1)·stride, …``.
-
-    :raises ValueError: the segment is outside the file; names the clip, its frame count and the
-        allowed range.
-    """
-    total = (num_amc_frames - 1) // stride + 1 if num_amc_frames > 0 else 0
-    first, last = source.frames if source.frames is not None else (0, None)
-    last = total - 1 if last is None else last
-    if not (0 <= first < last <= total - 1):
-        raise ValueError(
-            f"clip {source.name!r}: frames ({first}, {last}) are outside the file, which has {total} "
-            f"frames at {REFERENCE_FPS} Hz ({num_amc_frames} AMC frames at {source.capture_fps:g} fps); "
-            f"choose 0 ≤ first < last ≤ {total - 1}"
-        )
+    AMC frames ``first·stride, (first+1)·stride, …`` (see :meth:`ClipSource.segment_bounds`)."""
+    first, last, _ = source.segment_bounds(num_amc_frames)
     return np.arange(first, last + 1) * stride
 
 

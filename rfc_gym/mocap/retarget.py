@@ -76,7 +76,6 @@ _W_POSTURE = 1.0
 _DAMPING = 1e-3
 _ITERATIONS = 40
 _MAX_STEP = 0.1  # largest hinge change per iteration, rad
-_KNEES = ("ltibia", "rtibia")
 #: Second start of the leg IK with the knee bent this much more (rad), for nearly straight knees.
 KNEE_RESTART = 0.5
 
@@ -112,7 +111,7 @@ def _level(xmat: np.ndarray) -> np.ndarray:
 
 
 def _slerp(a: np.ndarray, b: np.ndarray, u: float) -> np.ndarray:
-    """Spherical interpolation from unit quaternion ``a`` (u = 0) to ``b`` (u = 1)."""
+    """Spherical interpolation from unit quaternion ``a`` (u = 0) to ``b`` (u = 1), both (w, x, y, z)."""
     if np.dot(a, b) < 0:
         b = -b
     ang = np.arccos(np.clip(np.dot(a, b), -1.0, 1.0))
@@ -142,15 +141,10 @@ class _Legs:
         self.lo = model.jnt_range[1:, 0].copy()
         self.hi = model.jnt_range[1:, 1].copy()
         self.limited = model.jnt_limited[1:].astype(bool)
-        self.knee = np.array([
-            int(model.jnt_bodyid[1 + i]) in {mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, k) for k in _KNEES}
-            for i in range(model.njnt - 1)
-        ])
+        # The knee (shank) body is the foot's parent; knee hinges in hinge order, and their qpos.
         knee_body = {f: int(model.body_parentid[self.body[f]]) for f in FEET}
-        self.knee_qpos = {
-            f: int(model.jnt_qposadr[[j for j in range(1, model.njnt) if int(model.jnt_bodyid[j]) == knee_body[f]][0]])
-            for f in FEET
-        }
+        self.knee = np.isin(model.jnt_bodyid[1:], list(knee_body.values()))
+        self.knee_qpos = {f: int(model.jnt_qposadr[1 + np.flatnonzero(model.jnt_bodyid[1:] == b)[0]]) for f, b in knee_body.items()}
         self.jacp = np.zeros((3, model.nv))
         self.jacr = np.zeros((3, model.nv))
 
@@ -321,7 +315,7 @@ def retarget(
                 mujoco.mj_kinematics(model, d)
                 mujoco.mj_comPos(model, d)
                 com = d.subtree_com[1, :2]
-                target = _support_target(com, [_sole_centre(model, d, f) for f in feet])
+                target = _support_target(com, [d.geom_xpos[geoms.sole[f][0], :2] for f in feet])
                 q[0:2] += still[t] * (target - com)
             ankle_err[t] = max(legs.solve(q, base[t], f, *goals[f]) for f in feet_solved)
             # A goal out of the leg's reach (a straight knee; the pelvis moved over the feet):
@@ -370,10 +364,3 @@ def _support_target(com: np.ndarray, soles: list[np.ndarray]) -> np.ndarray:
     if dist <= BALANCE_RADIUS:
         return com.copy()
     return nearest + off * (BALANCE_RADIUS / dist)
-
-
-def _sole_centre(model: mujoco.MjModel, data: mujoco.MjData, foot: str) -> np.ndarray:
-    """Horizontal world position (2,) of the centre of ``foot``'s sole box."""
-    b = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, foot)
-    g = int(np.flatnonzero((model.geom_bodyid == b) & (model.geom_type == mujoco.mjtGeom.mjGEOM_BOX))[0])
-    return data.geom_xpos[g, :2].copy()
