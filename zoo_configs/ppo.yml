@@ -66,6 +66,9 @@ RFCHumanoid-Implicit-v0: &rfc_ppo
   normalize: "dict(norm_obs=True, norm_reward=False)"
   env_wrapper: rfc_gym.wrappers.residual_regularizer.ResidualRegularizer
   callback:
+    # Residual wrench explores with std 1.0 (100 N) for 1 M samples, then anneals to the paper's
+    # 0.1 (10 N) by 3 M (rfc_gym.sb3.exploration; joints keep 0.1 throughout).
+    - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 1.0, end_std: 0.1, anneal_start: 1000000, anneal_end: 3000000}
     - rfc_gym.sb3.callbacks.RFCTensorboardCallback
     - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
 
@@ -74,8 +77,11 @@ RFCHumanoid-Explicit-v0:
 
 RFCHumanoid-NoResidual-v0:
   <<: *rfc_ppo
-  # No residual force, so nothing to regularise.
+  # No residual force, so nothing to regularise and no residual exploration to anneal.
   env_wrapper: null
+  callback:
+    - rfc_gym.sb3.callbacks.RFCTensorboardCallback
+    - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
 
 # Extended motion synthesis (RFC supplement): the humanoid tracks motion that the CVAE kinematic
 # policy proposes from the humanoid's own past (rfc_gym.wrappers.kinematic_targets; 30 s episodes).

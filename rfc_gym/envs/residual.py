@@ -42,12 +42,19 @@ def action_bounds(num_joints: int, mode: str, num_bodies: int, residual_bound: f
     """(low, high) of the action Box: ±1 for joint targets and contact points, ±residual_bound for
     the residual wrench components (force and torque)."""
     high = np.ones(num_joints + residual_action_size(mode, num_bodies))
-    if mode == "implicit":
-        high[num_joints:] = residual_bound
-    elif mode == "explicit":
-        per_body = high[num_joints:].reshape(num_bodies, EXPLICIT_PER_BODY)
-        per_body[:, 3:9] = residual_bound
+    high[residual_wrench_indices(mode, num_joints, num_bodies)] = residual_bound
     return -high, high
+
+
+def residual_wrench_indices(mode: str, num_joints: int, num_bodies: int) -> np.ndarray:
+    """Indices of the wrench components (force, torque; not contact points) in the action."""
+    if mode == "implicit":
+        return np.arange(num_joints, num_joints + IMPLICIT_SIZE)
+    if mode == "explicit":
+        starts = num_joints + EXPLICIT_PER_BODY * np.arange(num_bodies)
+        return (starts[:, None] + np.arange(3, EXPLICIT_PER_BODY)).ravel()
+    residual_action_size(mode, num_bodies)  # raises on an unknown mode
+    return np.arange(0)
 
 
 def residual_action_size(mode: str, num_bodies: int) -> int:

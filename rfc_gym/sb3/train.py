@@ -115,6 +115,8 @@ _ZOO_RUN_KEYS = {"n_timesteps", "n_envs", "policy", "policy_kwargs", "normalize"
 EVAL_CALLBACK = "rfc_gym.sb3.eval_callback.ImitationEvalCallback"
 #: The YAML's TensorBoard callback for RL Zoo runs; rfc-gym train builds its own instead.
 TB_CALLBACK = "rfc_gym.sb3.callbacks.RFCTensorboardCallback"
+#: YAML callbacks that change learning: rfc-gym train builds them with the entry's kwargs, as RL Zoo does.
+RECIPE_CALLBACKS = ("rfc_gym.sb3.exploration.ResidualStdSchedule",)
 #: A preset name: the suffix of a YAML entry ``<ENV_ID>-<PRESET>``.
 _PRESET_RE = re.compile(r"^[A-Za-z0-9_]+$")
 #: Default number of iterations between periodic evaluations (``--eval-every``).
@@ -165,6 +167,7 @@ class ZooHyperparams:
     :ivar preset: the preset asked for (None: the env's own entry).
     :ivar eval_callback_kwargs: kwargs of the entry's ``callback`` :data:`EVAL_CALLBACK` (RL Zoo
         form), or None when it names none.
+    :ivar recipe_callbacks: ``(class path, kwargs)`` of the entry's :data:`RECIPE_CALLBACKS`.
     """
 
     raw: dict[str, Any]
@@ -178,6 +181,7 @@ class ZooHyperparams:
     entry: str = ""
     preset: str | None = None
     eval_callback_kwargs: dict[str, Any] | None = None
+    recipe_callbacks: list[tuple[str, dict[str, Any]]] = field(default_factory=list)
 
     @property
     def samples_per_iteration(self) -> int:
@@ -375,15 +379,20 @@ def load_hyperparams(
             f"supported: {sorted(_ZOO_RUN_KEYS | _PPO_KEYS)}. Remove them or train with RL Zoo."
         )
     eval_callback_kwargs = None
+    recipe_callbacks = []
     for name, kwargs in _wrapper_entries(raw.get("callback")):
         if name == TB_CALLBACK:
             continue  # rfc-gym train adds its own (with its timer)
-        if name != EVAL_CALLBACK:
+        if name in RECIPE_CALLBACKS:
+            recipe_callbacks.append((name, kwargs))
+        elif name == EVAL_CALLBACK:
+            eval_callback_kwargs = kwargs
+        else:
             raise ValueError(
                 f"{path} entry {entry!r} names callback {name!r}; rfc-gym train runs only its own "
-                f"({TB_CALLBACK}, and {EVAL_CALLBACK} set with --eval-every). Remove it or train with RL Zoo."
+                f"({TB_CALLBACK}, and {EVAL_CALLBACK} set with --eval-every) and {', '.join(RECIPE_CALLBACKS)}. "
+                "Remove it or train with RL Zoo."
             )
-        eval_callback_kwargs = kwargs
     env_kwargs = raw.get("env_kwargs") or {}
     if not isinstance(env_kwargs, dict):
         raise ValueError(f"{path} entry {entry!r}: env_kwargs must be a mapping (KEY: VALUE), got {env_kwargs!r}.")
@@ -424,6 +433,7 @@ def load_hyperparams(
         entry=entry,
         preset=preset,
         eval_callback_kwargs=eval_callback_kwargs,
+        recipe_callbacks=recipe_callbacks,
     )
 
 
@@ -816,8 +826,11 @@ def _train_locked(cfg: TrainConfig, clock: RunClock) -> TrainResult:
     tb = RFCTensorboardCallback(timer, residual=residual_action_layout(base, env_kwargs))
     # The evaluation runs before the checkpoint at the same rollout start, so the manifest holds it.
     unstable = UnstableStepsWarning(hint=f"env kwargs {_json_safe(env_kwargs)}")
+    recipe = [_import(name)(**kwargs) for name, kwargs in hp.recipe_callbacks]
     callbacks = CallbackList(
-        [cb for cb in (threads_cb, timer, tb, unstable, evaluation, checkpoints) if cb is not None] + list(cfg.extra_callbacks)
+        recipe
+        + [cb for cb in (threads_cb, timer, tb, unstable, evaluation, checkpoints) if cb is not None]
+        + list(cfg.extra_callbacks)
     )
     remaining = hp.n_timesteps - model.num_timesteps
     try:

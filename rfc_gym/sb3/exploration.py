@@ -1,0 +1,103 @@
+"""Exploration noise of the residual wrench, annealed over training (a callback).
+
+RFCPolicy's Gaussian has a fixed std of 0.1 on every action dimension (the paper's). On the
+wrench part of the action that is 10 N / 10 N·m of noise at the paper's ×100 unit, and measured
+on the cartwheel (BENCHMARKS.md, "Imitation") it is the choice between two failures within 5 M
+samples:
+
+* at 10 N the policy learns to use the residual too slowly: after 1.75 M samples it used 1–2 N
+  and had not completed the clip from frame 0 once;
+* at 100 N (the same std with a ×1000 unit) it completed the clip after 0.75 M samples, but the
+  noise alone then costs the regulariser r_reg = exp(−k_r ‖η‖²) a factor ~e⁻⁶ (six components of
+  ~1 paper unit each), so r_reg carries no gradient and the mean residual stayed at 140 N
+  (the original's: 20.6 N).
+
+:class:`ResidualStdSchedule` does the first, then the second: the wrench components explore with
+``start_std`` (action units) until ``anneal_start`` samples, then the std falls geometrically to
+``end_std`` (default: the paper's 0.1) at ``anneal_end`` and stays there. Joint targets and
+contact points keep RFCPolicy's fixed std throughout. The std is set at the start of each rollout,
+so every PPO update computes its probability ratios with the std its samples were drawn with; on
+``--resume`` it follows from the samples already trained on. The std is never trained.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.callbacks import BaseCallback
+
+from rfc_gym.envs.residual import residual_wrench_indices
+from rfc_gym.sb3.vec_regularizer import residual_layout
+
+__all__ = ["ResidualStdSchedule"]
+
+
+class ResidualStdSchedule(BaseCallback):
+    """Anneal the exploration std of the residual wrench dimensions (action units).
+
+    :param start_std: std until ``anneal_start`` samples (1.0 = 100 N / 100 N·m at ×100).
+    :param end_std: std from ``anneal_end`` samples on (0.1: the paper's).
+    :param anneal_start, anneal_end: samples (training timesteps) between which the std goes
+        geometrically from ``start_std`` to ``end_std``.
+    """
+
+    def __init__(
+        self,
+        start_std: float = 1.0,
+        end_std: float = 0.1,
+        anneal_start: float = 1e6,
+        anneal_end: float = 3e6,
+        verbose: int = 0,
+    ) -> None:
+        super().__init__(verbose)
+        for name, value in (("start_std", start_std), ("end_std", end_std)):
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"ResidualStdSchedule: {name} must be a positive std in action units, got {value!r}.")
+        if not (0 <= anneal_start <= anneal_end):
+            raise ValueError(
+                f"ResidualStdSchedule: need 0 <= anneal_start <= anneal_end (samples), got {anneal_start!r}, {anneal_end!r}."
+            )
+        self.start_std, self.end_std = float(start_std), float(end_std)
+        self.anneal_start, self.anneal_end = float(anneal_start), float(anneal_end)
+        self._indices: th.Tensor | None = None
+
+    def std_at(self, samples: float) -> float:
+        """The wrench std (action units) after ``samples`` training samples."""
+        if samples <= self.anneal_start:
+            return self.start_std
+        if samples >= self.anneal_end:
+            return self.end_std
+        t = (samples - self.anneal_start) / (self.anneal_end - self.anneal_start)
+        return self.start_std * (self.end_std / self.start_std) ** t
+
+    def _on_training_start(self) -> None:
+        mode, num_joint, num_bodies = residual_layout(self.training_env)
+        if mode == "none":
+            raise ValueError(
+                "ResidualStdSchedule needs an env with a residual force (RFC-Implicit or RFC-Explicit); "
+                "this one has none. Remove the callback from the YAML entry."
+            )
+        log_std = getattr(self.model.policy, "log_std", None)
+        if not isinstance(log_std, th.Tensor) or log_std.requires_grad:
+            raise ValueError(
+                "ResidualStdSchedule needs a policy with a fixed (untrained) log_std per action dimension, "
+                f"as rfc_gym.sb3.policy.RFCPolicy; {type(self.model.policy).__name__} has none."
+            )
+        self._indices = th.as_tensor(residual_wrench_indices(mode, num_joint, num_bodies), device=log_std.device)
+
+    def _on_rollout_start(self) -> None:
+        assert self._indices is not None
+        std = self.std_at(self.num_timesteps)
+        with th.no_grad():
+            self.model.policy.log_std[self._indices] = math.log(std)
+        self.logger.record("rfc/residual_std", std)
+
+    def _on_step(self) -> bool:
+        return True
+
+    def current_std(self) -> np.ndarray:
+        """The policy's std on the wrench dimensions now (action units)."""
+        assert self._indices is not None
+        return self.model.policy.log_std.detach()[self._indices].exp().cpu().numpy()
