@@ -148,8 +148,7 @@ def test_the_cartwheel_spike_is_repaired(acclaim):
 
 def test_standing_soles_are_on_the_floor(references, model):
     """Cartwheel frames where a foot stands (sole within 5 cm of the floor, within 20° of level,
-    the foot moving under 0.2 m/s): the sole is never more than 2 cm above the floor nor more than
-    1 cm into it (MuJoCo's geom distance)."""
+    the foot moving under 0.2 m/s): the sole is within 1 cm of the floor (MuJoCo's geom distance)."""
     ref = references["cartwheel"]
     d = mujoco.MjData(model)
     ground = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "ground")
@@ -165,7 +164,7 @@ def test_standing_soles_are_on_the_floor(references, model):
             tilt = math.degrees(math.acos(min(1.0, d.geom_xmat[g, 8])))
             if dist < 0.05 and tilt < 20.0 and speed[t] < 0.2:
                 checked += 1
-                assert -0.01 <= dist <= 0.02, f"{s}foot frame {t}: sole {dist:.3f} m from the floor"
+                assert -0.01 <= dist <= 0.01, f"{s}foot frame {t}: sole {dist:.3f} m from the floor"
     assert checked > 40  # the cartwheel stands on its feet at its start and end
 
 

@@ -108,7 +108,8 @@ def test_first_run_manifest_and_normalisation(one_iteration_run: Path):
     model = PPO.load(ckpt.model_path, device="cpu")
     assert type(model.policy).__name__ == "RFCPolicy"
     assert model.policy.value_lr_ratio == pytest.approx(6.0)
-    assert model.policy.action_std == pytest.approx(0.1)
+    std = model.policy.log_std.exp().detach().numpy()  # joints 0.1; wrench 1.0 (ResidualStdSchedule)
+    assert std[:-6] == pytest.approx(0.1) and std[-6:] == pytest.approx(1.0)
     assert model.num_timesteps == PER_ITER
 
 

@@ -47,7 +47,11 @@ def test_rfc_gym_train_reads_the_same_file():
     assert hp.ppo_kwargs["max_grad_norm"] == 1e10
     assert hp.normalize_kwargs == {"norm_obs": True, "norm_reward": False, "gamma": 0.95}
     assert hp.wrappers == [(REGULARIZER, {})]
-    assert load_hyperparams("RFCHumanoid-NoResidual-v0").wrappers == []
+    assert hp.recipe_callbacks == [
+        ("rfc_gym.sb3.exploration.ResidualStdSchedule", {"start_std": 1.0, "end_std": 0.1, "anneal_start": 1_000_000, "anneal_end": 3_000_000})
+    ]
+    no_residual = load_hyperparams("RFCHumanoid-NoResidual-v0")
+    assert no_residual.wrappers == [] and no_residual.recipe_callbacks == []
     with pytest.raises(ValueError, match="only sizes"):
         load_hyperparams("RFCHumanoid-Explicit-v0", overrides={"gamma": 1})
     with pytest.raises(ValueError, match="no entry"):
@@ -75,7 +79,11 @@ def test_rl_zoo_cli_trains_with_our_yaml(tmp_path: Path, cmu_env):
     model = PPO.load(model_path, device="cpu")
     assert model.num_timesteps == 256  # 2 iterations of 128
     assert type(model.policy).__name__ == "RFCPolicy"
-    assert model.policy.value_lr_ratio == pytest.approx(6.0) and model.policy.action_std == pytest.approx(0.1)
+    assert model.policy.value_lr_ratio == pytest.approx(6.0)
+    # RL Zoo built the YAML's ResidualStdSchedule: the 6 wrench dims explore at 1.0 for the first
+    # 1 M samples, the joints at the paper's fixed 0.1.
+    std = model.policy.log_std.exp().detach().numpy()
+    assert std[:-6] == pytest.approx(0.1) and std[-6:] == pytest.approx(1.0)
     assert (model.gamma, model.gae_lambda, model.n_epochs, model.batch_size) == (0.95, 0.95, 10, 64)
     assert model.lr_schedule(1.0) == pytest.approx(5e-5) and model.lr_schedule(0.5) == pytest.approx(5e-5)
     with open(run / env_id / "vecnormalize.pkl", "rb") as fh:

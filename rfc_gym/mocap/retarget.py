@@ -286,27 +286,28 @@ def retarget(
         if not feet:
             continue
         q = base[t].copy()
-        d.qpos[:] = q
-        mujoco.mj_kinematics(model, d)
-        goals = {}
-        for f in feet:
-            b, w = legs.body[f], flat[f][t]
-            ankle = d.xpos[b].copy()
-            ankle[2] = (1.0 - w) * ankle[2] + w * sole_depth
-            goals[f] = (ankle, _slerp(d.xquat[b].copy(), _level(d.xmat[b]), w))
-        # The other foot, where it is near the floor, stays where the placed clip had it (its
-        # leg bends by what the pelvis was lowered), fading out with its height.
+        # Where each foot is kept if it is not (yet) a flat support: where the placed clip had it
+        # while it is near the floor (weight 1 at the floor, 0 above KEEP_HEIGHT + KEEP_FADE; its
+        # leg bends by what the pelvis was lowered), lowered with the pelvis above that, and never
+        # into the floor (the orientation is kept, so the sole moves with the ankle): a sole left
+        # in the floor would lift the whole frame, and the standing foot with it.
         d.qpos[:] = placed[t]
         mujoco.mj_kinematics(model, d)
+        goals = {}
         for f in FEET:
-            if f in feet:
-                continue
-            w = float(np.clip((KEEP_HEIGHT - geoms.lowest(d, geoms.sole[f][0])[2]) / KEEP_FADE, 0.0, 1.0))
+            b = legs.body[f]
+            low = geoms.lowest(d, geoms.sole[f][0])[2]
+            keep = float(np.clip((KEEP_HEIGHT - low) / KEEP_FADE, 0.0, 1.0))
+            ankle = d.xpos[b].copy()
+            ankle[2] += (1.0 - keep) * reach[t]
+            ankle[2] += max(0.0, -(low + (1.0 - keep) * reach[t]))
+            w = flat[f][t]
             if w > 0:
-                # w = 1: where the placed clip had it; w = 0: lowered with the pelvis.
-                ankle = d.xpos[legs.body[f]].copy()
-                ankle[2] += (1.0 - w) * reach[t]
-                goals[f] = (ankle, d.xquat[legs.body[f]].copy())
+                # A flat support: the sole level on the floor, faded in from the kept pose.
+                ankle[2] = (1.0 - w) * ankle[2] + w * sole_depth
+                goals[f] = (ankle, _slerp(d.xquat[b].copy(), _level(d.xmat[b]), w))
+            elif keep > 0:
+                goals[f] = (ankle, d.xquat[b].copy())
         feet_solved = list(goals)
         rounds = BALANCE_ITERATIONS if still[t] > 0 else 2
         for _ in range(rounds):
