@@ -146,6 +146,53 @@ def test_the_cartwheel_spike_is_repaired(acclaim):
     assert any(s["bone"] == "lfemur" and 396 <= s["first"] <= 400 for s in ref.report["spikes"]["spikes"])
 
 
+def _rot_zyx(rx: float, rz: float) -> np.ndarray:
+    """Rz(rz)·Rx(rx) (degrees), written out independently of the code under test."""
+    a, c = math.radians(rz), math.radians(rx)
+    rz_m = np.array([[math.cos(a), -math.sin(a), 0.0], [math.sin(a), math.cos(a), 0.0], [0.0, 0.0, 1.0]])
+    rx_m = np.array([[1.0, 0.0, 0.0], [0.0, math.cos(c), -math.sin(c)], [0.0, math.sin(c), math.cos(c)]])
+    return rz_m @ rx_m
+
+
+def test_the_backflip_foot_flip_is_repaired(acclaim):
+    """Raw 88_01 turns the left foot by ~176° between AMC frames 75 and 76 (1-based 76 → 77) and
+    keeps it turned to the end; the reference moves no hinge faster than 40 rad/s (it was 81 with
+    the foot clipped at its limits), and the report names the flip."""
+    text = acclaim.amc_path("88_01").read_text().splitlines()
+    foot = [list(map(float, line.split()[1:])) for line in text if line.startswith("lfoot ")]
+    r0, r1 = _rot_zyx(*foot[74]), _rot_zyx(*foot[75])
+    jump = math.degrees(math.acos(np.clip((np.trace(r0.T @ r1) - 1.0) / 2.0, -1.0, 1.0)))
+    assert jump > 170.0, jump  # the flip is in the data, and it stays:
+    assert all(abs(v[0]) > 150.0 for v in foot[76:]), "the raw left foot stays turned to the end"
+    ref = load_reference("backflip")
+    assert np.abs(ref.qvel[:, 6:]).max() < 40.0
+    flips = ref.report["spikes"]["flips"]
+    assert any(f["bone"] == "lfoot" and f["first"] == 75 and f["last"] == len(foot) - 1 for f in flips), flips
+
+
+def test_flip_repair_on_synthetic_angles():
+    """A 2-dof bone (rx, rz) whose solve jumps to the (rx + 180°, rz + 180°) branch (a different
+    rotation: a half turn about y in between) and stays there: the smooth angles come back. A
+    jump there and back (which side is the glitch?) and a fast but possible turn (40° per frame)
+    are left alone."""
+    from rfc_gym.mocap.spikes import find_flips
+
+    t = np.arange(200)
+    smooth = np.stack([20.0 * np.sin(t / 15.0), 10.0 * np.cos(t / 20.0)], axis=1)
+    flipped = smooth.copy()
+    flipped[80:] += [180.0, 180.0]
+    fixed, runs = find_flips(flipped, ("rx", "rz"))
+    assert runs == [(80, 199)]
+    np.testing.assert_allclose((fixed - smooth + 180.0) % 360.0 - 180.0, 0.0, atol=1e-9)
+    there_and_back = smooth.copy()
+    there_and_back[80:150] += [180.0, 180.0]
+    same, runs = find_flips(there_and_back, ("rx", "rz"))
+    assert runs == [] and np.array_equal(same, there_and_back)
+    turn = np.stack([np.minimum(t, 5) * 40.0 - 100.0, np.zeros_like(t, dtype=float)], axis=1)
+    same, runs = find_flips(turn, ("rx", "rz"))
+    assert runs == [] and np.array_equal(same, turn)
+
+
 def test_standing_soles_are_on_the_floor(references, model):
     """Cartwheel frames where a foot stands (sole within 5 cm of the floor, within 20° of level,
     the foot moving under 0.2 m/s): the sole is within 1 cm of the floor (MuJoCo's geom distance)."""

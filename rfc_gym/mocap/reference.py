@@ -44,7 +44,7 @@ from rfc_gym.mocap.clips import REFERENCE_FPS, ClipSource, reference_stride, res
 from rfc_gym.mocap.data import cache_root, sha256_file
 from rfc_gym.mocap.retarget import retarget
 from rfc_gym.mocap.supports import check_supports, detect_supports, place_on_supports
-from rfc_gym.mocap.spikes import repair_spikes
+from rfc_gym.mocap.spikes import repair_flips, repair_spikes
 from rfc_gym.mocap.humanoid import (
     ASF_TO_MUJOCO,
     END_EFFECTORS,
@@ -341,10 +341,11 @@ def compute_reference(
     hum = build_humanoid(skeleton, config)
     model = hum.model
     # Glitches are found at the capture rate, on the whole file (a segment's edge may cut one).
-    values, spike_report = repair_spikes(
-        motion.values, source.capture_fps, {b: skeleton.bones[b].dofs for b in motion.values if b in skeleton.bones},
-        bones=set(config.joints),
-    )
+    dofs = {b: skeleton.bones[b].dofs for b in motion.values if b in skeleton.bones}
+    values, spike_report = repair_spikes(motion.values, source.capture_fps, dofs, bones=set(config.joints))
+    # Then the flips (jumps that stay), on angles already free of spikes.
+    values, flip_report = repair_flips(values, dofs, bones=set(config.joints))
+    spike_report = {**spike_report, **{"flips": flip_report["flips"], "flip_frames": flip_report["frames"]}}
     motion = dataclasses.replace(motion, values=values)
     qpos, angle_report = amc_to_qpos(skeleton, motion, hum, amc_frames)
     if config.foot is not None:
@@ -436,7 +437,7 @@ GRAVITY = 9.81
 
 def check_clip(clip, skeleton=None, data_dir=None) -> dict:
     """Defects found in the raw data of ``clip``, how they were handled, and whether the result
-    is physically plausible (for ``data list --check``): angle repairs, one-frame spikes, the
+    is physically plausible (for ``data list --check``): angle repairs, one-frame spikes and flips, the
     supports after retargeting, and the free fall of every flight phase (a clip read at the wrong
     capture rate falls at a multiple of g)."""
     from rfc_gym.mocap.supports import flight_phases  # noqa: PLC0415 - only for the report
@@ -458,6 +459,8 @@ def check_clip(clip, skeleton=None, data_dir=None) -> dict:
         "max_clip_deg": round(a["max_clip_deg"], 1),
         "spikes_repaired": len(sp.get("spikes", [])),
         "spike_frames": sp.get("frames", 0),
+        "flips_repaired": len(sp.get("flips", [])),
+        "flip_frames": sp.get("flip_frames", 0),
         "max_hinge_speed_rad_s": round(float(np.abs(ref.qvel[:, 6:]).max(initial=0.0)), 1),
         "flight_accelerations": [f["acceleration"] for f in flights],
         "free_fall_warning": bool(bad),

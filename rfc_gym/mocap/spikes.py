@@ -9,6 +9,16 @@ course at a speed no joint of these clips reaches otherwise *and come back* to w
 within :data:`MAX_SPIKE_SECONDS`. Speeds and distances are geodesic angles between the bone's
 rotations (Euler-angle rates blow up near gimbal lock and would flag genuine spins). The frames in
 between are replaced by linear interpolation of the (unwrapped) raw values, per bone.
+
+A *flip* is the other failure of the solve: a bone's rotation jumps by a large angle within one
+capture frame and stays there (raw 88_01, AMC frame 75: the left foot turns 176° about its own
+axis, from (rx, rz) = (−5°, 2°) to (−168°, 172°), and keeps that until the clip ends, so the
+backflip lands on a foot turned backwards, its hinges clipped at their limits). No joint turns
+:data:`FLIP_ANGLE` in one capture frame (≥ 72 rad/s at 60 fps), so such a jump is undone: from
+the jump on, the raw angles get the offset of 0 or ±180° per Euler angle that makes the bone's
+rotation continuous across it (motion within the flipped run is kept) — but only where the flip
+lasts to the clip's end: a solve that jumps to the other branch and back is ambiguous (which side
+is the glitch?) and is left alone.
 """
 
 from __future__ import annotations
@@ -39,6 +49,10 @@ def _rotations(values: np.ndarray, dofs: tuple[str, ...]) -> np.ndarray:
         r[:, i, i], r[:, j, j], r[:, i, j], r[:, j, i] = c, c, -s, s
         out = r @ out
     return out
+
+
+#: Rotation within one capture frame (rad, geodesic) that no joint of these clips makes: a flip.
+FLIP_ANGLE = 1.2
 
 
 def _angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -111,3 +125,77 @@ def repair_spikes(
             found.append({"bone": bone, "first": int(first), "last": int(last)})
         out[bone] = fixed
     return out, {"spikes": found, "frames": int(sum(r["last"] - r["first"] + 1 for r in found))}
+
+
+def find_flips(values: np.ndarray, dofs: tuple[str, ...] = ("rx", "ry", "rz")) -> tuple[np.ndarray, list[tuple[int, int]]]:
+    """Undo the flips of one bone's raw values (degrees, capture rate; see the module docstring).
+
+    At every jump of more than :data:`FLIP_ANGLE` (geodesic, between consecutive frames after
+    correction) the offsets of ±180° or 0 per dof are tried on the raw values from that frame on,
+    and the one that makes the rotation continuous across the jump is kept until the next jump
+    (where offset 0 ends the flip). A jump no offset brings under ``FLIP_ANGLE`` is left.
+
+    Only a flip that lasts to the clip's end is undone: if the raw angles come back, or jumps over
+    :data:`FLIP_ANGLE` remain after the correction, the bone is left as it was.
+
+    :returns: the corrected values (a copy) and the flipped runs ``(first, last)`` (inclusive).
+    """
+    values = np.asarray(values, dtype=np.float64)
+    out = values.copy()
+    if len(values) < 2 or values.shape[1] == 0:
+        return out, []
+    rot = _rotations(values, dofs)
+    if not (_angle(rot[:-1], rot[1:]) > FLIP_ANGLE).any():
+        return out, []
+    offsets = np.array(np.meshgrid(*[[0.0, 180.0, -180.0]] * values.shape[1], indexing="ij")).reshape(values.shape[1], -1).T
+    runs: list[tuple[int, int]] = []
+    offset = np.zeros(values.shape[1])
+    first = None
+    prev = rot[0]
+    for t in range(1, len(values)):
+        now = _rotations((values[t] + offset)[None], dofs)[0]
+        if _angle(now, prev) > FLIP_ANGLE:
+            cand = _rotations(values[t] + offsets, dofs)  # every offset, (n, 3, 3)
+            err = _angle(cand, prev[None])
+            k = int(np.argmin(err + 1e-9 * np.abs(offsets).sum(axis=1)))  # ties: the smallest offset
+            if err[k] < FLIP_ANGLE:
+                if first is not None and not offset.any():
+                    first = None
+                if first is not None and not offsets[k].any():
+                    runs.append((first, t - 1))
+                    first = None
+                elif first is None and offsets[k].any():
+                    first = t
+                offset = offsets[k]
+                now = cand[k]
+        # A flipped frame's angles back in (−180°, 180°]: the angle repair picks its own 2π equivalents.
+        out[t] = values[t] if not offset.any() else 180.0 - (180.0 - values[t] - offset) % 360.0
+        prev = now
+    if first is not None:
+        runs.append((first, len(values) - 1))
+    fixed = _rotations(out, dofs)
+    if (_angle(fixed[:-1], fixed[1:]) > FLIP_ANGLE).any() or any(last < len(values) - 1 for _, last in runs):
+        # Jumps remain that no offset explains, or the raw angles come back: the solve alternates
+        # between two branches (05_06's right femur, a leg raised high, jumps ~180° nine times and
+        # spends 2 s on the other branch; with that run turned back, ballet1's longest flight
+        # falls at 7.0 instead of 10.2 m/s², so the raw branch was the right one). Which side is
+        # the glitch is then not clear: leave the bone. A flip that stays to the end is undone.
+        return values.copy(), []
+    return out, runs
+
+
+def repair_flips(values: dict[str, np.ndarray], dofs: dict[str, tuple[str, ...]], bones) -> tuple[dict[str, np.ndarray], dict]:
+    """:func:`find_flips` on every bone in ``bones`` (not the root; see :func:`repair_spikes`).
+
+    :returns: the repaired values and ``{"flips": [{"bone", "first", "last"}...] (AMC frames), "frames": n}``.
+    """
+    out = dict(values)
+    found = []
+    for bone, vals in values.items():
+        if bone == "root" or bone not in bones or vals.ndim != 2 or vals.shape[1] == 0:
+            continue
+        fixed, runs = find_flips(vals, dofs[bone])
+        if runs:
+            out[bone] = fixed
+            found += [{"bone": bone, "first": int(a), "last": int(b)} for a, b in runs]
+    return out, {"flips": found, "frames": int(sum(r["last"] - r["first"] + 1 for r in found))}
