@@ -111,7 +111,9 @@ class HumanoidConfig:
     :ivar joints: actuated bones and their joint spec; every other bone is welded (no joint).
     :ivar passive_radius: capsule radius (m) for welded bones, ``None`` = no geom.
     :ivar density: kg/m³ of every geom (water: a human body is close to it).
-    :ivar kd_ratio: kd = kd_ratio · kp.
+    :ivar kd_ratio: kd = kd_ratio · kp. The paper's 0.2; the original code used 0.1, which tracks
+        the cartwheel 37 % closer with the root carried but holds 3 fewer of 29 still frames
+        (``benchmarks/damping.py``, BENCHMARKS.md "Clips and humanoid").
     :ivar armature: rotor inertia added to every hinge, kg·m².
     :ivar timestep: physics step, seconds (450 Hz; 15 substeps per 30 Hz policy step).
     :ivar extra_hinge_range: range (rad) of hinges the ASF gives no dof for (the paper uses three

@@ -159,13 +159,11 @@ def find_flips(values: np.ndarray, dofs: tuple[str, ...] = ("rx", "ry", "rz")) -
             err = _angle(cand, prev[None])
             k = int(np.argmin(err + 1e-9 * np.abs(offsets).sum(axis=1)))  # ties: the smallest offset
             if err[k] < FLIP_ANGLE:
-                if first is not None and not offset.any():
+                if offsets[k].any() and first is None:
+                    first = t  # a flip starts
+                elif not offsets[k].any() and first is not None:
+                    runs.append((first, t - 1))  # the raw angles are back
                     first = None
-                if first is not None and not offsets[k].any():
-                    runs.append((first, t - 1))
-                    first = None
-                elif first is None and offsets[k].any():
-                    first = t
                 offset = offsets[k]
                 now = cand[k]
         # A flipped frame's angles back in (−180°, 180°]: the angle repair picks its own 2π equivalents.
