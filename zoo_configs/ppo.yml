@@ -32,7 +32,7 @@
 # used. The entry's env_kwargs reach the env (the CLI's --clip / --env-kwarg on top) and are stored
 # in the run's manifest, from which `rfc-gym eval RUN` rebuilds the same env. RL Zoo reads only the
 # entry named exactly like --env: to train a preset there, copy it into a file of its own under
-# the env id (-conf that file). No preset is defined here until one is measured.
+# the env id (-conf that file). Presets defined here: scale1000 (below, measured in BENCHMARKS.md).
 # Periodic evaluation (frame 0, completion, MPJPE, residual; OUT/evaluations.jsonl): rfc-gym
 # train runs it every 5 iterations (--eval-every); RL Zoo runs it from the entry's callback list
 # below (it reads the env id and clip from the training env; evaluations.jsonl goes to the
@@ -69,6 +69,18 @@ RFCHumanoid-Implicit-v0: &rfc_ppo
     # Residual wrench explores with std 1.0 (100 N) for 1 M samples, then anneals to the paper's
     # 0.1 (10 N) by 3 M (rfc_gym.sb3.exploration; joints keep 0.1 throughout).
     - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 1.0, end_std: 0.1, anneal_start: 1000000, anneal_end: 3000000}
+    - rfc_gym.sb3.callbacks.RFCTensorboardCallback
+    - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
+
+# The recipe of models/cartwheel-implicit (BENCHMARKS.md, "Imitation"): the residual in a x1000 unit
+# in a +-1 Box and no exploration schedule, so the fixed std 0.1 explores +-100 N per axis
+# throughout and the regulariser is saturated. Within 5 M samples it tracks the cartwheel best
+# (root-relative 66 mm, global 95 mm) but leans on the residual (140 N against the original's 20.6).
+#   rfc-gym train --env RFCHumanoid-Implicit-v0 --clip cartwheel --preset scale1000 --timesteps 5000000
+RFCHumanoid-Implicit-v0-scale1000:
+  <<: *rfc_ppo
+  env_kwargs: {residual_scale: 1000, residual_bound: 1}
+  callback:
     - rfc_gym.sb3.callbacks.RFCTensorboardCallback
     - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
 

@@ -447,7 +447,9 @@ class RFCPolicy(ActorCriticPolicy):
     # ------------------------------------------------------------------ introspection
     @property
     def action_std(self) -> float:
-        """The fixed action standard deviation (normalised action units)."""
+        """The fixed action standard deviation, mean over action dimensions (normalised action
+        units; per dimension: ``log_std.exp()``, which :class:`~rfc_gym.sb3.exploration.ResidualStdSchedule`
+        sets on the residual's wrench)."""
         return float(th.exp(self.log_std.detach()).mean())
 
     def actor_parameters(self) -> list[nn.Parameter]:
