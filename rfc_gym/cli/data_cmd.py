@@ -238,13 +238,14 @@ def cmd_list(args: argparse.Namespace) -> int:
 
 # check_clip key → column header (two tables, so that each fits 80 columns).
 _CHECK_TABLES = {
-    "Angles and spikes": {
+    "Angles, spikes and flips": {
         "frames_30hz": "frames",
         "angles_out_of_range": "angles\nout of\nrange",
         "fixed_by_equivalent": "fixed\nby\nequiv.",
         "clipped": "clip-\nped",
         "max_clip_deg": "max\nclip\n(deg)",
         "spikes_repaired": "spikes\nfixed",
+        "flips_repaired": "flips\nfixed",
         "max_hinge_speed_rad_s": "max\nhinge\nrad/s",
     },
     "Floor, balance and free fall": {
@@ -302,7 +303,7 @@ def _print_checks(console: Console, checks: dict[str, Any]) -> None:
             )
     console.print(
         "Angles outside a joint's range are replaced by an equivalent Euler triple inside it where "
-        "one exists, else clipped; one-frame glitches are interpolated away; the clip is placed on "
+        "one exists, else clipped; one-frame glitches are interpolated away and flips that stay undone; the clip is placed on "
         "its supports and retargeted (flat soles, balance where the performer stood still); what "
         "still penetrates the floor is lifted by a smooth bump."
     )
