@@ -7,7 +7,9 @@ clip and env kwargs, and one deterministic episode (mean action) is rolled out f
 must reach the clip's last frame without the fall termination, with root-relative and global
 MPJPE no worse than the manifest records (+ :data:`MPJPE_TOLERANCE_MM` or
 :data:`MPJPE_TOLERANCE_REL`, whichever is larger), so that a change of the env that breaks
-trained policies is caught. A few seconds per model.
+trained policies is caught. A policy whose manifest records that it does not complete (a
+no-residual baseline, shipped to show that it fails) must still survive as many frames as
+recorded (− :data:`FRAME_TOLERANCE`). A few seconds per model.
 
 The recorded frame-0 metrics are read from the first of (see :func:`recorded_frame0`):
 ``manifest["eval"]["results"]["frame0"]["aggregate"]`` (an ``rfc-gym eval --json`` report),
@@ -38,6 +40,8 @@ STATS_NAMES = ("vecnormalize.pkl", "vec_normalize.pkl", "obs_stats.pkl")
 #: CPU may round differently, and 85–100 frames of contact-rich physics amplify that a little.
 MPJPE_TOLERANCE_MM = 5.0
 MPJPE_TOLERANCE_REL = 0.05
+#: A shipped policy that does not complete its clip (a baseline) may fall this many frames earlier.
+FRAME_TOLERANCE = 3
 #: Env kwargs an evaluation sets itself.
 _EVAL_SETS = ("clip", "start_frame")
 
@@ -100,6 +104,13 @@ def test_shipped_model_completes_its_clip_from_frame_0(folder: Path, cmu_env):
     finally:
         env.close()
     got = record_metrics(record)
+    if expected.get("completed_rate", 1.0) < 1.0:
+        # A baseline shipped to show that it fails (the no-residual policy on an acrobatic clip):
+        # it must still get as far as it did.
+        assert got["num_frames"] >= float(expected["num_frames"]) - FRAME_TOLERANCE, (
+            f"{folder.name} fell at frame {got['num_frames']:.0f}; the manifest records {expected['num_frames']:.0f}"
+        )
+        return
     assert not record.terminated, (
         f"{folder.name} fell at frame {int(record.ref_index[-1])} of {clip_frames} ({clip}); the env changed in a "
         "way that breaks this trained policy (or the model is not the one the manifest describes)."
