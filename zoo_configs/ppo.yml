@@ -10,7 +10,8 @@
 # Paper values: gamma 0.95, GAE lambda 0.95, 50 000 samples per iteration (n_envs x n_steps =
 # 50 x 1000), mini-batch 2048, 10 epochs, clip 0.2, 2000 iterations (n_timesteps = 2000 x 50 000
 # = 1e8), actor lr 5e-5 and critic lr 3e-4 (RFCPolicy: critic lr = value_lr_ratio x learning_rate),
-# fixed action std 0.1 (RFCPolicy default), actor/critic MLPs (512, 256) ReLU (RFCPolicy default).
+# fixed action std 0.1 (RFCPolicy default; the residual's wrench dims annealed from 1.0, see the
+# callback list), actor/critic MLPs (512, 256) ReLU (RFCPolicy default).
 # Observations are normalised with running statistics, rewards are not.
 # n_envs = 50 (the paper does not fix the split of its 50 000 samples): the fast vector env
 # (rfc-gym train) steps 50 humanoids per policy call on its physics threads, which gave 1 700
@@ -75,7 +76,7 @@ RFCHumanoid-Implicit-v0: &rfc_ppo
 # The recipe of models/cartwheel-implicit (BENCHMARKS.md, "Imitation"): the residual in a x1000 unit
 # in a +-1 Box and no exploration schedule, so the fixed std 0.1 explores +-100 N per axis
 # throughout and the regulariser is saturated. Within 5 M samples it tracks the cartwheel best
-# (root-relative 66 mm, global 95 mm) but leans on the residual (140 N against the original's 20.6).
+# (root-relative 64 mm, global 136 mm) but leans on the residual (153 N against the original's 20.6).
 #   rfc-gym train --env RFCHumanoid-Implicit-v0 --clip cartwheel --preset scale1000 --timesteps 5000000
 RFCHumanoid-Implicit-v0-scale1000:
   <<: *rfc_ppo
