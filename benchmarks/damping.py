@@ -1,7 +1,8 @@
 """kd = 0.2 kp (the paper) or 0.1 kp (the original code)? Measured on what the body can do.
 
-For each kd ratio: (1) the still frames of ``benchmarks/standing.py`` held for 10 s (PD targets =
-the pose, zero velocity, zero residual): frames that stand and the largest |Δ root height|;
+For each kd ratio: (1) the still frames of ``benchmarks/standing.py`` held for 10 s with its
+``hold`` (PD targets = the pose, zero velocity, zero residual): frames that stand and the
+largest |Δ root height|;
 (2) the cartwheel from frame 0 with the joints on the reference and a root PD wrench in the
 implicit residual (the controller of ``tests/test_feasible_clips.py``): steps completed and mean
 |Δ joint angle| to the reference (rad) — how well the PD servos track the clip when the root is
@@ -22,25 +23,10 @@ import numpy as np
 
 import rfc_gym  # noqa: F401  (registers the envs)
 from rfc_gym.config import DEFAULT_HUMANOID
-from rfc_gym.mocap.supports import detect_supports
+from rfc_gym.mocap.supports import STILL_SPEED, detect_supports
+from standing import hold  # benchmarks/standing.py: hold a frame for 10 s, (max |Δz| m, fell at step)
 
-STILL_SPEED = 0.1  # m/s
-STEPS = 300
 G = 9.81
-
-
-def hold(env, frame: int) -> float:
-    """Largest |Δ root z| (m) holding reference frame ``frame`` for STEPS policy steps."""
-    q0 = env.reference.qpos[frame].copy()
-    env.reset(seed=0)
-    env.sim.set_state(q0, np.zeros(env.model.nv))
-    zero = np.zeros(env.action_space.shape)
-    worst = 0.0
-    for _ in range(STEPS):
-        env.sim.apply_action(zero, q0[7:])
-        env.sim.simulate()
-        worst = max(worst, abs(float(env.data.qpos[2]) - float(q0[2])))
-    return worst
 
 
 def steer(env, kp=2000.0, kd=200.0, kp_rot=300.0, kd_rot=40.0) -> tuple[int, float]:
@@ -93,7 +79,7 @@ def main(clips: list[str]) -> None:
             sup = detect_supports(env.model, ref.qpos, ref.fps)
             still = [t for t in np.flatnonzero(sup["com_speed"] < STILL_SPEED) if sup["flags"]["lfoot"][t] or sup["flags"]["rfoot"][t]]
             for t in still[:: max(1, len(still) // 4)][:4]:
-                dz = hold(env, int(t))
+                dz, _ = hold(env, int(t))
                 held += 1
                 if dz <= 0.05:
                     stands += 1
