@@ -345,7 +345,7 @@ def compute_reference(
     values, spike_report = repair_spikes(motion.values, source.capture_fps, dofs, bones=set(config.joints))
     # Then the flips (jumps that stay), on angles already free of spikes.
     values, flip_report = repair_flips(values, dofs, bones=set(config.joints))
-    spike_report = {**spike_report, **{"flips": flip_report["flips"], "flip_frames": flip_report["frames"]}}
+    spike_report.update(flips=flip_report["flips"], flip_frames=flip_report["frames"])
     motion = dataclasses.replace(motion, values=values)
     qpos, angle_report = amc_to_qpos(skeleton, motion, hum, amc_frames)
     if config.foot is not None:

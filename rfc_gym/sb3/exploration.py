@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
@@ -99,8 +98,3 @@ class ResidualStdSchedule(BaseCallback):
 
     def _on_step(self) -> bool:
         return True
-
-    def current_std(self) -> np.ndarray:
-        """The policy's std on the wrench dimensions now (action units)."""
-        assert self._indices is not None
-        return self.model.policy.log_std.detach()[self._indices].exp().cpu().numpy()
