@@ -31,3 +31,8 @@ variants:
         - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 0.1, end_std: 0.01, anneal_start: 2500000, anneal_end: 4000000}
         - rfc_gym.sb3.callbacks.RFCTensorboardCallback
         - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
+  # scale1000 with kd = 0.1 kp (the original code's joint damping) instead of the paper's 0.2.
+  - name: kd01
+    env: RFCHumanoid-Implicit-v0
+    preset: scale1000
+    env_kwargs: {kd_ratio: 0.1}

@@ -53,6 +53,29 @@ def test_native_position_actuator_force_is_pd():
     np.testing.assert_allclose(u, rng[:, 0] + (action + 1) / 2 * (rng[:, 1] - rng[:, 0]), atol=1e-12)
 
 
+def test_kd_ratio_kwarg_sets_the_damping():
+    """kd_ratio=0.1 (the original code's): a hinge moving at q̇ with its target on q feels −0.1·kp·q̇,
+    in the single env and in every copy of the fast vector env; kp is unchanged."""
+    from rfc_gym.envs.vector import RFCHumanoidVectorEnv
+
+    base = gym.make("RFCHumanoid-NoResidual-v0", clip="cartwheel").unwrapped
+    env = gym.make("RFCHumanoid-NoResidual-v0", clip="cartwheel", kd_ratio=0.1).unwrapped
+    np.testing.assert_allclose(env.sim.kp, base.sim.kp)
+    m, d = env.model, env.data
+    env.reset(seed=0, options={"start_frame": 0})
+    nj = env.sim.nj
+    d.ctrl[:nj] = d.qpos[7:]  # no position error: the servo's force is its damping alone
+    d.qvel[:] = 0.0
+    d.qvel[6:] = 0.3
+    mujoco.mj_forward(m, d)
+    kp = m.actuator_gainprm[:nj, 0]
+    np.testing.assert_allclose(d.actuator_force[:nj], -0.1 * kp * 0.3, rtol=1e-9)
+    venv = RFCHumanoidVectorEnv(2, num_threads=1, residual="none", clip="cartwheel", kd_ratio=0.1)
+    for sim in venv.sims:
+        np.testing.assert_allclose(sim.model.actuator_biasprm[:nj, 2], -0.1 * kp)
+    venv.close()
+
+
 @pytest.mark.parametrize("mode", ["reference", "neutral"])
 def test_target_modes(mode):
     """reference: u = next reference angle + 0.5·a; neutral (the paper's): u = rest pose (0) + 0.5·a."""

@@ -32,6 +32,8 @@ residual_bodies           None             Explicit: body names (default: every 
 contact_scale             1.0              Explicit: contact point = action × scale (m, body frame)
 frame_skip                15               physics steps (1/450 s) per env step (30 Hz)
 gain_multiplier           1.0              scales every kp and kd
+kd_ratio                  None             kd = kd_ratio · kp (s); None: ``config.kd_ratio``
+                                           (the paper's 0.2; the original code used 0.1)
 termination_margin        0.1              terminate when root z < min reference root z − margin (m)
 start_frame               "random"         "random" (reference-state initialisation) or a frame index
 init_noise                0.0              std of Gaussian noise on the initial hinge angles (rad)
@@ -67,7 +69,7 @@ at the last reference frame. After an episode ended, ``step`` raises
 :class:`gymnasium.error.ResetNeeded` until ``reset`` is called.
 
 Bad settings are refused when the env is built (each message names the kwarg and its allowed
-range): numbers must be finite, ``residual_scale``, ``contact_scale``, ``gain_multiplier``,
+range): numbers must be finite, ``residual_scale``, ``contact_scale``, ``gain_multiplier``, ``kd_ratio``,
 ``termination_margin`` ≥ 0, ``init_noise`` in [0, π], ``reference_target_scale`` > 0,
 ``frame_skip`` an int ≥ 1, ``start_frame`` "random" or an int (not a bool) in [0, T − 2] for a
 clip of T frames; ``reset(options={"start_frame": ...})`` is checked the same way. A reference
@@ -77,6 +79,7 @@ with non-finite values or a state beyond the simulation's bounds is refused too
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
@@ -193,6 +196,7 @@ class RFCHumanoidEnv(gym.Env):
         contact_scale: float = 1.0,
         frame_skip: int = 15,
         gain_multiplier: float = 1.0,
+        kd_ratio: float | None = None,
         termination_margin: float = 0.1,
         start_frame: str | int = "random",
         init_noise: float = 0.0,
@@ -218,6 +222,13 @@ class RFCHumanoidEnv(gym.Env):
         self.last_residual = None
         #: The last step's reward (None after a reset); shown in the rendered caption.
         self.last_reward = None
+        if kd_ratio is not None:
+            # A kwarg of its own so that the CLI and RL Zoo's env_kwargs, which cannot build a
+            # HumanoidConfig, can train with the original code's 0.1.
+            kd_ratio = check_number("kd_ratio", kd_ratio, 0.0, unit="s (kd = kd_ratio · kp)")
+            config = dataclasses.replace(config, kd_ratio=kd_ratio)
+        #: The humanoid's physical table in use (``config`` with ``kd_ratio`` applied).
+        self.config = config
         self.reference = reference if reference is not None else load_reference(
             clip, skeleton=skeleton, data_dir=data_dir, config=config, frames=frames, capture_fps=capture_fps
         )

@@ -51,7 +51,6 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
-from rfc_gym.config import DEFAULT_HUMANOID
 from rfc_gym.envs.humanoid_env import RFCHumanoidEnv, check_number, check_start_frame, initial_state
 from rfc_gym.envs.observations import write_observation
 from rfc_gym.envs.simulation import HumanoidSim
@@ -129,7 +128,7 @@ class RFCHumanoidVectorEnv(gym.vector.VectorEnv):
         # Env 0 is a real single env: it validates the kwargs and owns the spaces, the reference
         # and the reward spec; the other cores copy its compiled model (one humanoid build).
         self._proto = proto = RFCHumanoidEnv(**env_kwargs)
-        config = env_kwargs.get("config", DEFAULT_HUMANOID)
+        config = proto.config
         self.sims: list[HumanoidSim] = [proto.sim] + [
             HumanoidSim(proto.reference, config, proto.sim.options, template=proto.sim) for _ in range(self.num_envs - 1)
         ]
