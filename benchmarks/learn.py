@@ -4,6 +4,7 @@ table and learning curves.
     python benchmarks/learn.py --clip cartwheel --timesteps 5000000            # the three env ids
     python benchmarks/learn.py --ablation ablation.yml                         # named variants
     python benchmarks/learn.py --ablation ablation.yml --plot-only             # redraw from the runs
+    python benchmarks/learn.py --ablation ablation.yml --only kd01             # train one variant
 
 A variant is an env id + env kwargs + recipe overrides (any key of a ``zoo_configs/ppo.yml``
 entry, e.g. ``learning_rate``, ``n_steps``, ``policy_kwargs``) on top of the project's entry for
@@ -310,6 +311,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--eval-every", type=int, default=5, help="periodic evaluation every K iterations")
     parser.add_argument("--eval-random-starts", type=int, default=0)
     parser.add_argument("--plot-only", action="store_true", help="no training or evaluation: redraw the figure")
+    parser.add_argument("--only", type=lambda t: [n.strip() for n in t.split(",") if n.strip()], default=None,
+                        help="comma-separated variant names to train and evaluate (the table and figure still "
+                        "show every variant whose run folder is in --out)")
     parser.add_argument("--figure", type=Path, default=DEFAULT_FIGURE, help="learning-curve PNG")
     parser.add_argument("--json", type=Path, default=None, help="also write the reports to this JSON file")
     parser.add_argument("--no-progress", action="store_true")
@@ -327,10 +331,15 @@ def main(argv: list[str] | None = None) -> int:
 
     from rfc_gym.sb3.eval_callback import SUMMARY_NAME, read_evaluations
 
+    names = [v.name for v in spec.variants]
+    unknown = sorted(set(args.only or []) - set(names))
+    if unknown:
+        parser.error(f"--only: no variant {', '.join(unknown)} in the spec; its variants: {', '.join(names)}.")
     if not args.plot_only:
         for seed in spec.seeds:
             for variant in spec.variants:
-                train_variant(variant, seed, spec, args)
+                if args.only is None or variant.name in args.only:
+                    train_variant(variant, seed, spec, args)
 
     curves = {v.name: [read_evaluations(run_dir(args.out, v, s)) for s in spec.seeds] for v in spec.variants}
     curves = {k: [r for r in runs if r] for k, runs in curves.items()}
@@ -348,6 +357,8 @@ def main(argv: list[str] | None = None) -> int:
 
     rows, reports_json = [], {}
     for variant in spec.variants:
+        if args.only is not None and variant.name not in args.only:
+            continue
         folders = [run_dir(args.out, variant, s) for s in spec.seeds]
         reports = [evaluate(f, clip=spec.clip, episodes=args.episodes, seed=s) for f, s in zip(folders, spec.seeds)]
         summaries = [json.loads((f / SUMMARY_NAME).read_text()) if (f / SUMMARY_NAME).is_file() else {} for f in folders]

@@ -152,3 +152,23 @@ def test_tiny_ablation_end_to_end(learn, tmp_path: Path, cmu_env, capsys):
     with pytest.raises(SystemExit, match="changed since"):
         learn.main(argv)
     json.loads(json.dumps(spec))  # the spec stayed plain data
+
+
+def test_only_trains_the_named_variants(learn, tmp_path: Path, cmu_env):
+    spec = {"clip": "cartwheel", "timesteps": 32, "seeds": [0],
+            "variants": [{"name": "paper", "env": "RFCHumanoid-Implicit-v0"},
+                         {"name": "kd01", "env": "RFCHumanoid-Implicit-v0", "env_kwargs": {"kd_ratio": 0.1}}]}
+    spec_path = tmp_path / "ablation.yml"
+    spec_path.write_text(yaml.safe_dump(spec))
+    out = tmp_path / "runs"
+    argv = ["--ablation", str(spec_path), "--out", str(out), "--n-envs", "2", "--n-steps", "16", "--batch-size", "32",
+            "--episodes", "1", "--eval-every", "1", "--figure", str(tmp_path / "curve.png"), "--no-progress"]
+    with pytest.raises(SystemExit):
+        learn.main(argv + ["--only", "kd01,nosuch"])
+    assert learn.main(argv + ["--only", "kd01"]) == 0
+    assert not (out / "paper-s0").exists()
+    from rfc_gym.sb3.checkpoint import read_checkpoint
+
+    assert read_checkpoint(out / "kd01-s0").manifest["env_kwargs"]["kd_ratio"] == 0.1
+    table = (out / "learn_table.md").read_text()
+    assert "| kd01 |" in table and "| paper |" not in table

@@ -116,7 +116,10 @@ EVAL_CALLBACK = "rfc_gym.sb3.eval_callback.ImitationEvalCallback"
 #: The YAML's TensorBoard callback for RL Zoo runs; rfc-gym train builds its own instead.
 TB_CALLBACK = "rfc_gym.sb3.callbacks.RFCTensorboardCallback"
 #: YAML callbacks that change learning: rfc-gym train builds them with the entry's kwargs, as RL Zoo does.
-RECIPE_CALLBACKS = ("rfc_gym.sb3.exploration.ResidualStdSchedule",)
+RECIPE_CALLBACKS = (
+    "rfc_gym.sb3.exploration.ResidualStdSchedule",
+    "rfc_gym.sb3.regularizer_schedule.RegularizerWeightSchedule",
+)
 #: A preset name: the suffix of a YAML entry ``<ENV_ID>-<PRESET>``.
 _PRESET_RE = re.compile(r"^[A-Za-z0-9_]+$")
 #: Default number of iterations between periodic evaluations (``--eval-every``).
