@@ -31,14 +31,15 @@ variants:
         - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 0.1, end_std: 0.01, anneal_start: 2500000, anneal_end: 4000000}
         - rfc_gym.sb3.callbacks.RFCTensorboardCallback
         - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
-  # late_anneal with the regulariser's weight w_reg raised linearly 0.1 -> 1.0 over the same 2.5-4 M.
+  # scale1000 to 1.5 M samples (where late_anneal first completed the clip), then over 1.5-3 M the
+  # residual std 0.1 -> 0.01 and the regulariser's weight w_reg 0.1 -> 1.0 (linear), held to 5 M.
   - name: strong_reg
     env: RFCHumanoid-Implicit-v0
     env_kwargs: {residual_scale: 1000, residual_bound: 1}
     recipe:
       callback:
-        - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 0.1, end_std: 0.01, anneal_start: 2500000, anneal_end: 4000000}
-        - rfc_gym.sb3.regularizer_schedule.RegularizerWeightSchedule: {start_w: 0.1, end_w: 1.0, ramp_start: 2500000, ramp_end: 4000000}
+        - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 0.1, end_std: 0.01, anneal_start: 1500000, anneal_end: 3000000}
+        - rfc_gym.sb3.regularizer_schedule.RegularizerWeightSchedule: {start_w: 0.1, end_w: 1.0, ramp_start: 1500000, ramp_end: 3000000}
         - rfc_gym.sb3.callbacks.RFCTensorboardCallback
         - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
   # scale1000 with kd = 0.1 kp (the original code's joint damping) instead of the paper's 0.2.
