@@ -129,6 +129,33 @@ def test_eval_report_and_cli(run_dir: Path, capsys):
     assert "MPJPE global (mm)" in table and "frame0" in table and "random" in table
 
 
+def test_eval_from_given_start_frames(run_dir: Path, capsys):
+    """--start-frames: one episode per frame, starting on it; its end frame is where the reference
+    was when it ended (the clip's last frame exactly when it completed)."""
+    report = evaluate(run_dir, episodes=1, start_modes=("frame0",), start_frames=(0, 30, 83))
+    eps = report["results"]["frames"]["episodes"]
+    last = gym.make(ENV_ID, clip=CLIP).unwrapped.reference.num_frames - 1
+    assert [e["start_frame"] for e in eps] == [0, 30, 83]
+    for e in eps:
+        assert e["end_frame"] == e["start_frame"] + e["num_frames"] - 1
+        assert e["completed"] == (e["end_frame"] == last)
+    assert eps[2]["end_frame"] == last  # one step from the end: nothing to fall in
+    assert eps[0]["end_frame"] == report["results"]["frame0"]["episodes"][0]["end_frame"]  # deterministic
+
+    from rfc_gym.cli import train_cmd
+
+    parser = argparse.ArgumentParser(prog="rfc-gym")
+    train_cmd.register(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(["eval", str(run_dir), "--episodes", "1", "--start-frames", "10,40"])
+    assert args.func(args) == 0
+    table = capsys.readouterr().out
+    assert "reached frame" in table and "│          10 │" in table
+    with pytest.raises(SystemExit):
+        parser.parse_args(["eval", str(run_dir), "--start-frames", "ten"])
+    with pytest.raises(ValueError, match=r"start_frame.*\[0, 83\]"):
+        evaluate(run_dir, episodes=1, start_modes=(), start_frames=(84,))
+
+
 def test_eval_of_a_bare_zip_needs_an_env_id(run_dir: Path, tmp_path: Path):
     model = next((run_dir / "checkpoints").glob("model_it*.zip"))
     bare = tmp_path / "policy.zip"

@@ -14,7 +14,7 @@ TensorBoard ``eval/*``, with the first samples / wall-clock at which each imitat
 trains ``RFCHumanoidSynthesis-Implicit-v0`` with ``cvae_model=<DIR, absolute>`` (likewise
 Explicit / NoResidual); the YAML entry of the synthesis id gives the hyper-parameters, and an id
 without an entry uses the entry of its RFC id (same residual mode, so the same regulariser).
-* ``rfc-gym eval RUN_DIR_OR_MODEL [--clip NAME] [--episodes N] [--json]``
+* ``rfc-gym eval RUN_DIR_OR_MODEL [--clip NAME] [--episodes N] [--start-frames 0,20,40] [--json]``
 """
 
 from __future__ import annotations
@@ -66,6 +66,17 @@ def _positive(text: str) -> int:
     if not (math.isfinite(number) and number == int(number) and number >= 1):
         raise argparse.ArgumentTypeError(f"must be a whole number >= 1 (e.g. 5e6), got {text!r}")
     return int(number)
+
+
+def _frame_list(text: str) -> tuple[int, ...]:
+    """``"0,20,40"`` → (0, 20, 40): reference frame indices (the env checks them against the clip)."""
+    try:
+        frames = tuple(int(t) for t in text.split(",") if t.strip())
+    except ValueError:
+        frames = ()
+    if not frames or any(f < 0 for f in frames):
+        raise argparse.ArgumentTypeError(f"must be comma-separated frame indices >= 0 (e.g. 0,20,40), got {text!r}")
+    return frames
 
 
 def _non_negative(text: str) -> int:
@@ -147,6 +158,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     e.add_argument("--clip", default=None, help="clip to imitate (default: the run's training clip)")
     e.add_argument("--episodes", type=_positive, default=5, help="episodes per start mode")
     e.add_argument("--seed", type=int, default=0, help="seed of the random start frames")
+    e.add_argument("--start-frames", type=_frame_list, default=(), metavar="F1,F2,...",
+                   help="also one episode from each of these reference frames, with the frame it reached "
+                   "(where along the clip the policy falls)")
     e.add_argument("--env", choices=_TRAIN_ENV_IDS, default=None, help="env id (only for a bare model .zip)")
     e.add_argument("--vec-normalize", type=Path, default=None,
                    help="observation statistics .pkl of a bare model .zip (checked to be of the same moment)")
@@ -225,6 +239,18 @@ def eval_table(report: dict[str, Any], title: str | None = None) -> Table:
     return table
 
 
+def start_frames_table(report: dict[str, Any]) -> Table:
+    """One row per ``--start-frames`` episode: where it started, the frame it reached, whether it
+    completed the clip, its root-relative MPJPE."""
+    table = Table(title=f"from given start frames ({report['clip']})")
+    for name in ("start frame", "reached frame", "completed", "MPJPE root-relative (mm)"):
+        table.add_column(name, justify="right")
+    for ep in report["results"]["frames"]["episodes"]:
+        table.add_row(str(ep["start_frame"]), str(ep["end_frame"]), "yes" if ep["completed"] else "no",
+                      format_value(ep.get("mpjpe_root_relative_mm")))
+    return table
+
+
 def training_clip(model: Path) -> str | None:
     """The clip an ``rfc-gym train`` run folder was trained on (its manifest's ``clip``), or None
     (a bare model, or an unreadable manifest: :func:`~rfc_gym.sb3.evaluate.evaluate` reports that)."""
@@ -250,7 +276,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     try:
         report = evaluate(
             resolve(args.model), clip=args.clip, episodes=args.episodes, seed=args.seed, env_id=args.env,
-            vec_normalize=args.vec_normalize, normalize=not args.no_normalize,
+            vec_normalize=args.vec_normalize, normalize=not args.no_normalize, start_frames=args.start_frames,
         )
     except ValueError as exc:
         if other:
@@ -268,6 +294,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
         console = Console()
         title = f"{report['env_id']} on {report['clip']} ({report['model']}" + (f", trained on {trained})" if other else ")")
         console.print(eval_table(report, title=title))
+        if "frames" in report["results"]:
+            console.print(start_frames_table(report))
         console.print(eval_sources(report), highlight=False, soft_wrap=True)
         print_first_crossings(args.model)
     return 0

@@ -146,6 +146,7 @@ def record_metrics(record: EpisodeRecord) -> dict[str, Any]:
         residual_force=residual(record.residual_force), residual_torque=residual(record.residual_torque),
     )
     m["start_frame"] = record.start_frame
+    m["end_frame"] = int(record.ref_index[-1])
     m["return"] = float(record.rewards.sum())
     return m
 
@@ -157,8 +158,14 @@ def evaluate_policy_on(
     seed: int = 0,
     start_modes: Sequence[str] = tuple(START_MODES),
     env_kwargs: dict[str, Any] | None = None,
+    start_frames: Sequence[int] = (),
 ) -> dict[str, Any]:
-    """Run ``episodes`` episodes per start mode; returns per-episode metrics and their aggregate."""
+    """Run ``episodes`` episodes per start mode; returns per-episode metrics and their aggregate.
+
+    :param start_frames: also one deterministic episode from each of these reference frames
+        (``results["frames"]``; each episode's ``end_frame`` says where it fell or ended), to find
+        where along the clip a policy fails.
+    """
     import rfc_gym.envs  # noqa: F401, PLC0415 - registers the env ids
 
     if episodes < 1:
@@ -182,6 +189,9 @@ def evaluate_policy_on(
                 record = rollout_episode(env, policy.act, START_MODES[mode], seed=seed + k)
                 per_episode.append(record_metrics(record))
             results[mode] = {"aggregate": aggregate(per_episode), "episodes": per_episode}
+        if start_frames:
+            per_episode = [record_metrics(rollout_episode(env, policy.act, int(f), seed=seed)) for f in start_frames]
+            results["frames"] = {"aggregate": aggregate(per_episode), "episodes": per_episode}
     finally:
         env.close()
     return {"model": policy.source, "env_id": policy.env_id, "clip": clip, "episodes_per_mode": episodes, "results": results}
@@ -196,16 +206,19 @@ def evaluate(
     vec_normalize: str | os.PathLike | None = None,
     start_modes: Sequence[str] = tuple(START_MODES),
     normalize: bool = True,
+    start_frames: Sequence[int] = (),
 ) -> dict[str, Any]:
     """Load ``path`` (run folder or model) and evaluate it on ``clip`` (default: its training clip).
 
     :param normalize: False: raw observations (a policy trained without VecNormalize).
+    :param start_frames: see :func:`evaluate_policy_on`.
     """
     policy = load_policy(path, env_id=env_id, vec_normalize=vec_normalize, normalize=normalize)
     clip = clip or policy.clip
     if clip is None:
         raise ValueError(f"{path} does not record its training clip; pass --clip NAME.")
-    report = evaluate_policy_on(policy, clip, episodes=episodes, seed=seed, start_modes=start_modes)
+    report = evaluate_policy_on(policy, clip, episodes=episodes, seed=seed, start_modes=start_modes,
+                                start_frames=start_frames)
     report["model_file"] = None if policy.model_path is None else str(policy.model_path)
     report["statistics"] = None if policy.stats_path is None else str(policy.stats_path)
     return report
