@@ -8,20 +8,24 @@ clip: cartwheel
 timesteps: 5000000
 seeds: [0]
 variants:
-  # The shipped policy's recipe: x1000 unit in a +-1 Box, std 0.1 everywhere (100 N of residual noise).
+  # The shipped policy's recipe and (seventh session on) the default: x1000 unit in a +-1 Box, std
+  # 0.1 everywhere (100 N of residual noise).
   - name: scale1000
     env: RFCHumanoid-Implicit-v0
     preset: scale1000
   # The paper's unit and exploration: x100 in a +-10 Box, std 0.1 everywhere (10 N of residual noise).
   - name: paper-std
     env: RFCHumanoid-Implicit-v0
+    preset: anneal
     recipe:
       callback:
         - rfc_gym.sb3.callbacks.RFCTensorboardCallback
         - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
-  # The default: x100 in a +-10 Box, residual std 1.0 (100 N) to 1 M samples, annealed to 0.1 by 3 M.
+  # The fifth and sixth sessions' default: x100 in a +-10 Box, residual std 1.0 (100 N) to 1 M
+  # samples, annealed to 0.1 by 3 M.
   - name: anneal
     env: RFCHumanoid-Implicit-v0
+    preset: anneal
   # scale1000 to 2.5 M samples, then the residual std 0.1 -> 0.01 (100 N -> 10 N) by 4 M.
   - name: late_anneal
     env: RFCHumanoid-Implicit-v0

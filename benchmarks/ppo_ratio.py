@@ -1,7 +1,7 @@
 """Where PPO's probability ratio moves: one PPO iteration from a run's checkpoint, its per-sample
 log-ratio split by action-dimension group.
 
-    python benchmarks/ppo_ratio.py RUN [--seed 123]
+    python benchmarks/ppo_ratio.py RUN [--seed 123] [--actor-lr 2.5e-5]
 
 For RFCPolicy's diagonal Gaussian with a fixed std σ, the log-ratio of a sample a after an update
 that moves the mean μ → μ' is a sum over action dimensions,
@@ -13,7 +13,8 @@ forces, torques) has its own share. The script loads RUN's model and observation
 collects one rollout of the YAML's size (50 000 samples) with the run's env, runs SB3's PPO update
 on it (10 epochs), and prints, for the whole action and for each group: the std over samples of
 its log-ratio, the fraction of samples whose ratio it alone moves by more than the clip range
-(0.2), and the mean per-dimension step |μ' − μ| / σ. Nothing is saved; the run is not changed.
+(0.2), and the mean per-dimension step |μ' − μ| / σ. ``--actor-lr`` runs the update with another
+actor learning rate (the critic's stays at the run's). Nothing is saved; the run is not changed.
 """
 
 from __future__ import annotations
@@ -43,6 +44,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("run", type=Path, help="an rfc-gym train run folder")
     parser.add_argument("--seed", type=int, default=123, help="seed of the rollout's envs")
+    parser.add_argument("--actor-lr", type=float, default=None, help="actor learning rate of the update "
+                        "(default: the run's; the critic keeps its own)")
     args = parser.parse_args(argv)
 
     from stable_baselines3 import PPO
@@ -57,6 +60,15 @@ def main(argv: list[str] | None = None) -> int:
     base = make_train_env(m["env_id"], hp.n_envs, args.seed, m["env_kwargs"])
     venv = wrap_train_env(base, hp, ckpt.vec_normalize_path)
     model = PPO.load(ckpt.model_path, env=venv, device="cpu", verbose=0)
+    if args.actor_lr is not None:
+        # RFCPolicy's critic group runs at its lr scale x the schedule's lr: keep the critic's lr.
+        from rfc_gym.sb3.policy import CRITIC_GROUP, LR_SCALE_KEY
+
+        for group in model.policy.optimizer.param_groups:
+            if group.get("name") == CRITIC_GROUP:
+                group[LR_SCALE_KEY] *= model.lr_schedule(1.0) / args.actor_lr
+        model.learning_rate = args.actor_lr
+        model._setup_lr_schedule()
     before = copy.deepcopy(model.policy)
     model.learn(total_timesteps=1, reset_num_timesteps=False)  # one rollout + one PPO update
 
@@ -72,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     clip = float(model.clip_range(1.0))
 
     print(f"{m['env_id']} on {m['clip']}, {args.run} at {m['num_timesteps']} samples: one PPO iteration "
-          f"({len(obs)} samples, clip range {clip})")
+          f"({len(obs)} samples, clip range {clip}, actor lr {model.lr_schedule(1.0):g})")
     print("| dimensions | count | std of log-ratio | samples with \\|r − 1\\| > clip | mean \\|Δμ\\| / σ per dimension |")
     print("|---|---:|---:|---:|---:|")
     rows = {"all": np.arange(act.shape[1]), **groups_of(mode, num_joints, act.shape[1])}

@@ -47,35 +47,48 @@ def test_rfc_gym_train_reads_the_same_file():
     assert hp.ppo_kwargs["max_grad_norm"] == 1e10
     assert hp.normalize_kwargs == {"norm_obs": True, "norm_reward": False, "gamma": 0.95}
     assert hp.wrappers == [(REGULARIZER, {})]
-    # Explicit keeps the paper's fixed std: 100 N of noise on each of its 21 bodies fells the body.
-    assert hp.recipe_callbacks == []
-    assert load_hyperparams("RFCHumanoid-Implicit-v0").recipe_callbacks == [
+    # Explicit keeps the env's x100 unit and the paper's fixed std: 10 N of noise on each of its
+    # 21 bodies (100 N on each fells the body).
+    assert hp.recipe_callbacks == [] and hp.env_kwargs == {}
+    # Implicit: x1000 in a +-1 Box under the fixed std 0.1 (100 N of residual noise), no schedule;
+    # preset scale1000 is the same recipe under the name the benchmarks used.
+    implicit = load_hyperparams("RFCHumanoid-Implicit-v0")
+    assert implicit.env_kwargs == {"residual_scale": 1000, "residual_bound": 1} and implicit.recipe_callbacks == []
+    shipped = load_hyperparams("RFCHumanoid-Implicit-v0", preset="scale1000")  # models/cartwheel-implicit's recipe
+    assert shipped.env_kwargs == implicit.env_kwargs and shipped.recipe_callbacks == []
+    assert shipped.ppo_kwargs == implicit.ppo_kwargs and shipped.wrappers == implicit.wrappers
+    anneal = load_hyperparams("RFCHumanoid-Implicit-v0", preset="anneal")
+    assert anneal.env_kwargs == {} and anneal.recipe_callbacks == [
         ("rfc_gym.sb3.exploration.ResidualStdSchedule", {"start_std": 1.0, "end_std": 0.1, "anneal_start": 1_000_000, "anneal_end": 3_000_000})
     ]
-    shipped = load_hyperparams("RFCHumanoid-Implicit-v0", preset="scale1000")  # models/cartwheel-implicit's recipe
-    assert shipped.env_kwargs == {"residual_scale": 1000, "residual_bound": 1} and shipped.recipe_callbacks == []
-    assert shipped.ppo_kwargs["learning_rate"] == 5e-5 and shipped.ppo_kwargs["n_steps"] == 1000
     no_residual = load_hyperparams("RFCHumanoid-NoResidual-v0")
-    assert no_residual.wrappers == [] and no_residual.recipe_callbacks == []
+    assert no_residual.wrappers == [] and no_residual.recipe_callbacks == [] and no_residual.env_kwargs == {}
     with pytest.raises(ValueError, match="only sizes"):
         load_hyperparams("RFCHumanoid-Explicit-v0", overrides={"gamma": 1})
     with pytest.raises(ValueError, match="no entry"):
         load_hyperparams("Humanoid-v5")
 
 
-def test_rl_zoo_cli_trains_with_our_yaml(tmp_path: Path, cmu_env):
-    pytest.importorskip("rl_zoo3")
+def _zoo_train(tmp_path: Path, config: Path, env_kwargs: list[str]) -> Path:
+    """256 samples of RL Zoo's CLI on ``config``; returns the run folder."""
     env_id = "RFCHumanoid-Implicit-v0"
     cmd = [
         sys.executable, "-m", "rl_zoo3.train", "--algo", "ppo", "--env", env_id, "--gym-packages", "rfc_gym",
-        "-conf", str(CONFIG), "--env-kwargs", "clip:'cartwheel'", "-n", "256",
+        "-conf", str(config), "--env-kwargs", *env_kwargs, "-n", "256",
         "--hyperparams", "n_steps:128", "batch_size:64", "n_envs:1",
         "-f", str(tmp_path), "--eval-freq", "-1", "--seed", "0", "--n-eval-envs", "1",
     ]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     proc = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    run = tmp_path / "ppo" / f"{env_id}_1"
+    return tmp_path / "ppo" / f"{env_id}_1"
+
+
+def test_rl_zoo_cli_trains_with_our_yaml(tmp_path: Path, cmu_env):
+    pytest.importorskip("rl_zoo3")
+    env_id = "RFCHumanoid-Implicit-v0"
+    # RL Zoo's --env-kwargs replaces the entry's env_kwargs, so the x1000 unit is given with the clip.
+    run = _zoo_train(tmp_path, CONFIG, ["clip:'cartwheel'", "residual_scale:1000", "residual_bound:1"])
     model_path = run / f"{env_id}.zip"
     assert model_path.is_file()
 
@@ -85,10 +98,8 @@ def test_rl_zoo_cli_trains_with_our_yaml(tmp_path: Path, cmu_env):
     assert model.num_timesteps == 256  # 2 iterations of 128
     assert type(model.policy).__name__ == "RFCPolicy"
     assert model.policy.value_lr_ratio == pytest.approx(6.0)
-    # RL Zoo built the YAML's ResidualStdSchedule: the 6 wrench dims explore at 1.0 for the first
-    # 1 M samples, the joints at the paper's fixed 0.1.
-    std = model.policy.log_std.exp().detach().numpy()
-    assert std[:-6] == pytest.approx(0.1) and std[-6:] == pytest.approx(1.0)
+    assert model.policy.log_std.exp().detach().numpy() == pytest.approx(0.1)  # no schedule: 100 N at x1000
+    assert model.action_space.high[-6:] == pytest.approx(1.0)  # the +-1 Box of residual_bound 1
     assert (model.gamma, model.gae_lambda, model.n_epochs, model.batch_size) == (0.95, 0.95, 10, 64)
     assert model.lr_schedule(1.0) == pytest.approx(5e-5) and model.lr_schedule(0.5) == pytest.approx(5e-5)
     with open(run / env_id / "vecnormalize.pkl", "rb") as fh:
@@ -96,6 +107,25 @@ def test_rl_zoo_cli_trains_with_our_yaml(tmp_path: Path, cmu_env):
     assert stats.norm_obs and not stats.norm_reward
     saved = yaml.load((run / env_id / "config.yml").read_text(), Loader=yaml.UnsafeLoader)
     assert dict(saved)["env_wrapper"] == REGULARIZER
+    assert dict(saved)["env_kwargs"] == {"clip": "cartwheel", "residual_scale": 1000, "residual_bound": 1}
+
+
+def test_rl_zoo_trains_a_preset_from_a_file_of_its_own(tmp_path: Path, cmu_env):
+    """The `anneal` preset copied under the env id (RL Zoo reads only that entry): RL Zoo builds
+    its ResidualStdSchedule, so the 6 wrench dims explore at 1.0 for the first 1 M samples and
+    the joints at the paper's 0.1."""
+    pytest.importorskip("rl_zoo3")
+    entry = yaml.safe_load(CONFIG.read_text())["RFCHumanoid-Implicit-v0-anneal"]
+    config = tmp_path / "anneal.yml"
+    config.write_text(yaml.safe_dump({"RFCHumanoid-Implicit-v0": entry}))
+    run = _zoo_train(tmp_path, config, ["clip:'cartwheel'"])
+
+    from stable_baselines3 import PPO
+
+    model = PPO.load(run / "RFCHumanoid-Implicit-v0.zip", device="cpu")
+    std = model.policy.log_std.exp().detach().numpy()
+    assert std[:-6] == pytest.approx(0.1) and std[-6:] == pytest.approx(1.0)
+    assert model.action_space.high[-6:] == pytest.approx(10.0)  # the env's x100 unit in its +-10 Box
 
 
 def test_synthesis_ids_fall_back_to_the_entry_of_their_rfc_id():

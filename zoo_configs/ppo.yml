@@ -2,7 +2,7 @@
 #
 # This file is the ONE source of hyper-parameters for both training paths:
 #   python -m rl_zoo3.train --algo ppo --env RFCHumanoid-Implicit-v0 --gym-packages rfc_gym \
-#       -conf zoo_configs/ppo.yml --env-kwargs clip:"'cartwheel'"
+#       -conf zoo_configs/ppo.yml --env-kwargs clip:"'cartwheel'" residual_scale:1000 residual_bound:1
 #   rfc-gym train --env RFCHumanoid-Implicit-v0 --clip cartwheel      (reads this file; its CLI
 #       flags only override sizes: --timesteps, --n-envs, --n-steps, --batch-size)
 # (a pip install without the source tree puts a copy in <prefix>/share/rfc_gym/ppo.yml).
@@ -10,8 +10,8 @@
 # Paper values: gamma 0.95, GAE lambda 0.95, 50 000 samples per iteration (n_envs x n_steps =
 # 50 x 1000), mini-batch 2048, 10 epochs, clip 0.2, 2000 iterations (n_timesteps = 2000 x 50 000
 # = 1e8), actor lr 5e-5 and critic lr 3e-4 (RFCPolicy: critic lr = value_lr_ratio x learning_rate),
-# fixed action std 0.1 (RFCPolicy default; RFC-Implicit's wrench dims annealed from 1.0, see the
-# callback list), actor/critic MLPs (512, 256) ReLU (RFCPolicy default).
+# fixed action std 0.1 (RFCPolicy default; on RFC-Implicit's wrench dims that is 100 N, see its
+# env_kwargs), actor/critic MLPs (512, 256) ReLU (RFCPolicy default).
 # Observations are normalised with running statistics, rewards are not.
 # n_envs = 50 (the paper does not fix the split of its 50 000 samples): the fast vector env
 # (rfc-gym train) steps 50 humanoids per policy call on its physics threads, which gave 1 700
@@ -33,7 +33,7 @@
 # used. The entry's env_kwargs reach the env (the CLI's --clip / --env-kwarg on top) and are stored
 # in the run's manifest, from which `rfc-gym eval RUN` rebuilds the same env. RL Zoo reads only the
 # entry named exactly like --env: to train a preset there, copy it into a file of its own under
-# the env id (-conf that file). Presets defined here: scale1000 (below, measured in BENCHMARKS.md).
+# the env id (-conf that file). Presets defined here: scale1000 (= the default) and anneal (below, measured in BENCHMARKS.md).
 # Periodic evaluation (frame 0, completion, MPJPE, residual; OUT/evaluations.jsonl): rfc-gym
 # train runs it every 5 iterations (--eval-every); RL Zoo runs it from the entry's callback list
 # below (it reads the env id and clip from the training env; evaluations.jsonl goes to the
@@ -46,7 +46,7 @@
 # medium, tanh / relu) and drops policy_kwargs unless rfc_gym.sb3.zoo_sampler is imported:
 #   python -m rl_zoo3.train --algo ppo --env RFCHumanoid-Implicit-v0 \
 #       --gym-packages rfc_gym rfc_gym.sb3.zoo_sampler -conf zoo_configs/ppo.yml \
-#       --env-kwargs clip:"'cartwheel'" -optimize --n-trials 20 -n 2000000
+#       --env-kwargs clip:"'cartwheel'" residual_scale:1000 residual_bound:1 -optimize --n-trials 20 -n 2000000
 # keeps RFCPolicy's (512, 256) ReLU actor / critic and value_lr_ratio and samples the rest.
 # NB: floats in exponent notation need !!float (PyYAML reads a bare 5e-5 as a string).
 
@@ -66,38 +66,48 @@ RFCHumanoid-Implicit-v0: &rfc_ppo
   ent_coef: 0.0
   normalize: "dict(norm_obs=True, norm_reward=False)"
   env_wrapper: rfc_gym.wrappers.residual_regularizer.ResidualRegularizer
-  callback:
-    # Residual wrench explores with std 1.0 (100 N) for 1 M samples, then anneals to the paper's
-    # 0.1 (10 N) by 3 M (rfc_gym.sb3.exploration; joints keep 0.1 throughout).
-    - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 1.0, end_std: 0.1, anneal_start: 1000000, anneal_end: 3000000}
+  # The residual in a x1000 unit in a +-1 Box (the same +-1000 N range as the env's default x100
+  # in +-10), so the fixed std 0.1 explores +-100 N per axis: measured, the only recipe that
+  # imitates the acrobatics within 5 M samples (BENCHMARKS.md, "Imitation": the cartwheel
+  # completes from frame 0 after 0.75 M samples, the backflip after 2.25 M; with the paper's 10 N
+  # of noise neither does; annealing 100 -> 10 N, the `anneal` preset below, keeps the residual
+  # smaller but tracks far worse and does not complete the backflip by 3 M). It leans on the
+  # residual: 153 N on the cartwheel against the original's 20.6 N.
+  # RL Zoo: --env-kwargs REPLACES this mapping, so give these two with the clip there.
+  env_kwargs: {residual_scale: 1000, residual_bound: 1}
+  # (&no_anneal: the callback list without a residual exploration schedule, reused below.)
+  callback: &no_anneal
     - rfc_gym.sb3.callbacks.RFCTensorboardCallback
     - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
 
-# The recipe of models/cartwheel-implicit (BENCHMARKS.md, "Imitation"): the residual in a x1000 unit
-# in a +-1 Box and no exploration schedule, so the fixed std 0.1 explores +-100 N per axis
-# throughout and the regulariser is saturated. Within 5 M samples it tracks the cartwheel best
-# (root-relative 64 mm, global 136 mm) but leans on the residual (153 N against the original's 20.6).
+# The default recipe, under the name the measurements in BENCHMARKS.md were run with:
 #   rfc-gym train --env RFCHumanoid-Implicit-v0 --clip cartwheel --preset scale1000 --timesteps 5000000
 RFCHumanoid-Implicit-v0-scale1000:
   <<: *rfc_ppo
-  env_kwargs: {residual_scale: 1000, residual_bound: 1}
-  # The callback list without the residual anneal (&no_anneal, reused below).
-  callback: &no_anneal
+
+# The fifth session's default: the env's x100 unit, the residual wrench exploring with std 1.0
+# (100 N) for 1 M samples, then annealed to the paper's 0.1 (10 N) by 3 M (rfc_gym.sb3.exploration;
+# joints keep 0.1 throughout). Cartwheel at 3 M: completes, root-relative 227 mm, 59 N.
+RFCHumanoid-Implicit-v0-anneal:
+  <<: *rfc_ppo
+  env_kwargs: {}
+  callback:
+    - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 1.0, end_std: 0.1, anneal_start: 1000000, anneal_end: 3000000}
     - rfc_gym.sb3.callbacks.RFCTensorboardCallback
     - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
 
 RFCHumanoid-Explicit-v0:
   <<: *rfc_ppo
-  # No residual anneal: the Implicit entry's std 1.0 (100 N per axis) on each of Explicit's 21
-  # bodies hammers the body (measured on the cartwheel: training episodes 7.6-8.2 steps over the
-  # first 0.5 M samples, against ~21 for Implicit); the paper's fixed 0.1 (10 N per body) instead.
-  callback: *no_anneal
+  # The env's x100 unit with the fixed std 0.1: 10 N of noise per body. 100 N on each of
+  # Explicit's 21 bodies hammers the body (measured on the cartwheel with std 1.0 at x100:
+  # training episodes 7.6-8.2 steps over the first 0.5 M samples, against ~21 for Implicit).
+  env_kwargs: {}
 
 RFCHumanoid-NoResidual-v0:
   <<: *rfc_ppo
-  # No residual force, so nothing to regularise and no residual exploration to anneal.
+  # No residual force, so nothing to regularise and no residual unit to choose.
   env_wrapper: null
-  callback: *no_anneal
+  env_kwargs: {}
 
 # Extended motion synthesis (RFC supplement): the humanoid tracks motion that the CVAE kinematic
 # policy proposes from the humanoid's own past (rfc_gym.wrappers.kinematic_targets; 30 s episodes).
@@ -110,7 +120,7 @@ RFCHumanoid-NoResidual-v0:
 # to change that (RL Zoo needs one to train those ids).
 #   python -m rl_zoo3.train --algo ppo --env RFCHumanoidSynthesis-Implicit-v0 \
 #       --gym-packages rfc_gym -conf zoo_configs/ppo.yml \
-#       --env-kwargs cvae_model:"'DIR'" clip:"'cartwheel'"
+#       --env-kwargs cvae_model:"'DIR'" clip:"'cartwheel'" residual_scale:1000 residual_bound:1
 RFCHumanoidSynthesis-Implicit-v0:
   <<: *rfc_ppo
   n_timesteps: !!float 1.5e8
