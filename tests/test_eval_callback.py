@@ -74,19 +74,23 @@ def test_issue_targets_by_clip_name():
 T = ImitationTargets(60.0, 223.0, 20.6)
 
 
-def metrics(completed: bool, rr: float, g: float, force: float) -> dict:
-    return {"completed": completed, "mpjpe_root_relative_mm": rr, "mpjpe_global_mm": g, "residual_force_mean_n": force}
+def metrics(completed: bool, rr: float, g: float, force: float, success: bool | None = None) -> dict:
+    return {"completed": completed, "success": completed if success is None else success,
+            "mpjpe_root_relative_mm": rr, "mpjpe_global_mm": g, "residual_force_mean_n": force}
 
 
 @pytest.mark.parametrize(
     "m, expect",
     [
         # A fall: nothing counts, however small the error over the frames it lasted.
-        (metrics(False, 10.0, 10.0, 1.0), dict(completes=False, root_relative=False, **{"global": False}, residual=False, all=False)),
-        (metrics(True, 84.0, 541.0, 67.0), dict(completes=True, root_relative=False, **{"global": False}, residual=False, all=False)),
-        (metrics(True, 59.0, 268.0, 79.0), dict(completes=True, root_relative=True, **{"global": False}, residual=False, all=False)),
-        (metrics(True, 60.0, 223.0, 20.6), dict(completes=True, root_relative=True, **{"global": True}, residual=True, all=True)),
-        (metrics(True, 59.0, 200.0, math.nan), dict(completes=True, root_relative=True, **{"global": True}, residual=False, all=False)),
+        (metrics(False, 10.0, 10.0, 1.0), dict(completes=False, succeeds=False, root_relative=False, **{"global": False}, residual=False, all=False)),
+        (metrics(True, 84.0, 541.0, 67.0), dict(completes=True, succeeds=True, root_relative=False, **{"global": False}, residual=False, all=False)),
+        (metrics(True, 59.0, 268.0, 79.0), dict(completes=True, succeeds=True, root_relative=True, **{"global": False}, residual=False, all=False)),
+        (metrics(True, 60.0, 223.0, 20.6), dict(completes=True, succeeds=True, root_relative=True, **{"global": True}, residual=True, all=True)),
+        # Survived to the end without following it (some body > 0.5 m off): completes, no success.
+        (metrics(True, 223.0, 444.0, 64.0, success=False),
+         dict(completes=True, succeeds=False, root_relative=False, **{"global": False}, residual=False, all=False)),
+        (metrics(True, 59.0, 200.0, math.nan), dict(completes=True, succeeds=True, root_relative=True, **{"global": True}, residual=False, all=False)),
     ],
 )
 def test_targets_met_by_hand(m: dict, expect: dict):
@@ -296,4 +300,4 @@ def test_rfc_gym_eval_prints_when_targets_were_first_met(evaluated_run: Path, tm
     lines = capsys.readouterr().out.splitlines()
     start = next(i for i, line in enumerate(lines) if line.startswith("during training (4 evaluations"))
     assert lines[start + 1] == f"  completes: first met at {PER_ITER} samples, {records[1]['wall_s'] / 60:.1f} min"
-    assert lines[start + 2:start + 6] == [f"  {k}: not yet met" for k in ("root_relative", "global", "residual", "all")]
+    assert lines[start + 2:start + 7] == [f"  {k}: not yet met" for k in ("succeeds", "root_relative", "global", "residual", "all")]

@@ -27,10 +27,12 @@ Each evaluation is
   latest evaluation. ``rfc-gym train`` also copies it into the checkpoint manifest.
 
 **Targets** (:class:`ImitationTargets`; issue 12, the original RFC checkpoints evaluated from
-frame 0): ``completes`` (the frame-0 episode completes), ``root_relative`` (completes and
+frame 0): ``completes`` (the frame-0 episode completes: no fall termination), ``succeeds`` (it
+completes with every body within 0.5 m of the reference throughout, the metrics' ``success``: a
+body that crouches through a backflip completes but does not succeed), ``root_relative`` (completes and
 root-relative MPJPE ≤ ``root_relative_mm``), ``global`` (completes and global MPJPE ≤
 ``global_mm``), ``residual`` (completes and mean residual force ≤ ``residual_force_n``), and
-``all`` (all four: issue 12's target 1). MPJPE and residual only count on a completed episode:
+``all`` (completes, root_relative, global and residual: issue 12's target 1). MPJPE and residual only count on a completed episode:
 a policy that falls after a few frames has a small error over those frames.
 """
 
@@ -75,7 +77,7 @@ EVALUATIONS_NAME = "evaluations.jsonl"
 #: Targets, first crossings and the latest evaluation.
 SUMMARY_NAME = "imitation.json"
 #: Names of the targets, in the order they are usually met.
-TARGET_KEYS: tuple[str, ...] = ("completes", "root_relative", "global", "residual", "all")
+TARGET_KEYS: tuple[str, ...] = ("completes", "succeeds", "root_relative", "global", "residual", "all")
 #: The frame-0 metrics logged to TensorBoard (``eval/<name>``) and what they are read from.
 _TB_METRICS: tuple[tuple[str, str], ...] = (
     ("completion", "completion"),
@@ -176,7 +178,8 @@ def targets_met(frame0: Mapping[str, Any], targets: ImitationTargets) -> dict[st
         "residual": within("residual_force_mean_n", targets.residual_force_n),
     }
     met["all"] = all(met.values())
-    return met
+    met["succeeds"] = completes and bool(frame0.get("success"))
+    return {key: met[key] for key in TARGET_KEYS}
 
 
 def first_crossings(records: list[Mapping[str, Any]]) -> dict[str, dict[str, Any] | None]:
