@@ -214,6 +214,29 @@ def test_nan_action():
         env.step(a)
 
 
+def test_termination_distance_ends_an_episode_that_leaves_the_reference():
+    """Carried 0.3 m sideways (qpos set by hand, then one zero-action step): with termination_distance
+    0.2 m the episode ends with info["deviated"], whose distance we recompute from MuJoCo's FK of
+    the reference frame; without it (the paper's termination) the root is high enough to go on."""
+    import mujoco
+
+    for limit, expect in ((0.2, True), (None, False)):
+        env = _make("RFCHumanoid-NoResidual-v0", start_frame=0, termination_distance=limit)
+        base = env.unwrapped
+        env.reset(seed=0)
+        base.data.qpos[1] += 0.3
+        mujoco.mj_forward(base.model, base.data)
+        _, _, terminated, _, info = env.step(np.zeros(env.action_space.shape))
+        assert info["deviated"] is expect and terminated is expect
+        ref = mujoco.MjData(base.model)
+        ref.qpos[:] = base.reference.qpos[1]
+        mujoco.mj_kinematics(base.model, ref)
+        worst = np.linalg.norm(base.data.xpos[1:] - ref.xpos[1:], axis=1).max()
+        assert worst > 0.2  # what the test above saw
+    with pytest.raises(ValueError, match="termination_distance"):
+        _make(termination_distance=0.0)
+
+
 def test_unknown_clip_lists_known_clips():
     with pytest.raises(ValueError) as exc:
         gym.make("RFCHumanoid-Implicit-v0", clip="no_such_clip")

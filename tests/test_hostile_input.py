@@ -342,7 +342,7 @@ def test_start_frame_option_is_checked(value):
     ("residual_scale", math.inf), ("termination_margin", math.nan), ("termination_margin", math.inf),
     ("init_noise", math.nan), ("init_noise", -1.0), ("init_noise", 4.0), ("frame_skip", 1.5), ("frame_skip", 0),
     ("frame_skip", True), ("contact_scale", -0.5), ("reference_target_scale", 0.0), ("obs_include_phase", "no"),
-    ("kd_ratio", -0.1), ("kd_ratio", math.nan),
+    ("kd_ratio", -0.1), ("kd_ratio", math.nan), ("termination_distance", 0.0), ("termination_distance", math.inf),
 ])
 def test_meaningless_settings_are_refused(kwarg, value):
     with pytest.raises(ValueError, match=rf"^{kwarg} must be"):

@@ -72,6 +72,7 @@ def _assert_same(vec_step, single_row, reward_keys):
                 assert info[k][i] == s_info[k]
         if stepped:
             assert info["unstable"][i] == s_info["unstable"]
+            assert info["deviated"][i] == s_info["deviated"]
 
 
 @pytest.mark.parametrize("env_id", ["RFCHumanoid-Implicit-v0", "RFCHumanoid-Explicit-v0"])
@@ -128,6 +129,26 @@ def test_unstable_env_matches_single_env(reference, tmp_path, monkeypatch):
     obs, rew, term, _, info = steps[0]
     assert info["unstable"].tolist() == [True, False] and term[0] and rew[0] == 0.0
     assert all(info[k][0] == 0.0 for k in reward_keys)
+
+
+def test_deviation_termination_matches_single_env(reference):
+    """termination_distance: a 1000 N push along x carries env 0's root away from the reference
+    (deviated, terminated, then reset), env 1 is left alone; the vector env does what the single
+    envs do, step by step."""
+    kwargs = dict(clip=CLIP, reference=reference, start_frame=0, residual_scale=1000.0, residual_bound=1.0,
+                  termination_distance=0.15)
+    venv = RFCHumanoidVectorEnv(2, num_threads=2, residual="implicit", **kwargs)
+    actions = np.zeros((8, 2) + venv.single_action_space.shape)
+    actions[:, 0, -6] = 1.0  # heading-frame x force, 1000 N
+    _, singles = _run_singles_next_step("RFCHumanoid-Implicit-v0", kwargs, actions)
+    venv.reset(seed=SEED)
+    reward_keys = [k for k in singles[0][0][4] if k.startswith("reward_")]
+    deviated = []
+    for a, row in zip(actions, singles):
+        step = venv.step(a)
+        _assert_same(step, row, reward_keys)
+        deviated.append(step[4]["deviated"].tolist())
+    assert [True, False] in deviated and not any(d[1] for d in deviated)
 
 
 def test_same_step_autoreset(reference):

@@ -35,6 +35,8 @@ gain_multiplier           1.0              scales every kp and kd
 kd_ratio                  None             kd = kd_ratio · kp (s); None: ``config.kd_ratio``
                                            (the paper's 0.2; the original code used 0.1)
 termination_margin        0.1              terminate when root z < min reference root z − margin (m)
+termination_distance      None             also terminate when a body is farther than this from its
+                                           reference position (m, world); None: never (the paper)
 start_frame               "random"         "random" (reference-state initialisation) or a frame index
 init_noise                0.0              std of Gaussian noise on the initial hinge angles (rad)
                                            and all velocities (rad/s, m/s)
@@ -61,8 +63,10 @@ camera_name               "track"          "track" (follows the humanoid, fixed 
 
 Episodes: reset puts the humanoid in the state of a reference frame (``start_frame``); each step
 advances the reference by one frame; ``terminated`` when the root falls more than
-``termination_margin`` below the reference's lowest root height or the simulation becomes invalid
-(``info["unstable"] = True``: a MuJoCo warning, a non-finite state, or one beyond the bounds of
+``termination_margin`` below the reference's lowest root height, when a body is farther than
+``termination_distance`` from its reference position (if set: ``info["deviated"] = True``; the
+paper has no such test, so a body may crouch through a flip without falling), or the simulation
+becomes invalid (``info["unstable"] = True``: a MuJoCo warning, a non-finite state, or one beyond the bounds of
 :mod:`rfc_gym.envs.simulation`, ‖qvel‖ ≤ 1000 and ‖qpos[2:]‖ ≤ 1000, which keep every observation
 entry within ±1000; the observation is then the last valid one and the reward 0); ``truncated``
 at the last reference frame. After an episode ended, ``step`` raises
@@ -70,7 +74,7 @@ at the last reference frame. After an episode ended, ``step`` raises
 
 Bad settings are refused when the env is built (each message names the kwarg and its allowed
 range): numbers must be finite, ``residual_scale``, ``contact_scale``, ``gain_multiplier``, ``kd_ratio``,
-``termination_margin`` ≥ 0, ``init_noise`` in [0, π], ``reference_target_scale`` > 0,
+``termination_margin`` ≥ 0, ``termination_distance`` > 0 (or None), ``init_noise`` in [0, π], ``reference_target_scale`` > 0,
 ``frame_skip`` an int ≥ 1, ``start_frame`` "random" or an int (not a bool) in [0, T − 2] for a
 clip of T frames; ``reset(options={"start_frame": ...})`` is checked the same way. A reference
 with non-finite values or a state beyond the simulation's bounds is refused too
@@ -111,6 +115,16 @@ def check_start_frame(value: Any, num_frames: int, what: str = "start_frame") ->
         f"{what} must be 'random' or an integer frame index in [0, {num_frames - 2}] (the clip has {num_frames} "
         f"frames; its last frame only ends an episode), got {value!r}"
     )
+
+
+def body_deviation(xpos: np.ndarray, ref_body_pos: np.ndarray) -> float:
+    """The largest distance (m, world frame) of a body from its reference position.
+
+    :param xpos: MuJoCo's ``data.xpos`` (the world body first, then the humanoid's bodies).
+    :param ref_body_pos: the reference frame's body positions, ``(num_bodies, 3)``, same order.
+    """
+    d = xpos[1:] - ref_body_pos
+    return float(np.sqrt(np.max(np.einsum("ij,ij->i", d, d))))
 
 
 def check_number(
@@ -198,6 +212,7 @@ class RFCHumanoidEnv(gym.Env):
         gain_multiplier: float = 1.0,
         kd_ratio: float | None = None,
         termination_margin: float = 0.1,
+        termination_distance: float | None = None,
         start_frame: str | int = "random",
         init_noise: float = 0.0,
         obs_frame: str = "heading",
@@ -247,6 +262,10 @@ class RFCHumanoidEnv(gym.Env):
         contact_scale = check_number("contact_scale", contact_scale, 0.0, unit="m per action unit")
         gain_multiplier = check_number("gain_multiplier", gain_multiplier, 0.0, unit="factor on every kp and kd")
         termination_margin = check_number("termination_margin", termination_margin, 0.0, unit="m")
+        if termination_distance is not None:
+            termination_distance = check_number(
+                "termination_distance", termination_distance, 0.0, low_inclusive=False, unit="m (or None)"
+            )
         init_noise = check_number("init_noise", init_noise, 0.0, unit="rad, rad/s, m/s", high=math.pi)
         reference_target_scale = check_number(
             "reference_target_scale", reference_target_scale, 0.0, low_inclusive=False, unit="rad per action unit"
@@ -274,6 +293,8 @@ class RFCHumanoidEnv(gym.Env):
         )
         self.reward_spec = REWARDS[self.reward_kind]
         self.termination_margin = float(termination_margin)
+        #: Terminate when a body is farther than this from the reference (m); None: never.
+        self.termination_distance = termination_distance
         self.start_frame = start_frame
         self.init_noise = float(init_noise)
         self.obs_frame = obs_frame
@@ -393,6 +414,7 @@ class RFCHumanoidEnv(gym.Env):
         info: dict[str, Any] = {
             "frame": nxt,
             "unstable": not ok,
+            "deviated": False,
             "residual_force": residual.force,
             "residual_torque": residual.torque,
             "residual_point": residual.point,
@@ -411,10 +433,16 @@ class RFCHumanoidEnv(gym.Env):
         info.update(zip(self._reward_info_keys, terms[0].tolist()))
         obs = self._observation()
         self._last_obs = obs
-        terminated = bool(sim._qpos[2] < self._min_root_z)
+        fell = bool(sim._qpos[2] < self._min_root_z)
+        limit = self.termination_distance
+        deviated = limit is not None and body_deviation(sim._xpos, ref.body_pos[nxt]) > limit
+        info["deviated"] = bool(deviated)
+        terminated = fell or deviated
         if terminated or truncated:
             self._ended = (
-                f"the last one was terminated at reference frame {nxt}: the root fell below the threshold" if terminated
+                f"the last one was terminated at reference frame {nxt}: the root fell below the threshold" if fell
+                else f"the last one was terminated at reference frame {nxt}: a body was more than "
+                f"{self.termination_distance} m from the reference" if deviated
                 else f"the last one was truncated at reference frame {nxt}, the clip's last"
             )
         self.last_reward = reward = total.item()

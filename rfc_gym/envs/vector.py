@@ -51,7 +51,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
-from rfc_gym.envs.humanoid_env import RFCHumanoidEnv, check_number, check_start_frame, initial_state
+from rfc_gym.envs.humanoid_env import RFCHumanoidEnv, body_deviation, check_number, check_start_frame, initial_state
 from rfc_gym.envs.observations import write_observation
 from rfc_gym.envs.simulation import HumanoidSim
 
@@ -153,6 +153,7 @@ class RFCHumanoidVectorEnv(gym.vector.VectorEnv):
         self._xquat = np.zeros((n,) + proto.sim.data.xquat.shape)
         self._reward_vec = np.zeros((n, self._imitation.vector_size))
         self._root_z = np.zeros(n)
+        self._deviation = np.zeros(n)  # largest body distance from the reference (m), if it is tested
         self._ok = np.ones(n, dtype=bool)
         self._actions = np.zeros((n,) + self.single_action_space.shape)
         self._details: list[dict[str, Any] | None] = [None] * n
@@ -289,6 +290,10 @@ class RFCHumanoidVectorEnv(gym.vector.VectorEnv):
             for j, k in enumerate(self._imitation.names):
                 term_values[k][good] = terms[:, j]
             terminated[good] = self._root_z[good] < self._proto._min_root_z
+        deviated = np.zeros(n, dtype=bool)
+        if self._proto.termination_distance is not None and good.size:
+            deviated[good] = self._deviation[good] > self._proto.termination_distance
+            terminated |= deviated
         # Unstable: the last valid observation, reward 0, terminated (as the single env).
         terminated[bad] = True
         obs = self._last_obs.copy()
@@ -298,6 +303,7 @@ class RFCHumanoidVectorEnv(gym.vector.VectorEnv):
         unstable = np.zeros(n, dtype=bool)
         unstable[bad] = True
         info["unstable"], info["_unstable"] = unstable, stepped.copy()
+        info["deviated"], info["_deviated"] = deviated, stepped.copy()
         for k, v in term_values.items():
             info[f"reward_{k}"], info[f"_reward_{k}"] = v, stepped.copy()
         if self.vector_info_details:
@@ -364,6 +370,7 @@ class RFCHumanoidVectorEnv(gym.vector.VectorEnv):
         hinges, actions, details = self._ref_next_hinges, self._actions, self.vector_info_details
         reward, xquat, vec, root_z, obs = self._imitation, self._xquat, self._reward_vec, self._root_z, self._last_obs
         proto = self._proto
+        body_pos = proto.reference.body_pos if proto.termination_distance is not None else None
         with_phase, obs_frame, last = proto.obs_include_phase, proto.obs_frame, self._num_frames - 1
         ref_index = self.ref_index.tolist()
         for i in rows.tolist():
@@ -385,6 +392,8 @@ class RFCHumanoidVectorEnv(gym.vector.VectorEnv):
                 xquat[i] = sim._xquat
                 reward.write_vector(sim._qpos, sim._qvel, sim._xpos, sim._subtree_com, vec[i])
                 root_z[i] = sim._qpos[2]
+                if body_pos is not None:
+                    self._deviation[i] = body_deviation(sim._xpos, body_pos[nxt])
                 write_observation(sim._qpos, sim._qvel, nxt / last if with_phase else None, obs_frame, obs[i])
 
     def _add_detail_info(self, info: dict[str, Any], active: np.ndarray, stepped: np.ndarray) -> None:

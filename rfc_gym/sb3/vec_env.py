@@ -28,7 +28,7 @@ class RFCSB3VecEnv(VecEnv):
     bool, infos: list of N dicts); an ended episode is reset in the same step, its last
     observation in ``infos[i]["terminal_observation"]`` and ``infos[i]["TimeLimit.truncated"]``
     True when it ended by truncation (the clip's last frame) rather than termination. Each info
-    holds ``frame``, ``unstable`` and the ``reward_<term>`` floats of the step (plus the detail
+    holds ``frame``, ``unstable``, ``deviated`` and the ``reward_<term>`` floats of the step (plus the detail
     arrays with ``vector_info_details=True``), and at an episode's end ``episode`` =
     {"r": return, "l": length, "t": seconds since this VecEnv was made}, as SB3's ``Monitor``
     writes it (so ``model.ep_info_buffer`` fills without a Monitor; a ``VecMonitor`` on top
