@@ -3,7 +3,8 @@
 #   python benchmarks/learn.py --ablation benchmarks/ablation_cartwheel.yml --out DIR
 # Measured runs (2026-12-15): scale1000 5 M samples, paper-std 1.75 M, anneal 3 M (stopped for time),
 # late_anneal 5 M (sixth session; one more variant, the same with the mean's gain scaled with the
-# std, ran at commit 43b3b02 and did not shrink the residual, BENCHMARKS.md).
+# std, ran at commit 43b3b02 and did not shrink the residual, BENCHMARKS.md), strong_reg 5 M
+# (seventh session). kd01 not yet run.
 clip: cartwheel
 timesteps: 5000000
 seeds: [0]
