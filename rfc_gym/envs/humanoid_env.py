@@ -66,19 +66,19 @@ advances the reference by one frame; ``terminated`` when the root falls more tha
 ``termination_margin`` below the reference's lowest root height, when a body is farther than
 ``termination_distance`` from its reference position (if set: ``info["deviated"] = True``; the
 paper has no such test, so a body may crouch through a flip without falling), or the simulation
-becomes invalid (``info["unstable"] = True``: a MuJoCo warning, a non-finite state, or one beyond the bounds of
-:mod:`rfc_gym.envs.simulation`, ‖qvel‖ ≤ 1000 and ‖qpos[2:]‖ ≤ 1000, which keep every observation
-entry within ±1000; the observation is then the last valid one and the reward 0); ``truncated``
-at the last reference frame. After an episode ended, ``step`` raises
+becomes invalid (``info["unstable"] = True``: a MuJoCo warning, a non-finite state, or one beyond
+the bounds of :mod:`rfc_gym.envs.simulation`, ‖qvel‖ ≤ 1000 and ‖qpos[2:]‖ ≤ 1000, which keep every
+observation entry within ±1000; the observation is then the last valid one and the reward 0);
+``truncated`` at the last reference frame. After an episode ended, ``step`` raises
 :class:`gymnasium.error.ResetNeeded` until ``reset`` is called.
 
 Bad settings are refused when the env is built (each message names the kwarg and its allowed
-range): numbers must be finite, ``residual_scale``, ``contact_scale``, ``gain_multiplier``, ``kd_ratio``,
-``termination_margin`` ≥ 0, ``termination_distance`` > 0 (or None), ``init_noise`` in [0, π], ``reference_target_scale`` > 0,
-``frame_skip`` an int ≥ 1, ``start_frame`` "random" or an int (not a bool) in [0, T − 2] for a
-clip of T frames; ``reset(options={"start_frame": ...})`` is checked the same way. A reference
-with non-finite values or a state beyond the simulation's bounds is refused too
-(:func:`check_reference`; also by ``set_reference``).
+range): numbers must be finite, ``residual_scale``, ``contact_scale``, ``gain_multiplier``,
+``kd_ratio``, ``termination_margin`` ≥ 0, ``termination_distance`` > 0 (or None), ``init_noise`` in
+[0, π], ``reference_target_scale`` > 0, ``frame_skip`` an int ≥ 1, ``start_frame`` "random" or an
+int (not a bool) in [0, T − 2] for a clip of T frames; ``reset(options={"start_frame": ...})`` is
+checked the same way. A reference with non-finite values or a state beyond the simulation's bounds
+is refused too (:func:`check_reference`; also by ``set_reference``).
 """
 
 from __future__ import annotations

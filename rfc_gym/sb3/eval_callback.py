@@ -26,14 +26,15 @@ Each evaluation is
   the first ``samples`` / ``wall_s`` / ``iteration`` at which each target was met, and the
   latest evaluation. ``rfc-gym train`` also copies it into the checkpoint manifest.
 
-**Targets** (:class:`ImitationTargets`; issue 12, the original RFC checkpoints evaluated from
-frame 0): ``completes`` (the frame-0 episode completes: no fall termination), ``succeeds`` (it
-completes with every body within 0.5 m of the reference throughout, the metrics' ``success``: a
-body that crouches through a backflip completes but does not succeed), ``root_relative`` (completes and
+**Targets** (:class:`ImitationTargets`; issue 12, the original RFC checkpoints evaluated from frame
+0): ``completes`` (the frame-0 episode completes: no fall termination), ``succeeds`` (it completes
+with every body within 0.5 m of the reference throughout, the metrics' ``success``: a body that
+crouches through a backflip completes but does not succeed), ``root_relative`` (completes and
 root-relative MPJPE ≤ ``root_relative_mm``), ``global`` (completes and global MPJPE ≤
 ``global_mm``), ``residual`` (completes and mean residual force ≤ ``residual_force_n``), and
-``all`` (completes, root_relative, global and residual: issue 12's target 1). MPJPE and residual only count on a completed episode:
-a policy that falls after a few frames has a small error over those frames.
+``all`` (completes, root_relative, global and residual: issue 12's target 1). MPJPE and residual
+only count on a completed episode: a policy that falls after a few frames has a small error over
+those frames.
 """
 
 from __future__ import annotations

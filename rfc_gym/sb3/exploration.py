@@ -12,12 +12,12 @@ samples:
   ~1 paper unit each), so r_reg carries no gradient and the mean residual stayed at 140 N
   (the original's: 20.6 N).
 
-:class:`ResidualStdSchedule` tries to get the first, then the second: the wrench components
-explore with ``start_std`` (action units) until ``anneal_start`` samples, then the std falls
-geometrically to ``end_std`` (default: the paper's 0.1) at ``anneal_end`` and stays there.
-Measured (1.0 → 0.1 over 1–3 M samples, the YAML's preset ``anneal``): the cartwheel completes from frame 0
-after 1.0 M samples and the residual stays at ~60 N, but at 3 M samples the tracking is much worse
-than with 100 N throughout (root-relative 227 against 76 mm); BENCHMARKS.md, "Imitation". Joint targets and
+:class:`ResidualStdSchedule` tries to get the first, then the second: the wrench components explore
+with ``start_std`` (action units) until ``anneal_start`` samples, then the std falls geometrically
+to ``end_std`` (default: the paper's 0.1) at ``anneal_end`` and stays there. Measured (1.0 → 0.1
+over 1–3 M samples, the YAML's preset ``anneal``): the cartwheel completes from frame 0 after 1.0 M
+samples and the residual stays at ~60 N, but at 3 M samples the tracking is much worse than with
+100 N throughout (root-relative 227 against 76 mm); BENCHMARKS.md, "Imitation". Joint targets and
 contact points keep RFCPolicy's fixed std throughout. The std is set at the start of each rollout,
 so every PPO update computes its probability ratios with the std its samples were drawn with; on
 ``--resume`` it follows from the samples already trained on. The std is never trained.

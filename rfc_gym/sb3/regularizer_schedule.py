@@ -9,6 +9,10 @@ regulariser was worth less per step than the tracking the residual buys.
 ``ramp_start`` and ``ramp_end`` samples. Use it with the noise anneal: under 100 N of noise r_reg
 is ≈ e⁻⁶ for every sample, and no weight would give it a gradient.
 
+Measured (BENCHMARKS.md, seventh session, variant ``strong_reg``: the noise 100 → 10 N and w_reg
+0.1 → 1.0 over 1.5–3 M samples, held to 5 M): the frame-0 residual fell to 88 N (late anneal
+alone: 129 N) and the root-relative MPJPE rose to 83 mm (72 mm); still 4× the original's 20.6 N.
+
 The weight is set at the start of each rollout, so each rollout's rewards (and the advantages PPO
 computes from them) use one weight; ``rfc/w_reg`` is logged. It works on the regulariser of
 ``rfc-gym train`` (:class:`~rfc_gym.sb3.vec_regularizer.VecResidualRegularizer`, on the vector
