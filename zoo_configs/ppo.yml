@@ -33,7 +33,8 @@
 # used. The entry's env_kwargs reach the env (the CLI's --clip / --env-kwarg on top) and are stored
 # in the run's manifest, from which `rfc-gym eval RUN` rebuilds the same env. RL Zoo reads only the
 # entry named exactly like --env: to train a preset there, copy it into a file of its own under
-# the env id (-conf that file). Presets defined here: scale1000 (= the default) and anneal (below, measured in BENCHMARKS.md).
+# the env id (-conf that file). Presets defined here: scale1000 (= the default) and anneal (below,
+# measured in BENCHMARKS.md).
 # Periodic evaluation (frame 0, completion, MPJPE, residual; OUT/evaluations.jsonl): rfc-gym
 # train runs it every 5 iterations (--eval-every); RL Zoo runs it from the entry's callback list
 # below (it reads the env id and clip from the training env; evaluations.jsonl goes to the
@@ -46,7 +47,8 @@
 # medium, tanh / relu) and drops policy_kwargs unless rfc_gym.sb3.zoo_sampler is imported:
 #   python -m rl_zoo3.train --algo ppo --env RFCHumanoid-Implicit-v0 \
 #       --gym-packages rfc_gym rfc_gym.sb3.zoo_sampler -conf zoo_configs/ppo.yml \
-#       --env-kwargs clip:"'cartwheel'" residual_scale:1000 residual_bound:1 -optimize --n-trials 20 -n 2000000
+#       --env-kwargs clip:"'cartwheel'" residual_scale:1000 residual_bound:1 \
+#       -optimize --n-trials 20 -n 2000000
 # keeps RFCPolicy's (512, 256) ReLU actor / critic and value_lr_ratio and samples the rest.
 # NB: floats in exponent notation need !!float (PyYAML reads a bare 5e-5 as a string).
 
@@ -67,12 +69,13 @@ RFCHumanoid-Implicit-v0: &rfc_ppo
   normalize: "dict(norm_obs=True, norm_reward=False)"
   env_wrapper: rfc_gym.wrappers.residual_regularizer.ResidualRegularizer
   # The residual in a x1000 unit in a +-1 Box (the same +-1000 N range as the env's default x100
-  # in +-10), so the fixed std 0.1 explores +-100 N per axis: measured, the only recipe that
-  # imitates the acrobatics within 5 M samples (BENCHMARKS.md, "Imitation": the cartwheel
-  # completes from frame 0 after 0.75 M samples, the backflip after 2.25 M; with the paper's 10 N
-  # of noise neither does; annealing 100 -> 10 N, the `anneal` preset below, keeps the residual
-  # smaller but tracks far worse and does not complete the backflip by 3 M). It leans on the
-  # residual: 153 N on the cartwheel against the original's 20.6 N.
+  # in +-10), so the fixed std 0.1 explores +-100 N per axis. Measured (BENCHMARKS.md,
+  # "Imitation"), the recipe that imitates best within 5 M samples: the cartwheel completes from
+  # frame 0 after 0.75 M samples; the backflip survives from frame 0 after 2.25 M, but does not
+  # flip yet. With the paper's 10 N of noise the cartwheel had not completed by 1.75 M; annealing
+  # 100 -> 10 N (the `anneal` preset below) keeps the residual smaller but tracks far worse, and
+  # its backflip falls at the take-off at 3 M. It leans on the residual: 153 N on the cartwheel
+  # against the original's 20.6 N.
   # RL Zoo: --env-kwargs REPLACES this mapping, so give these two with the clip there.
   env_kwargs: {residual_scale: 1000, residual_bound: 1}
   # (&no_anneal: the callback list without a residual exploration schedule, reused below.)
