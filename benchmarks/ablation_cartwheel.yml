@@ -4,7 +4,7 @@
 # Measured runs (2026-12-15): scale1000 5 M samples, paper-std 1.75 M, anneal 3 M (stopped for time),
 # late_anneal 5 M (sixth session; one more variant, the same with the mean's gain scaled with the
 # std, ran at commit 43b3b02 and did not shrink the residual, BENCHMARKS.md), strong_reg 5 M
-# (seventh session). kd01 not yet run.
+# (seventh session). kd01, explicit5, scale_curriculum and kd01_scale_curriculum: eighth session.
 clip: cartwheel
 timesteps: 5000000
 seeds: [0]
@@ -52,3 +52,31 @@ variants:
     env: RFCHumanoid-Implicit-v0
     preset: scale1000
     env_kwargs: {kd_ratio: 0.1}
+  # RFC-Explicit with the default recipe's 100 N of exploration (x1000 unit in a +-1 Box, std 0.1)
+  # on five bodies only: the root and the four that touch the ground in a cartwheel (hands, feet).
+  # 52 + 5 x 9 = 97 action dims instead of 241 (see benchmarks/ppo_ratio.py for why that matters).
+  - name: explicit5
+    env: RFCHumanoid-Explicit-v0
+    env_kwargs: {residual_scale: 1000, residual_bound: 1, residual_bodies: [root, lfoot, rfoot, lwrist, rwrist]}
+  # The default recipe to 1.5 M samples (the clip first completes at ~0.75-1.5 M), then the
+  # residual's unit 1000 -> 50 N per action unit (geometric) over 1.5-4 M, held to 5 M: the range
+  # shrinks under the policy (rfc_gym.sb3.residual_scale_schedule), the std stays 0.1 action units.
+  - name: scale_curriculum
+    env: RFCHumanoid-Implicit-v0
+    preset: scale1000
+    recipe:
+      callback:
+        - rfc_gym.sb3.residual_scale_schedule.ResidualScaleSchedule: {end_scale: 50, ramp_start: 1500000, ramp_end: 4000000}
+        - rfc_gym.sb3.callbacks.RFCTensorboardCallback
+        - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
+  # scale_curriculum with kd = 0.1 kp (the eighth session's backflip: kd 0.1 kp is what lets the
+  # body rotate through the flip).
+  - name: kd01_scale_curriculum
+    env: RFCHumanoid-Implicit-v0
+    preset: scale1000
+    env_kwargs: {kd_ratio: 0.1}
+    recipe:
+      callback:
+        - rfc_gym.sb3.residual_scale_schedule.ResidualScaleSchedule: {end_scale: 50, ramp_start: 1500000, ramp_end: 4000000}
+        - rfc_gym.sb3.callbacks.RFCTensorboardCallback
+        - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}

@@ -151,6 +151,9 @@ def package(
         **{k: m.get(k) for k in ("env_id", "clip", "cvae", "env_kwargs", "num_timesteps", "iteration", "seed",
                                   "hyperparams", "hyperparams_entry", "preset", "compute_dtype", "rfc_gym_version",
                                   "train_wall_s", "evaluation")},
+        # What a curriculum moved during training (the policy's settings now) is kept apart from
+        # the constructor kwargs the run started with; rfc-gym eval applies it on top.
+        **({"eval_env_kwargs": m["eval_env_kwargs"]} if m.get("eval_env_kwargs") else {}),
         "source_run": str(Path(run_dir).resolve()),
         "commit": commit,
         "notes": notes,

@@ -472,6 +472,15 @@ class RFCHumanoidEnv(gym.Env):
             self._renderer = None
         super().close()
 
+    def set_residual_scale(self, scale: float) -> None:
+        """Set ``residual_scale`` (N or N·m per action unit) from the next step on; the action
+        space stays as it is. For a curriculum that shrinks the residual's range during training
+        (:class:`rfc_gym.sb3.residual_scale_schedule.ResidualScaleSchedule`)."""
+        if self.residual_mode == "none":
+            raise ValueError(f"{self.spec.id if self.spec else 'this env'} has no residual force; there is no residual_scale to set.")
+        self.residual_scale = check_number("residual_scale", scale, 0.0, unit="N or N·m per action unit")
+        self.sim.set_residual_scale(self.residual_scale)
+
     # ----------------------------------------------------------------- helpers
     def _check_action(self, action) -> np.ndarray:
         a = np.asarray(action, dtype=np.float64)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import copy
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import mujoco
 import numpy as np
@@ -220,6 +220,11 @@ class HumanoidSim:
 
     def _warning_count(self) -> int:
         return sum(self._warning_number[_FATAL_WARNING_SLICE].tolist())
+
+    def set_residual_scale(self, scale: float) -> None:
+        """Use ``scale`` (N or N·m per action unit) for the wrenches of the next ``apply_action`` on
+        (a training curriculum on the residual's range; the caller checks the value)."""
+        self.options = replace(self.options, residual_scale=float(scale))
 
     # ------------------------------------------------------------------ step
     def apply_action(self, action: np.ndarray, ref_next_hinges: np.ndarray | None) -> None:

@@ -21,7 +21,9 @@ Each evaluation is
   train`` entry, env construction included; on ``--resume`` it continues from the checkpoint's
   ``train_wall_s``, so time spent after the last checkpoint of a killed session is not counted);
   ``eval_s`` (this evaluation's own seconds, included in ``wall_s``); ``train_episode_length``; ``frame0`` metrics; ``random`` aggregate;
-  ``targets_met``), the whole file rewritten atomically each time;
+  ``targets_met``; ``residual_scale``, the wrench unit evaluated with, for envs with a residual:
+  the training env's current one, which a curriculum may have moved), the whole file rewritten
+  atomically each time;
 * summarised in ``LOG_DIR/imitation.json`` (:meth:`ImitationEvalCallback.summary`): the targets,
   the first ``samples`` / ``wall_s`` / ``iteration`` at which each target was met, and the
   latest evaluation. ``rfc-gym train`` also copies it into the checkpoint manifest.
@@ -57,6 +59,7 @@ from stable_baselines3.common.logger import TensorBoardOutputFormat
 from rfc_gym._atomic import atomic_write_text
 from rfc_gym.metrics import aggregate
 from rfc_gym.sb3.evaluate import LoadedPolicy, finite_or_none, record_metrics, rollout_episode
+from rfc_gym.sb3.vec_regularizer import residual_scale_of
 
 __all__ = [
     "EVALUATIONS_NAME",
@@ -334,6 +337,18 @@ class ImitationEvalCallback(BaseCallback):
             self._env = env
         return self._env
 
+    def _follow_residual_scale(self, env: gym.Env) -> float | None:
+        """Give the evaluation env the training env's residual unit (N or N·m per action unit),
+        which a curriculum may have moved (residual_scale_schedule); the unit, or None if the env
+        has no residual."""
+        base = env.unwrapped
+        if getattr(base, "residual_mode", "none") == "none":
+            return None
+        scale = residual_scale_of(self.training_env)
+        if scale is not None and scale != base.residual_scale:
+            base.set_residual_scale(scale)
+        return float(base.residual_scale)
+
     def _frozen_policy(self) -> LoadedPolicy:
         vec_normalize = self.model.get_vec_normalize_env()
         stats = None
@@ -349,6 +364,7 @@ class ImitationEvalCallback(BaseCallback):
         """Evaluate now; log, store and return the record."""
         t0 = time.perf_counter()
         env = self._eval_env()
+        scale = self._follow_residual_scale(env)
         policy = self._frozen_policy()
         frame0 = record_metrics(rollout_episode(env, policy.act, 0, seed=self.seed))
         random = None
@@ -371,6 +387,8 @@ class ImitationEvalCallback(BaseCallback):
             "random": random,
             "targets_met": targets_met(frame0, self.targets),
         })
+        if scale is not None:
+            record["residual_scale"] = scale
         self.records.append(record)
         self._last_samples = samples
         self._write()

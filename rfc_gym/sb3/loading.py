@@ -182,6 +182,13 @@ def _eval_kwargs(kwargs: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in kwargs.items() if k not in _EVAL_OVERRIDDEN_KWARGS}
 
 
+def _manifest_env_kwargs(manifest: dict[str, Any]) -> dict[str, Any]:
+    """The env kwargs a manifest's policy is evaluated with: the training env's constructor
+    kwargs, then ``eval_env_kwargs`` (what a training curriculum had moved by that checkpoint, e.g.
+    a ResidualScaleSchedule's ``residual_scale``) on top."""
+    return _eval_kwargs({**(manifest.get("env_kwargs") or {}), **(manifest.get("eval_env_kwargs") or {})})
+
+
 def _default_clip() -> str:
     import inspect
 
@@ -197,7 +204,7 @@ def _from_manifest(folder: Path, manifest: dict[str, Any], model: Path, stats: P
                    normalize: bool) -> LoadedPolicy:
     stats_obj = load_vec_normalize(stats) if (stats is not None and normalize) else None
     return LoadedPolicy(
-        PPO.load(model, device="cpu"), manifest["env_id"], stats_obj, _eval_kwargs(manifest.get("env_kwargs", {})),
+        PPO.load(model, device="cpu"), manifest["env_id"], stats_obj, _manifest_env_kwargs(manifest),
         manifest.get("clip"), source, model, stats if normalize else None,
     )
 
@@ -249,6 +256,12 @@ def _file_in_run(path: Path, run: Path, normalize: bool) -> LoadedPolicy:
                 f"{run / 'checkpoint.json'}). Evaluate the run folder {run} instead."
             )
     else:
+        if ckpt_manifest.get("eval_env_kwargs"):
+            raise PairingError(
+                f"{run} changed {sorted(ckpt_manifest['eval_env_kwargs'])} during training (a curriculum), and its "
+                f"manifest records the value only for the latest checkpoint, so {path.name} cannot be evaluated "
+                f"with the settings it was trained for. Evaluate the run folder {run}."
+            )
         m = _CKPT_RE.match(path.name)
         stats = path.parent / f"vec_normalize_it{m.group(1)}.pkl" if m else path.with_suffix(".pkl")
         if has_stats and normalize and not stats.is_file():
@@ -261,7 +274,7 @@ def _file_in_run(path: Path, run: Path, normalize: bool) -> LoadedPolicy:
     use = has_stats and normalize
     return LoadedPolicy(
         PPO.load(path, device="cpu"), ckpt_manifest["env_id"], load_vec_normalize(stats) if use else None,
-        _eval_kwargs(ckpt_manifest.get("env_kwargs", {})), ckpt_manifest.get("clip"), str(path), path,
+        _manifest_env_kwargs(ckpt_manifest), ckpt_manifest.get("clip"), str(path), path,
         stats if use else None,
     )
 

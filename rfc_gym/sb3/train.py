@@ -67,7 +67,7 @@ from rfc_gym.sb3.checkpoint import (
 from rfc_gym.sb3.eval_callback import ImitationEvalCallback, ImitationTargets, RunClock
 from rfc_gym.sb3.run_lock import run_lock
 from rfc_gym.sb3.policy import RFCPolicy
-from rfc_gym.sb3.vec_regularizer import VecResidualRegularizer, residual_layout
+from rfc_gym.sb3.vec_regularizer import VecResidualRegularizer, residual_layout, residual_scale_of
 
 __all__ = [
     "ENV_IDS",
@@ -119,6 +119,7 @@ TB_CALLBACK = "rfc_gym.sb3.callbacks.RFCTensorboardCallback"
 RECIPE_CALLBACKS = (
     "rfc_gym.sb3.exploration.ResidualStdSchedule",
     "rfc_gym.sb3.regularizer_schedule.RegularizerWeightSchedule",
+    "rfc_gym.sb3.residual_scale_schedule.ResidualScaleSchedule",
 )
 #: A preset name: the suffix of a YAML entry ``<ENV_ID>-<PRESET>``.
 _PRESET_RE = re.compile(r"^[A-Za-z0-9_]+$")
@@ -820,8 +821,20 @@ def _train_locked(cfg: TrainConfig, clock: RunClock) -> TrainResult:
 
     evaluation = eval_callback(cfg, hp, env_id, env_kwargs, run_dir, seed, clock)
 
+    try:
+        residual_mode = residual_layout(base)[0]
+    except ValueError:
+        residual_mode = "none"
+
     def save(m: PPO, iteration: int) -> None:
         run_meta = {**meta, "train_wall_s": clock(), "evaluation": evaluation.summary() if evaluation else None}
+        # A curriculum (ResidualScaleSchedule) may have moved the wrench unit away from the env
+        # kwargs: the policy is evaluated with the unit it has now been trained for.
+        scale_now = residual_scale_of(m.get_env())  # not `base`: keep the env out of this closure
+        if scale_now is not None and residual_mode != "none" and scale_now != float(
+            env_kwargs.get("residual_scale", _default_residual_scale())
+        ):
+            run_meta["eval_env_kwargs"] = {"residual_scale": scale_now}
         save_checkpoint(run_dir, m, m.get_vec_normalize_env(), iteration, run_meta)
 
     timer = IterationTimer()
@@ -830,9 +843,13 @@ def _train_locked(cfg: TrainConfig, clock: RunClock) -> TrainResult:
     # The evaluation runs before the checkpoint at the same rollout start, so the manifest holds it.
     unstable = UnstableStepsWarning(hint=f"env kwargs {_json_safe(env_kwargs)}")
     recipe = [_import(name)(**kwargs) for name, kwargs in hp.recipe_callbacks]
+    # At each rollout start the evaluation and the checkpoint come before the recipe's schedules,
+    # so they see the env as the last update trained for (a ResidualScaleSchedule's unit); the
+    # TensorBoard callback comes after them, to log the coming rollout in its unit.
     callbacks = CallbackList(
-        recipe
-        + [cb for cb in (threads_cb, timer, tb, unstable, evaluation, checkpoints) if cb is not None]
+        [cb for cb in (threads_cb, timer, evaluation, checkpoints) if cb is not None]
+        + recipe
+        + [tb, unstable]
         + list(cfg.extra_callbacks)
     )
     remaining = hp.n_timesteps - model.num_timesteps

@@ -27,7 +27,7 @@ from rfc_gym.wrappers.residual_regularizer import (
     residual_regularizer_from_action,
 )
 
-__all__ = ["VecResidualRegularizer", "residual_layout"]
+__all__ = ["VecResidualRegularizer", "residual_layout", "residual_scale_of"]
 
 _LAYOUT_ATTRS = ("residual_mode", "num_joint_actions", "residual_body_names")
 
@@ -57,9 +57,9 @@ def residual_layout(venv: VecEnv) -> tuple[str, int, int]:
     return str(values["residual_mode"]), int(values["num_joint_actions"]), len(values["residual_body_names"])
 
 
-def _residual_scale(venv: VecEnv) -> float:
-    """The sub-envs' ``residual_scale`` (N per action unit): on the vector env or what it wraps,
-    else sub-env 0's through ``get_attr``; the paper's 100 if no env says."""
+def residual_scale_of(venv: VecEnv) -> float | None:
+    """The sub-envs' ``residual_scale`` now (N or N·m per action unit): on the vector env or what
+    it wraps, else sub-env 0's through ``get_attr``; None if no env says."""
     obj: Any = venv
     while obj is not None:
         if "residual_scale" in getattr(obj, "__dict__", {}) or hasattr(type(obj), "residual_scale"):
@@ -67,8 +67,8 @@ def _residual_scale(venv: VecEnv) -> float:
         obj = getattr(obj, "venv", None)
     try:
         return float(venv.get_attr("residual_scale", indices=[0])[0])
-    except (AttributeError, NotImplementedError):
-        return PAPER_WRENCH_UNIT
+    except (AttributeError, NotImplementedError, TypeError, ValueError):
+        return None
 
 
 class VecResidualRegularizer(VecEnvWrapper):
@@ -113,7 +113,9 @@ class VecResidualRegularizer(VecEnvWrapper):
         self.residual_mode, self.num_joint_actions, self.num_residual_bodies = mode, num_joint, num_bodies
         self.w_reg, self.k_f, self.k_cp, self.k_r = float(w_reg), float(k_f), float(k_cp), float(k_r)
         if residual_scale is None:
-            residual_scale = _residual_scale(venv)
+            residual_scale = residual_scale_of(venv)
+        if residual_scale is None:
+            residual_scale = PAPER_WRENCH_UNIT
         self.wrench_unit = float(residual_scale) / PAPER_WRENCH_UNIT
         self._actions: np.ndarray | None = None
 
