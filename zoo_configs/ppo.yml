@@ -2,7 +2,7 @@
 #
 # This file is the ONE source of hyper-parameters for both training paths:
 #   python -m rl_zoo3.train --algo ppo --env RFCHumanoid-Implicit-v0 --gym-packages rfc_gym \
-#       -conf zoo_configs/ppo.yml --env-kwargs clip:"'cartwheel'" residual_scale:1000 residual_bound:1
+#       -conf zoo_configs/ppo.yml --env-kwargs clip:"'cartwheel'" residual_scale:1000 residual_bound:1 kd_ratio:0.1
 #   rfc-gym train --env RFCHumanoid-Implicit-v0 --clip cartwheel      (reads this file; its CLI
 #       flags only override sizes: --timesteps, --n-envs, --n-steps, --batch-size)
 # (a pip install without the source tree puts a copy in <prefix>/share/rfc_gym/ppo.yml).
@@ -33,8 +33,8 @@
 # used. The entry's env_kwargs reach the env (the CLI's --clip / --env-kwarg on top) and are stored
 # in the run's manifest, from which `rfc-gym eval RUN` rebuilds the same env. RL Zoo reads only the
 # entry named exactly like --env: to train a preset there, copy it into a file of its own under
-# the env id (-conf that file). Presets defined here: scale1000 (= the default) and anneal (below,
-# measured in BENCHMARKS.md).
+# the env id (-conf that file). Presets defined here: scale1000 (the default with kd 0.2 kp) and
+# anneal (below, measured in BENCHMARKS.md).
 # Periodic evaluation (frame 0, completion, MPJPE, residual; OUT/evaluations.jsonl): rfc-gym
 # train runs it every 5 iterations (--eval-every); RL Zoo runs it from the entry's callback list
 # below (it reads the env id and clip from the training env; evaluations.jsonl goes to the
@@ -47,7 +47,7 @@
 # medium, tanh / relu) and drops policy_kwargs unless rfc_gym.sb3.zoo_sampler is imported:
 #   python -m rl_zoo3.train --algo ppo --env RFCHumanoid-Implicit-v0 \
 #       --gym-packages rfc_gym rfc_gym.sb3.zoo_sampler -conf zoo_configs/ppo.yml \
-#       --env-kwargs clip:"'cartwheel'" residual_scale:1000 residual_bound:1 \
+#       --env-kwargs clip:"'cartwheel'" residual_scale:1000 residual_bound:1 kd_ratio:0.1 \
 #       -optimize --n-trials 20 -n 2000000
 # keeps RFCPolicy's (512, 256) ReLU actor / critic and value_lr_ratio and samples the rest.
 # NB: floats in exponent notation need !!float (PyYAML reads a bare 5e-5 as a string).
@@ -69,24 +69,26 @@ RFCHumanoid-Implicit-v0: &rfc_ppo
   normalize: "dict(norm_obs=True, norm_reward=False)"
   env_wrapper: rfc_gym.wrappers.residual_regularizer.ResidualRegularizer
   # The residual in a x1000 unit in a +-1 Box (the same +-1000 N range as the env's default x100
-  # in +-10), so the fixed std 0.1 explores +-100 N per axis. Measured (BENCHMARKS.md,
-  # "Imitation"), the recipe that imitates best within 5 M samples: the cartwheel completes from
-  # frame 0 after 0.75 M samples; the backflip survives from frame 0 after 2.25 M, but does not
-  # flip yet. With the paper's 10 N of noise the cartwheel had not completed by 1.75 M; annealing
-  # 100 -> 10 N (the `anneal` preset below) keeps the residual smaller but tracks far worse, and
-  # its backflip falls at the take-off at 3 M. It leans on the residual: 153 N on the cartwheel
-  # against the original's 20.6 N.
-  # RL Zoo: --env-kwargs REPLACES this mapping, so give these two with the clip there.
-  env_kwargs: {residual_scale: 1000, residual_bound: 1}
+  # in +-10), so the fixed std 0.1 explores +-100 N per axis; with the paper's 10 N of noise the
+  # cartwheel had not completed by 1.75 M samples. Joint damping kd = 0.1 kp, the original code's
+  # (the paper and the env default: 0.2 kp). Measured (BENCHMARKS.md, "Imitation", eighth
+  # session): with kd 0.1 the cartwheel completes from frame 0 after 0.25 M samples and tracks at
+  # root-relative 58 mm after 1.0 M (kd 0.2: 0.75 M, and 244 mm at 1.5 M), and the backflip flips
+  # (360 deg, 79 mm at 5 M), where under kd 0.2 it crouched and stood up again. It leans on the
+  # residual: ~100 N against the original's 15-21 N.
+  # RL Zoo: --env-kwargs REPLACES this mapping, so give these three with the clip there.
+  env_kwargs: {residual_scale: 1000, residual_bound: 1, kd_ratio: 0.1}
   # (&no_anneal: the callback list without a residual exploration schedule, reused below.)
   callback: &no_anneal
     - rfc_gym.sb3.callbacks.RFCTensorboardCallback
     - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
 
-# The default recipe, under the name the measurements in BENCHMARKS.md were run with:
+# The seventh session's default: the default recipe with the paper's damping kd = 0.2 kp, under
+# which the shipped cartwheel policy and the sixth and seventh sessions' runs were measured:
 #   rfc-gym train --env RFCHumanoid-Implicit-v0 --clip cartwheel --preset scale1000 --timesteps 5000000
 RFCHumanoid-Implicit-v0-scale1000:
   <<: *rfc_ppo
+  env_kwargs: {residual_scale: 1000, residual_bound: 1}
 
 # The fifth session's default: the env's x100 unit, the residual wrench exploring with std 1.0
 # (100 N) for 1 M samples, then annealed to the paper's 0.1 (10 N) by 3 M (rfc_gym.sb3.exploration;
@@ -104,13 +106,15 @@ RFCHumanoid-Explicit-v0:
   # The env's x100 unit with the fixed std 0.1: 10 N of noise per body. 100 N on each of
   # Explicit's 21 bodies hammers the body (measured on the cartwheel with std 1.0 at x100:
   # training episodes 7.6-8.2 steps over the first 0.5 M samples, against ~21 for Implicit).
-  env_kwargs: {}
+  # The same joint damping as the Implicit entry (kd = 0.1 kp).
+  env_kwargs: {kd_ratio: 0.1}
 
 RFCHumanoid-NoResidual-v0:
   <<: *rfc_ppo
-  # No residual force, so nothing to regularise and no residual unit to choose.
+  # No residual force, so nothing to regularise and no residual unit to choose; the same joint
+  # damping as the Implicit entry (kd = 0.1 kp), so the baseline differs only by the residual.
   env_wrapper: null
-  env_kwargs: {}
+  env_kwargs: {kd_ratio: 0.1}
 
 # Extended motion synthesis (RFC supplement): the humanoid tracks motion that the CVAE kinematic
 # policy proposes from the humanoid's own past (rfc_gym.wrappers.kinematic_targets; 30 s episodes).
@@ -123,7 +127,7 @@ RFCHumanoid-NoResidual-v0:
 # to change that (RL Zoo needs one to train those ids).
 #   python -m rl_zoo3.train --algo ppo --env RFCHumanoidSynthesis-Implicit-v0 \
 #       --gym-packages rfc_gym -conf zoo_configs/ppo.yml \
-#       --env-kwargs cvae_model:"'DIR'" clip:"'cartwheel'" residual_scale:1000 residual_bound:1
+#       --env-kwargs cvae_model:"'DIR'" clip:"'cartwheel'" residual_scale:1000 residual_bound:1 kd_ratio:0.1
 RFCHumanoidSynthesis-Implicit-v0:
   <<: *rfc_ppo
   n_timesteps: !!float 1.5e8
