@@ -62,7 +62,9 @@ batch_size = min(hp["batch_size"] if args.paper else SMALL["batch_size"], n_envs
 set_random_seed(args.seed)
 
 # ---------------------------------------------------------------- environment stack
-env = make_train_env(ENV_ID, n_envs=n_envs, seed=args.seed, env_kwargs={"clip": CLIP})  # fast vector env
+# The entry's env kwargs (the residual's x1000 unit in a +-1 Box, kd = 0.1 kp) and the clip.
+env_kwargs = {**(hp.get("env_kwargs") or {}), "clip": CLIP}
+env = make_train_env(ENV_ID, n_envs=n_envs, seed=args.seed, env_kwargs=env_kwargs)  # fast vector env
 env = VecResidualRegularizer(env)  # reward += w_reg · exp(−k_r ‖η_r‖²)   (RFC-Implicit)
 env = VecMonitor(env)  # episode return / length for the logs
 env = VecNormalize(env, norm_obs=True, norm_reward=False, gamma=hp["gamma"])  # running obs statistics
@@ -100,7 +102,7 @@ model.learn(total_timesteps=timesteps, callback=[threads, timer, RFCTensorboardC
 # previous complete run or this one), model and statistics of the same moment together.
 iteration = model.num_timesteps // (n_envs * n_steps)
 save_checkpoint(args.out, model, env, iteration, {
-    "env_id": ENV_ID, "clip": CLIP, "env_kwargs": {"clip": CLIP}, "seed": args.seed,
+    "env_id": ENV_ID, "clip": CLIP, "env_kwargs": env_kwargs, "seed": args.seed,
     "n_envs": n_envs, "n_steps": n_steps, "batch_size": model.batch_size,
     "samples_per_iteration": n_envs * n_steps, "total_timesteps": timesteps,
     "obs_shape": list(env.observation_space.shape), "action_shape": list(env.action_space.shape),
