@@ -38,7 +38,8 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
 from rfc_gym.envs.residual import residual_wrench_indices
-from rfc_gym.sb3.vec_regularizer import residual_layout
+from rfc_gym.sb3.ramps import check_window, geometric_ramp
+from rfc_gym.sb3.vec_regularizer import require_residual
 
 __all__ = ["ResidualStdSchedule"]
 
@@ -64,30 +65,18 @@ class ResidualStdSchedule(BaseCallback):
         for name, value in (("start_std", start_std), ("end_std", end_std)):
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"ResidualStdSchedule: {name} must be a positive std in action units, got {value!r}.")
-        if not (0 <= anneal_start <= anneal_end):
-            raise ValueError(
-                f"ResidualStdSchedule: need 0 <= anneal_start <= anneal_end (samples), got {anneal_start!r}, {anneal_end!r}."
-            )
+        self.anneal_start, self.anneal_end = check_window(
+            "ResidualStdSchedule", anneal_start, anneal_end, ("anneal_start", "anneal_end")
+        )
         self.start_std, self.end_std = float(start_std), float(end_std)
-        self.anneal_start, self.anneal_end = float(anneal_start), float(anneal_end)
         self._indices: th.Tensor | None = None
 
     def std_at(self, samples: float) -> float:
         """The wrench std (action units) after ``samples`` training samples."""
-        if samples <= self.anneal_start:
-            return self.start_std
-        if samples >= self.anneal_end:
-            return self.end_std
-        t = (samples - self.anneal_start) / (self.anneal_end - self.anneal_start)
-        return self.start_std * (self.end_std / self.start_std) ** t
+        return geometric_ramp(samples, self.anneal_start, self.anneal_end, self.start_std, self.end_std)
 
     def _on_training_start(self) -> None:
-        mode, num_joint, num_bodies = residual_layout(self.training_env)
-        if mode == "none":
-            raise ValueError(
-                "ResidualStdSchedule needs an env with a residual force (RFC-Implicit or RFC-Explicit); "
-                "this one has none. Remove the callback from the YAML entry."
-            )
+        mode, num_joint, num_bodies = require_residual(self.training_env, "ResidualStdSchedule")
         log_std = getattr(self.model.policy, "log_std", None)
         if not isinstance(log_std, th.Tensor) or log_std.requires_grad:
             raise ValueError(

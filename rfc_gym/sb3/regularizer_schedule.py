@@ -27,6 +27,7 @@ from typing import Any
 
 from stable_baselines3.common.callbacks import BaseCallback
 
+from rfc_gym.sb3.ramps import check_window, linear_ramp
 from rfc_gym.sb3.vec_regularizer import VecResidualRegularizer
 from rfc_gym.wrappers.residual_regularizer import DEFAULT_W_REG, ResidualRegularizer
 
@@ -53,22 +54,13 @@ class RegularizerWeightSchedule(BaseCallback):
         for name, value in (("start_w", start_w), ("end_w", end_w)):
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"RegularizerWeightSchedule: {name} must be a finite weight >= 0, got {value!r}.")
-        if not (0 <= ramp_start <= ramp_end):
-            raise ValueError(
-                f"RegularizerWeightSchedule: need 0 <= ramp_start <= ramp_end (samples), got {ramp_start!r}, {ramp_end!r}."
-            )
+        self.ramp_start, self.ramp_end = check_window("RegularizerWeightSchedule", ramp_start, ramp_end, ("ramp_start", "ramp_end"))
         self.start_w, self.end_w = float(start_w), float(end_w)
-        self.ramp_start, self.ramp_end = float(ramp_start), float(ramp_end)
         self._vec: VecResidualRegularizer | None = None
 
     def weight_at(self, samples: float) -> float:
         """w_reg after ``samples`` training samples."""
-        if samples <= self.ramp_start:
-            return self.start_w
-        if samples >= self.ramp_end:
-            return self.end_w
-        t = (samples - self.ramp_start) / (self.ramp_end - self.ramp_start)
-        return self.start_w + t * (self.end_w - self.start_w)
+        return linear_ramp(samples, self.ramp_start, self.ramp_end, self.start_w, self.end_w)
 
     def _on_training_start(self) -> None:
         env: Any = self.training_env

@@ -29,7 +29,8 @@ from typing import Any
 
 from stable_baselines3.common.callbacks import BaseCallback
 
-from rfc_gym.sb3.vec_regularizer import VecResidualRegularizer, residual_layout, residual_scale_of
+from rfc_gym.sb3.ramps import check_window, geometric_ramp
+from rfc_gym.sb3.vec_regularizer import VecResidualRegularizer, require_residual, residual_scale_of
 from rfc_gym.wrappers.residual_regularizer import PAPER_WRENCH_UNIT, ResidualRegularizer
 
 __all__ = ["ResidualScaleSchedule"]
@@ -59,33 +60,19 @@ class ResidualScaleSchedule(BaseCallback):
                 raise ValueError(
                     f"ResidualScaleSchedule: {name} must be a positive unit (N or N·m per action unit), got {value!r}."
                 )
-        if not (0 <= ramp_start <= ramp_end):
-            raise ValueError(
-                f"ResidualScaleSchedule: need 0 <= ramp_start <= ramp_end (samples), got {ramp_start!r}, {ramp_end!r}."
-            )
+        self.ramp_start, self.ramp_end = check_window("ResidualScaleSchedule", ramp_start, ramp_end, ("ramp_start", "ramp_end"))
         self.end_scale = float(end_scale)
         self.start_scale = float(start_scale) if start_scale is not None else None
-        self.ramp_start, self.ramp_end = float(ramp_start), float(ramp_end)
         self._vec_regularizer: VecResidualRegularizer | None = None
         self._per_env_regularizer = False
 
     def scale_at(self, samples: float) -> float:
         """The wrench unit (N or N·m per action unit) after ``samples`` training samples."""
         assert self.start_scale is not None, "the start scale is read from the env at training start"
-        if samples <= self.ramp_start:
-            return self.start_scale
-        if samples >= self.ramp_end:
-            return self.end_scale
-        t = (samples - self.ramp_start) / (self.ramp_end - self.ramp_start)
-        return self.start_scale * (self.end_scale / self.start_scale) ** t
+        return geometric_ramp(samples, self.ramp_start, self.ramp_end, self.start_scale, self.end_scale)
 
     def _on_training_start(self) -> None:
-        mode, _, _ = residual_layout(self.training_env)
-        if mode == "none":
-            raise ValueError(
-                "ResidualScaleSchedule needs an env with a residual force (RFC-Implicit or RFC-Explicit); "
-                "this one has none. Remove the callback from the YAML entry."
-            )
+        require_residual(self.training_env, "ResidualScaleSchedule")
         if self.start_scale is None:
             # On --resume the env is built afresh with its kwargs, so this is still the start unit.
             self.start_scale = residual_scale_of(self.training_env)

@@ -27,7 +27,7 @@ from rfc_gym.wrappers.residual_regularizer import (
     residual_regularizer_from_action,
 )
 
-__all__ = ["VecResidualRegularizer", "residual_layout", "residual_scale_of"]
+__all__ = ["VecResidualRegularizer", "require_residual", "residual_layout", "residual_scale_of"]
 
 _LAYOUT_ATTRS = ("residual_mode", "num_joint_actions", "residual_body_names")
 
@@ -55,6 +55,18 @@ def residual_layout(venv: VecEnv) -> tuple[str, int, int]:
                     "env of RFCHumanoid-Implicit/Explicit envs, or give the layout explicitly."
                 ) from exc
     return str(values["residual_mode"]), int(values["num_joint_actions"]), len(values["residual_body_names"])
+
+
+def require_residual(venv: VecEnv, owner: str) -> tuple[str, int, int]:
+    """:func:`residual_layout` of an env with a residual force; a ValueError naming ``owner`` (a
+    recipe callback) for the NoResidual env."""
+    layout = residual_layout(venv)
+    if layout[0] == "none":
+        raise ValueError(
+            f"{owner} needs an env with a residual force (RFC-Implicit or RFC-Explicit); "
+            "this one has none. Remove the callback from the YAML entry."
+        )
+    return layout
 
 
 def residual_scale_of(venv: VecEnv) -> float | None:
