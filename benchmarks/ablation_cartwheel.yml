@@ -4,7 +4,9 @@
 # Measured runs (2026-12-15): scale1000 5 M samples, paper-std 1.75 M, anneal 3 M (stopped for time),
 # late_anneal 5 M (sixth session; one more variant, the same with the mean's gain scaled with the
 # std, ran at commit 43b3b02 and did not shrink the residual, BENCHMARKS.md), strong_reg 5 M
-# (seventh session). kd01, explicit5, scale_curriculum and kd01_scale_curriculum: eighth session.
+# (seventh session), kd01_scale_curriculum 3.3 M (eighth session, stopped for time; its first
+# 1.5 M samples are kd01's, which is the default recipe since then). explicit5 and
+# scale_curriculum not yet run.
 clip: cartwheel
 timesteps: 5000000
 seeds: [0]
@@ -30,7 +32,7 @@ variants:
   # scale1000 to 2.5 M samples, then the residual std 0.1 -> 0.01 (100 N -> 10 N) by 4 M.
   - name: late_anneal
     env: RFCHumanoid-Implicit-v0
-    env_kwargs: {residual_scale: 1000, residual_bound: 1}
+    preset: scale1000
     recipe:
       callback:
         - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 0.1, end_std: 0.01, anneal_start: 2500000, anneal_end: 4000000}
@@ -40,21 +42,23 @@ variants:
   # residual std 0.1 -> 0.01 and the regulariser's weight w_reg 0.1 -> 1.0 (linear), held to 5 M.
   - name: strong_reg
     env: RFCHumanoid-Implicit-v0
-    env_kwargs: {residual_scale: 1000, residual_bound: 1}
+    preset: scale1000
     recipe:
       callback:
         - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 0.1, end_std: 0.01, anneal_start: 1500000, anneal_end: 3000000}
         - rfc_gym.sb3.regularizer_schedule.RegularizerWeightSchedule: {start_w: 0.1, end_w: 1.0, ramp_start: 1500000, ramp_end: 3000000}
         - rfc_gym.sb3.callbacks.RFCTensorboardCallback
         - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
-  # scale1000 with kd = 0.1 kp (the original code's joint damping) instead of the paper's 0.2.
+  # scale1000 with kd = 0.1 kp (the original code's joint damping) instead of the paper's 0.2:
+  # the default recipe since the eighth session.
   - name: kd01
     env: RFCHumanoid-Implicit-v0
     preset: scale1000
     env_kwargs: {kd_ratio: 0.1}
   # RFC-Explicit with the default recipe's 100 N of exploration (x1000 unit in a +-1 Box, std 0.1)
   # on five bodies only: the root and the four that touch the ground in a cartwheel (hands, feet).
-  # 52 + 5 x 9 = 97 action dims instead of 241 (see benchmarks/ppo_ratio.py for why that matters).
+  # 52 + 5 x 9 = 97 action dims instead of 241 (see benchmarks/ppo_ratio.py for why that matters);
+  # kd = 0.1 kp from the Explicit entry.
   - name: explicit5
     env: RFCHumanoid-Explicit-v0
     env_kwargs: {residual_scale: 1000, residual_bound: 1, residual_bodies: [root, lfoot, rfoot, lwrist, rwrist]}
