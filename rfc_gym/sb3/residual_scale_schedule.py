@@ -2,7 +2,7 @@
 
 The default RFC-Implicit recipe learns fast because its residual is big: ×1000 N (N·m) per action
 unit in a ±1 Box, so PPO's fixed std 0.1 explores with 100 N. The policy then keeps leaning on it:
-the shipped cartwheel policy applies 153 N on average (the original RFC: 20.6 N), most of it a
+the seventh session's cartwheel policy applied 153 N on average (the original RFC: 20.6 N), most of it a
 150–260 N forward push while it stands and winds up, the momentum the clip needs. The regulariser
 r_reg = exp(−k_r ‖η‖²) is flat out there, so neither a heavier w_reg nor annealing the noise took
 the residual below ~90 N (BENCHMARKS.md, sixth and seventh sessions).
