@@ -477,7 +477,8 @@ class RFCHumanoidEnv(gym.Env):
         space stays as it is. For a curriculum that shrinks the residual's range during training
         (:class:`rfc_gym.sb3.residual_scale_schedule.ResidualScaleSchedule`)."""
         if self.residual_mode == "none":
-            raise ValueError(f"{self.spec.id if self.spec else 'this env'} has no residual force; there is no residual_scale to set.")
+            name = self.spec.id if self.spec else "this env"
+            raise ValueError(f"{name} has no residual force; there is no residual_scale to set.")
         self.residual_scale = check_number("residual_scale", scale, 0.0, unit="N or N·m per action unit")
         self.sim.set_residual_scale(self.residual_scale)
 

@@ -54,7 +54,9 @@ class RegularizerWeightSchedule(BaseCallback):
         for name, value in (("start_w", start_w), ("end_w", end_w)):
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"RegularizerWeightSchedule: {name} must be a finite weight >= 0, got {value!r}.")
-        self.ramp_start, self.ramp_end = check_window("RegularizerWeightSchedule", ramp_start, ramp_end, ("ramp_start", "ramp_end"))
+        self.ramp_start, self.ramp_end = check_window(
+            "RegularizerWeightSchedule", ramp_start, ramp_end, ("ramp_start", "ramp_end")
+        )
         self.start_w, self.end_w = float(start_w), float(end_w)
         self._vec: VecResidualRegularizer | None = None
 

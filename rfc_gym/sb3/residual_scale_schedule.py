@@ -2,8 +2,8 @@
 
 The default RFC-Implicit recipe learns fast because its residual is big: ×1000 N (N·m) per action
 unit in a ±1 Box, so PPO's fixed std 0.1 explores with 100 N. The policy then keeps leaning on it:
-the seventh session's cartwheel policy applied 153 N on average (the original RFC: 20.6 N), most of it a
-150–260 N forward push while it stands and winds up, the momentum the clip needs. The regulariser
+the seventh session's cartwheel policy applied 153 N on average (the original RFC: 20.6 N), most
+of it a 150–260 N forward push (world x) while it stands and winds up, the momentum the clip needs. The regulariser
 r_reg = exp(−k_r ‖η‖²) is flat out there, so neither a heavier w_reg nor annealing the noise took
 the residual below ~90 N (BENCHMARKS.md, sixth and seventh sessions).
 
@@ -60,7 +60,9 @@ class ResidualScaleSchedule(BaseCallback):
                 raise ValueError(
                     f"ResidualScaleSchedule: {name} must be a positive unit (N or N·m per action unit), got {value!r}."
                 )
-        self.ramp_start, self.ramp_end = check_window("ResidualScaleSchedule", ramp_start, ramp_end, ("ramp_start", "ramp_end"))
+        self.ramp_start, self.ramp_end = check_window(
+            "ResidualScaleSchedule", ramp_start, ramp_end, ("ramp_start", "ramp_end")
+        )
         self.end_scale = float(end_scale)
         self.start_scale = float(start_scale) if start_scale is not None else None
         self._vec_regularizer: VecResidualRegularizer | None = None

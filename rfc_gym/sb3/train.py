@@ -821,19 +821,15 @@ def _train_locked(cfg: TrainConfig, clock: RunClock) -> TrainResult:
 
     evaluation = eval_callback(cfg, hp, env_id, env_kwargs, run_dir, seed, clock)
 
-    try:
-        residual_mode = residual_layout(base)[0]
-    except ValueError:
-        residual_mode = "none"
+    # The wrench unit the env was built with (N or N·m per action unit); only a curriculum
+    # (ResidualScaleSchedule) moves it, and set_residual_scale refuses the NoResidual env.
+    built_scale = residual_scale_of(base)
 
     def save(m: PPO, iteration: int) -> None:
         run_meta = {**meta, "train_wall_s": clock(), "evaluation": evaluation.summary() if evaluation else None}
-        # A curriculum (ResidualScaleSchedule) may have moved the wrench unit away from the env
-        # kwargs: the policy is evaluated with the unit it has now been trained for.
+        # The policy is evaluated with the unit it has now been trained for.
         scale_now = residual_scale_of(m.get_env())  # not `base`: keep the env out of this closure
-        if scale_now is not None and residual_mode != "none" and scale_now != float(
-            env_kwargs.get("residual_scale", _default_residual_scale())
-        ):
+        if scale_now is not None and scale_now != built_scale:
             run_meta["eval_env_kwargs"] = {"residual_scale": scale_now}
         save_checkpoint(run_dir, m, m.get_vec_normalize_env(), iteration, run_meta)
 
