@@ -84,3 +84,10 @@ variants:
         - rfc_gym.sb3.residual_scale_schedule.ResidualScaleSchedule: {end_scale: 50, ramp_start: 1500000, ramp_end: 4000000}
         - rfc_gym.sb3.callbacks.RFCTensorboardCallback
         - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
+  - name: meanreg
+    env: RFCHumanoid-Implicit-v0
+    recipe:
+      callback:
+        - rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty: {weight: 0.1}
+        - rfc_gym.sb3.callbacks.RFCTensorboardCallback
+        - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}

@@ -312,6 +312,8 @@ class RFCPolicy(ActorCriticPolicy):
             raise ValueError(f"value_lr_ratio must be a positive finite number, got {value_lr_ratio}.")
         # Set before super().__init__, which calls _build (where the optimizer is made).
         self.value_lr_ratio = float(value_lr_ratio)
+        # (indices, coefficients) of a penalty on the action mean (set_mean_penalty); None: off.
+        self._mean_penalty: tuple[th.Tensor, th.Tensor] | None = None
 
         if optimizer_kwargs is None:
             optimizer_kwargs = {"eps": SB3_ADAM_EPS} if issubclass(optimizer_class, th.optim.Adam) else {}
@@ -430,10 +432,56 @@ class RFCPolicy(ActorCriticPolicy):
         """Values, log-probabilities of ``actions`` and entropies (the update's call), with the
         rollout's formula. The entropy of the fixed-std Gaussian is a constant per sample."""
         mean, values = self._heads(obs)
+        if self._mean_penalty is not None and mean.requires_grad:
+            self._add_mean_penalty_gradient(mean)
         log_std = self.log_std
         log_prob = gaussian_log_prob(actions, mean, log_std)
         entropy = (0.5 + _HALF_LOG_2PI + log_std).sum().expand(mean.shape[0])
         return values, log_prob, entropy
+
+    # ------------------------------------------------------------------ penalty on the action mean
+    def set_mean_penalty(self, indices: th.Tensor | None, coefficients: th.Tensor | None = None) -> None:
+        """Add ``mean_b Σ_i c_i μ_{b,i}²`` over the action mean's dimensions ``indices`` to the
+        loss of every PPO update from now on (None: remove it).
+
+        SB3's ``PPO.train`` has no place for an extra loss term, so the term enters as its
+        gradient: :meth:`evaluate_actions` (PPO's only call in the update) adds
+        ``2 c_i μ_{b,i} / B`` to the gradient that reaches the mean of each of its B samples,
+        which is exactly what adding the term to the mini-batch's loss would do. The term is not
+        part of the saved policy; :class:`~rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty`
+        sets it.
+
+        :param indices: action dimensions (1-D integer tensor).
+        :param coefficients: one non-negative weight per index (loss units per action unit²).
+        """
+        if indices is None:
+            self._mean_penalty = None
+            return
+        idx = th.as_tensor(indices, dtype=th.long, device=self.device).reshape(-1)
+        coef = th.as_tensor(coefficients, dtype=th.float32, device=self.device).reshape(-1)
+        if coef.shape != idx.shape:
+            raise ValueError(f"set_mean_penalty: {coef.numel()} coefficients for {idx.numel()} indices.")
+        if not bool(th.all(th.isfinite(coef) & (coef >= 0))):
+            raise ValueError(f"set_mean_penalty: coefficients must be finite and >= 0, got {coef.tolist()}.")
+        self._mean_penalty = (idx, coef)
+        self._mean_penalty_log: list[float] = []
+
+    def pop_mean_penalty_stats(self) -> list[float]:
+        """The penalty term's value on each mini-batch since the last call (loss units)."""
+        values, self._mean_penalty_log = getattr(self, "_mean_penalty_log", []), []
+        return values
+
+    def _add_mean_penalty_gradient(self, mean: th.Tensor) -> None:
+        idx, coef = self._mean_penalty  # type: ignore[misc]
+        picked = mean.detach()[:, idx]
+        self._mean_penalty_log.append(float((coef * picked * picked).sum(dim=-1).mean()))
+        extra = th.zeros_like(mean)
+        extra[:, idx] = (2.0 / mean.shape[0]) * coef * picked
+
+        def add(grad: th.Tensor) -> th.Tensor:
+            return grad + extra
+
+        mean.register_hook(add)
 
     def get_distribution(self, obs: th.Tensor) -> Distribution:
         """The action distribution of ``obs`` (SB3's ``predict`` samples it or takes its mode)."""

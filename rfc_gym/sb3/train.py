@@ -120,6 +120,7 @@ RECIPE_CALLBACKS = (
     "rfc_gym.sb3.exploration.ResidualStdSchedule",
     "rfc_gym.sb3.regularizer_schedule.RegularizerWeightSchedule",
     "rfc_gym.sb3.residual_scale_schedule.ResidualScaleSchedule",
+    "rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty",
 )
 #: A preset name: the suffix of a YAML entry ``<ENV_ID>-<PRESET>``.
 _PRESET_RE = re.compile(r"^[A-Za-z0-9_]+$")

@@ -1,0 +1,111 @@
+"""The residual regulariser, applied to the policy's mean residual as well as to its samples.
+
+RFC keeps the residual small with the reward term ``w_reg · r_reg``, ``r_reg = exp(−k ‖η‖²)``
+(η: the wrench in the paper's units, N / 100). The policy gradient only sees that term through
+the sampled actions, so its pull on the *mean* residual is what survives the exploration noise:
+
+* with the paper's unit (×100 N per action unit, std 0.1 = 10 N of noise) the noise costs r_reg
+  little and the pull is there, but the policy learns to use the residual too slowly
+  (BENCHMARKS.md: 2 N after 1.75 M samples, no completion);
+* with our default unit (×1000, std 0.1 = 100 N of noise, six components) the noise alone makes
+  ``E[r_reg] ≈ 3⁻³ exp(−‖μ‖²/3)``: 27 times flatter, and the policy's estimate of its gradient is
+  lost in the tracking reward's. Nothing then pulls back a residual the tracking does not need:
+  the shipped cartwheel policy pushes 130–250 N forward (world x) while it stands, where its legs
+  hold against the push, and its mean residual is 126 N (the original: 20.6 N).
+
+:class:`ResidualMeanPenalty` adds the pull back without touching the exploration: each PPO update
+also minimises ``w · k ‖η(μ(s))‖²`` per sample (``μ``: the policy's mean action; ``k``: the
+regulariser's ``k_r`` or ``k_f``), the regulariser's exponent at the mean. It is a per-step cost in
+reward units: SB3 normalises each mini-batch's advantages to unit std, so the term is divided by
+the std of the rollout's advantages (reward units), and ``w = w_reg = 0.1`` gives it the weight
+the paper's ``w_reg · r_reg ≈ w_reg (1 − k ‖η‖²)`` has near zero residual. Its gradient is
+deterministic and grows with the residual, where ``exp`` flattens out, so a residual that buys no
+tracking is driven back to zero while one the tracking needs stays if it is worth more than its
+cost. The sampled ``w_reg · r_reg`` reward stays as it is.
+
+The unit follows the env's ``residual_scale`` at every update (also under
+:class:`~rfc_gym.sb3.residual_scale_schedule.ResidualScaleSchedule`); contact points (RFC-Explicit)
+are not penalised here (their 0.1 noise costs r_reg little). Logged: ``rfc/mean_penalty`` (the
+term per sample, loss units, mean over the update's mini-batches) and ``rfc/mean_penalty_coef``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.callbacks import BaseCallback
+
+from rfc_gym.envs.residual import residual_wrench_indices
+from rfc_gym.sb3.vec_regularizer import VecResidualRegularizer, require_residual, residual_scale_of
+from rfc_gym.wrappers.residual_regularizer import DEFAULT_K_F, DEFAULT_K_R, DEFAULT_W_REG, PAPER_WRENCH_UNIT
+
+__all__ = ["ResidualMeanPenalty"]
+
+#: Floor on the advantages' std (reward units), so a rollout with (near) constant advantages
+#: cannot blow the penalty up.
+_MIN_ADVANTAGE_STD = 1e-3
+
+
+class ResidualMeanPenalty(BaseCallback):
+    """Penalise the policy's mean residual wrench in every PPO update (see the module docstring).
+
+    :param weight: weight of the per-step cost ``k ‖η(μ)‖²`` in reward units (default 0.1, the
+        paper's ``w_reg``).
+    :param start: samples (training timesteps) before which the penalty is off.
+    """
+
+    def __init__(self, weight: float = DEFAULT_W_REG, start: float = 0.0, verbose: int = 0) -> None:
+        super().__init__(verbose)
+        if not (math.isfinite(weight) and weight >= 0):
+            raise ValueError(f"ResidualMeanPenalty: weight must be a finite cost >= 0 (reward units), got {weight!r}.")
+        if not (math.isfinite(start) and start >= 0):
+            raise ValueError(f"ResidualMeanPenalty: start must be a sample count >= 0, got {start!r}.")
+        self.weight, self.start = float(weight), float(start)
+        self._indices: th.Tensor | None = None
+        self._k = DEFAULT_K_R
+
+    def _on_training_start(self) -> None:
+        mode, num_joint, num_bodies = require_residual(self.training_env, "ResidualMeanPenalty")
+        policy = self.model.policy
+        if not hasattr(policy, "set_mean_penalty"):
+            raise ValueError(
+                "ResidualMeanPenalty needs a policy with set_mean_penalty (rfc_gym.sb3.policy.RFCPolicy); "
+                f"{type(policy).__name__} has none."
+            )
+        self._indices = th.as_tensor(residual_wrench_indices(mode, num_joint, num_bodies))
+        env: Any = self.training_env
+        while env is not None and not isinstance(env, VecResidualRegularizer):
+            env = getattr(env, "venv", None)
+        # The regulariser's own k when it is a vector wrapper; the paper's otherwise.
+        if mode == "implicit":
+            self._k = env.k_r if env is not None else DEFAULT_K_R
+        else:
+            self._k = env.k_f if env is not None else DEFAULT_K_F
+
+    def _on_rollout_start(self) -> None:
+        stats = self.model.policy.pop_mean_penalty_stats()
+        if stats:  # the update that just ran
+            self.logger.record("rfc/mean_penalty", float(np.mean(stats)))
+
+    def _on_rollout_end(self) -> None:
+        # Called after the rollout's advantages are computed and before the update that uses them.
+        assert self._indices is not None
+        policy = self.model.policy
+        if self.num_timesteps < self.start or self.weight == 0.0:
+            policy.set_mean_penalty(None)
+            return
+        scale = residual_scale_of(self.training_env) or PAPER_WRENCH_UNIT
+        advantage_std = max(float(np.std(self.model.rollout_buffer.advantages)), _MIN_ADVANTAGE_STD)
+        # Per action unit²: k (scale / 100)² turns the action into the paper's η.
+        coef = self.weight * self._k * (scale / PAPER_WRENCH_UNIT) ** 2 / advantage_std
+        policy.set_mean_penalty(self._indices, th.full((len(self._indices),), coef))
+        self.logger.record("rfc/mean_penalty_coef", coef)
+
+    def _on_training_end(self) -> None:
+        self.model.policy.set_mean_penalty(None)
+
+    def _on_step(self) -> bool:
+        return True
