@@ -301,3 +301,35 @@ def test_rfc_gym_eval_prints_when_targets_were_first_met(evaluated_run: Path, tm
     start = next(i for i, line in enumerate(lines) if line.startswith("during training (4 evaluations"))
     assert lines[start + 1] == f"  completes: first met at {PER_ITER} samples, {records[1]['wall_s'] / 60:.1f} min"
     assert lines[start + 2:start + 7] == [f"  {k}: not yet met" for k in ("succeeds", "root_relative", "global", "residual", "all")]
+
+
+def test_the_policy_that_first_met_each_target_is_kept(tmp_path: Path, cmu_env):
+    """With the fall termination out of reach (root margin 10 m) the untrained policy completes
+    the clip, so loose targets are first met before training: each first crossing leaves a
+    snapshot ``milestones/itNNNNNN`` (one per evaluation that crossed something new, listing
+    what), and rfc-gym eval of a snapshot gives that evaluation's frame-0 episode, not the final
+    policy's (3 updates later)."""
+    from rfc_gym.sb3.checkpoint import MILESTONE_DIR
+
+    out = tmp_path / "run"
+    train(tiny(out, timesteps=3 * PER_ITER, eval_every=1, env_kwargs={"termination_margin": 10.0},
+               eval_targets="root_relative_mm=5000,global_mm=5000,residual_force_n=1000000"))
+    records = read_evaluations(out)
+    first = first_crossings(records)
+    assert first["completes"]["iteration"] == 0 and first["all"]["iteration"] == 0
+    by_iteration: dict[int, list[str]] = {}
+    for key, where in first.items():
+        if where is not None:
+            by_iteration.setdefault(where["iteration"], []).append(key)
+    folders = sorted(p.name for p in (out / MILESTONE_DIR).iterdir())
+    assert folders == [f"it{i:06d}" for i in sorted(by_iteration)]
+    for iteration, keys in by_iteration.items():
+        snapshot = out / MILESTONE_DIR / f"it{iteration:06d}"
+        manifest = json.loads((snapshot / "manifest.json").read_text())
+        assert sorted(manifest["milestone"]) == sorted(keys)
+        assert manifest["num_timesteps"] == iteration * PER_ITER
+        report = evaluate(snapshot, clip=CLIP, episodes=1, seed=0, start_modes=["frame0"])
+        episode = report["results"]["frame0"]["episodes"][0]
+        for key in ("num_frames", "mpjpe_root_relative_mm", "residual_force_mean_n"):
+            assert records[iteration]["frame0"][key] == pytest.approx(episode[key], rel=1e-9), key
+    assert records[0]["frame0"]["residual_force_mean_n"] != records[-1]["frame0"]["residual_force_mean_n"]

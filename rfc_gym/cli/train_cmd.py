@@ -194,9 +194,12 @@ def cmd_train(args: argparse.Namespace) -> int:
     result = train(cfg)
     m = result.checkpoint.manifest
     crossed = (m.get("evaluation") or {}).get("first_crossed") or {}
+    from rfc_gym.sb3.checkpoint import MILESTONE_DIR  # noqa: PLC0415
+
     for key, when in crossed.items():
         if when is not None:
-            print(f"imitation target {key!r} first met at {when['samples']} samples, {when['wall_s']:.0f} s")
+            kept = result.run_dir / MILESTONE_DIR / f"it{when['iteration']:06d}"
+            print(f"imitation target {key!r} first met at {when['samples']} samples, {when['wall_s']:.0f} s (policy: {kept})")
     print(
         f"run {result.run_dir} ({m['env_id']}): {m['num_timesteps']} samples, iteration {m['iteration']}, "
         f"checkpoint {result.run_dir / 'checkpoint.json'}"
@@ -314,10 +317,14 @@ def print_first_crossings(run: Path) -> None:
         f"root-relative {targets.get('root_relative_mm')} mm, global {targets.get('global_mm')} mm, "
         f"residual {targets.get('residual_force_n')} N):"
     )
+    from rfc_gym.sb3.checkpoint import MILESTONE_DIR  # noqa: PLC0415
     from rfc_gym.sb3.eval_callback import TARGET_KEYS  # noqa: PLC0415
 
     crossed = summary.get("first_crossed") or {}
     for key in [k for k in TARGET_KEYS if k in crossed]:
         when = crossed[key]
         text = "not yet met" if when is None else f"first met at {when['samples']} samples, {when['wall_s'] / 60:.1f} min"
+        kept = Path(run) / MILESTONE_DIR / f"it{when['iteration']:06d}" if when is not None else None
+        if kept is not None and kept.is_dir():
+            text += f" (policy: {kept})"
         print(f"  {key}: {text}")

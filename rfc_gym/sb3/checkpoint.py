@@ -48,6 +48,8 @@ __all__ = [
     "CheckpointError",
     "Checkpoint",
     "save_checkpoint",
+    "save_snapshot",
+    "MILESTONE_DIR",
     "read_checkpoint",
     "check_manifest_fields",
     "find_checkpoint",
@@ -58,6 +60,10 @@ __all__ = [
 
 MANIFEST_NAME = "checkpoint.json"
 CHECKPOINT_DIR = "checkpoints"
+#: Snapshots of the policy at each first crossing of an imitation target (never pruned).
+MILESTONE_DIR = "milestones"
+#: A snapshot's manifest: the name shipped model folders use (rfc_gym.models).
+SNAPSHOT_MANIFEST = "manifest.json"
 #: The run root's copies of the latest checkpoint (SB3 / RL Zoo names).
 LATEST_MODEL = "model.zip"
 LATEST_VEC_NORMALIZE = "vecnormalize.pkl"
@@ -143,6 +149,40 @@ def save_checkpoint(
     atomic_write_text(manifest_path, json.dumps(manifest, indent=2, sort_keys=True) + "\n")
     _prune(ckpt_dir, keep_iteration=iteration)
     return manifest_path
+
+
+def save_snapshot(
+    out_dir: str | os.PathLike,
+    model: BaseAlgorithm,
+    vec_normalize: VecNormalize | None,
+    meta: dict[str, Any],
+) -> Path:
+    """Write the policy as it is now into ``out_dir`` in the shipped-model layout
+    (``model.zip``, ``vecnormalize.pkl``, ``manifest.json`` last; each atomically), which
+    ``rfc-gym eval``, ``rfc_gym.models.load`` and :func:`rfc_gym.models.package` read.
+
+    :param meta: run description for the manifest (env id, clip, env kwargs, …).
+    :return: the manifest path.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    files: dict[str, dict[str, str]] = {}
+    with atomic_path(out / LATEST_MODEL) as tmp:
+        model.save(tmp)
+    files["model"] = {"path": LATEST_MODEL, "sha256": sha256_file(out / LATEST_MODEL)}
+    if vec_normalize is not None:
+        with atomic_path(out / LATEST_VEC_NORMALIZE) as tmp:
+            vec_normalize.save(str(tmp))
+        files["vec_normalize"] = {"path": LATEST_VEC_NORMALIZE, "sha256": sha256_file(out / LATEST_VEC_NORMALIZE)}
+    else:
+        (out / LATEST_VEC_NORMALIZE).unlink(missing_ok=True)
+    manifest = {
+        "format": MANIFEST_FORMAT, **meta, "num_timesteps": int(model.num_timesteps),
+        "saved_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "files": files,
+    }
+    path = out / SNAPSHOT_MANIFEST
+    atomic_write_text(path, json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+    return path
 
 
 def _prune(ckpt_dir: Path, keep_iteration: int) -> None:

@@ -245,6 +245,9 @@ class ImitationEvalCallback(BaseCallback):
     :param targets: the thresholds (None: :func:`targets_for_clip` of the env's clip).
     :param clock: run wall-clock seconds (None: a :class:`RunClock` started now).
     :param evaluate_at_start: also evaluate the untrained policy (a fresh run's 0 samples).
+    :param on_first_crossing: called as ``on_first_crossing(model, keys, record)`` after an
+        evaluation that met targets ``keys`` for the first time in the run (``rfc-gym train``
+        keeps that policy; a run's periodic checkpoints are pruned).
     """
 
     def __init__(
@@ -258,6 +261,7 @@ class ImitationEvalCallback(BaseCallback):
         targets: ImitationTargets | str | None = None,
         clock: Callable[[], float] | None = None,
         evaluate_at_start: bool = True,
+        on_first_crossing: Callable[[Any, list[str], dict[str, Any]], None] | None = None,
         verbose: int = 0,
     ) -> None:
         super().__init__(verbose)
@@ -274,6 +278,7 @@ class ImitationEvalCallback(BaseCallback):
         self.targets = parse_targets(targets) if isinstance(targets, str) else targets
         self.clock = clock if clock is not None else RunClock()
         self.evaluate_at_start = bool(evaluate_at_start)
+        self.on_first_crossing = on_first_crossing
         self.records: list[dict[str, Any]] = []
         self._env: gym.Env | None = None
         self._last_samples: int | None = None
@@ -389,10 +394,14 @@ class ImitationEvalCallback(BaseCallback):
         })
         if scale is not None:
             record["residual_scale"] = scale
+        crossed_before = {key for key, first in first_crossings(self.records).items() if first is not None}
         self.records.append(record)
         self._last_samples = samples
         self._write()
         self._log(record)
+        new = [key for key, met in record["targets_met"].items() if met and key not in crossed_before]
+        if new and self.on_first_crossing is not None:
+            self.on_first_crossing(self.model, new, record)
         if self.verbose:
             f = record["frame0"]
             print(

@@ -39,6 +39,7 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
 from rfc_gym.envs.residual import residual_wrench_indices
+from rfc_gym.sb3.ramps import check_window, linear_ramp
 from rfc_gym.sb3.vec_regularizer import VecResidualRegularizer, require_residual, residual_scale_of
 from rfc_gym.wrappers.residual_regularizer import DEFAULT_K_F, DEFAULT_K_R, DEFAULT_W_REG, PAPER_WRENCH_UNIT
 
@@ -55,17 +56,30 @@ class ResidualMeanPenalty(BaseCallback):
     :param weight: weight of the per-step cost ``k ‖η(μ)‖²`` in reward units (default 0.1, the
         paper's ``w_reg``).
     :param start: samples (training timesteps) before which the penalty is off.
+    :param ramp_end: samples at which the weight reaches ``weight``, rising linearly from 0 at
+        ``start`` (None: the full weight from ``start`` on).
     """
 
-    def __init__(self, weight: float = DEFAULT_W_REG, start: float = 0.0, verbose: int = 0) -> None:
+    def __init__(
+        self, weight: float = DEFAULT_W_REG, start: float = 0.0, ramp_end: float | None = None, verbose: int = 0
+    ) -> None:
         super().__init__(verbose)
         if not (math.isfinite(weight) and weight >= 0):
             raise ValueError(f"ResidualMeanPenalty: weight must be a finite cost >= 0 (reward units), got {weight!r}.")
-        if not (math.isfinite(start) and start >= 0):
+        if not math.isfinite(start):
             raise ValueError(f"ResidualMeanPenalty: start must be a sample count >= 0, got {start!r}.")
-        self.weight, self.start = float(weight), float(start)
+        self.start, self.ramp_end = check_window(
+            "ResidualMeanPenalty", start, start if ramp_end is None else ramp_end, ("start", "ramp_end")
+        )
+        self.weight = float(weight)
         self._indices: th.Tensor | None = None
         self._k = DEFAULT_K_R
+
+    def weight_at(self, samples: float) -> float:
+        """The weight (reward units) of the update after ``samples`` training samples."""
+        if samples < self.start:
+            return 0.0
+        return linear_ramp(samples, self.start, self.ramp_end, 0.0, self.weight) if self.ramp_end > self.start else self.weight
 
     def _on_training_start(self) -> None:
         mode, num_joint, num_bodies = require_residual(self.training_env, "ResidualMeanPenalty")
@@ -94,13 +108,15 @@ class ResidualMeanPenalty(BaseCallback):
         # Called after the rollout's advantages are computed and before the update that uses them.
         assert self._indices is not None
         policy = self.model.policy
-        if self.num_timesteps < self.start or self.weight == 0.0:
+        weight = self.weight_at(self.num_timesteps)
+        self.logger.record("rfc/mean_penalty_weight", weight)
+        if weight == 0.0:
             policy.set_mean_penalty(None)
             return
         scale = residual_scale_of(self.training_env) or PAPER_WRENCH_UNIT
         advantage_std = max(float(np.std(self.model.rollout_buffer.advantages)), _MIN_ADVANTAGE_STD)
         # Per action unit²: k (scale / 100)² turns the action into the paper's η.
-        coef = self.weight * self._k * (scale / PAPER_WRENCH_UNIT) ** 2 / advantage_std
+        coef = weight * self._k * (scale / PAPER_WRENCH_UNIT) ** 2 / advantage_std
         policy.set_mean_penalty(self._indices, th.full((len(self._indices),), coef))
         self.logger.record("rfc/mean_penalty_coef", coef)
 

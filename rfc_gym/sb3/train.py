@@ -15,8 +15,9 @@ Run folder: ``checkpoint.json`` + ``checkpoints/`` (see :mod:`rfc_gym.sb3.checkp
 ``tensorboard/`` (SB3 scalars + ``rfc/*`` from :class:`~rfc_gym.sb3.callbacks.RFCTensorboardCallback`
 + ``eval/*``), ``evaluations.jsonl`` and ``imitation.json`` (periodic evaluation from frame 0,
 :mod:`rfc_gym.sb3.eval_callback`; the manifest copies the summary and ``train_wall_s``),
-``run.lock`` (held for the whole run: a second training into the folder is refused, see
-:mod:`rfc_gym.sb3.run_lock`). On resume, temporary files of a killed write are removed and the
+``milestones/itNNNNNN/`` (the policy of the evaluation that first met a target, in the shipped
+model layout, never pruned: ``rfc-gym eval RUN/milestones/it000035``), ``run.lock`` (held for
+the whole run: a second training into the folder is refused, see :mod:`rfc_gym.sb3.run_lock`). On resume, temporary files of a killed write are removed and the
 TensorBoard curve is cut back to the checkpoint's step (no step appears twice).
 
 Presets: the YAML entry ``<ENV_ID>-<PRESET>`` (e.g. ``RFCHumanoid-Implicit-v0-fast``) is a second
@@ -56,6 +57,7 @@ from rfc_gym.sb3.callbacks import (
     resume_logger,
 )
 from rfc_gym.sb3.checkpoint import (
+    MILESTONE_DIR,
     Checkpoint,
     CheckpointError,
     check_manifest_fields,
@@ -63,6 +65,7 @@ from rfc_gym.sb3.checkpoint import (
     read_checkpoint,
     remove_stale_temp_files,
     save_checkpoint,
+    save_snapshot,
 )
 from rfc_gym.sb3.eval_callback import ImitationEvalCallback, ImitationTargets, RunClock
 from rfc_gym.sb3.run_lock import run_lock
@@ -826,13 +829,25 @@ def _train_locked(cfg: TrainConfig, clock: RunClock) -> TrainResult:
     # (ResidualScaleSchedule) moves it, and set_residual_scale refuses the NoResidual env.
     built_scale = residual_scale_of(base)
 
-    def save(m: PPO, iteration: int) -> None:
-        run_meta = {**meta, "train_wall_s": clock(), "evaluation": evaluation.summary() if evaluation else None}
+    def run_meta(m: PPO) -> dict[str, Any]:
+        out = {**meta, "train_wall_s": clock(), "evaluation": evaluation.summary() if evaluation else None}
         # The policy is evaluated with the unit it has now been trained for.
         scale_now = residual_scale_of(m.get_env())  # not `base`: keep the env out of this closure
         if scale_now is not None and scale_now != built_scale:
-            run_meta["eval_env_kwargs"] = {"residual_scale": scale_now}
-        save_checkpoint(run_dir, m, m.get_vec_normalize_env(), iteration, run_meta)
+            out["eval_env_kwargs"] = {"residual_scale": scale_now}
+        return out
+
+    def save(m: PPO, iteration: int) -> None:
+        save_checkpoint(run_dir, m, m.get_vec_normalize_env(), iteration, run_meta(m))
+
+    def keep_milestone(m: PPO, targets: list[str], record: dict[str, Any]) -> None:
+        # Periodic checkpoints are pruned; the policy that first met a target is kept for good.
+        iteration = int(record["iteration"])
+        save_snapshot(run_dir / MILESTONE_DIR / f"it{iteration:06d}", m, m.get_vec_normalize_env(),
+                      {**run_meta(m), "iteration": iteration, "milestone": targets, "milestone_eval": record})
+
+    if evaluation is not None:
+        evaluation.on_first_crossing = keep_milestone
 
     timer = IterationTimer()
     checkpoints = PeriodicCheckpointCallback(save, cfg.checkpoint_every, hp.samples_per_iteration)

@@ -1,0 +1,146 @@
+"""The penalty on the policy's mean residual: RFCPolicy.set_mean_penalty and ResidualMeanPenalty."""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.callbacks import BaseCallback
+
+import rfc_gym  # noqa: F401
+from rfc_gym.sb3.mean_regularizer import ResidualMeanPenalty
+from rfc_gym.sb3.policy import RFCPolicy
+
+
+def _policy(seed: int = 0) -> RFCPolicy:
+    th.manual_seed(seed)
+    obs = spaces.Box(-np.inf, np.inf, (5,), np.float32)
+    act = spaces.Box(-1.0, 1.0, (8,), np.float32)
+    return RFCPolicy(obs, act, lambda _: 1e-3, net_arch={"pi": [16], "vf": [16]})
+
+
+def _actor_grads(policy: RFCPolicy) -> list[th.Tensor]:
+    return [p.grad.clone() for p in policy.actor_parameters()]
+
+
+def test_the_penalty_gradient_is_that_of_the_loss_term():
+    """evaluate_actions with a penalty on dims 5–7 gives the actor exactly the gradient of
+    −mean(log π) + mean_b Σ_i c_i μ_{b,i}², the term written out here on the mean from a second,
+    identical policy without the penalty."""
+    obs = th.randn(16, 5, generator=th.Generator().manual_seed(1))
+    actions = th.rand(16, 8, generator=th.Generator().manual_seed(2)) * 2 - 1
+    idx, coef = th.tensor([5, 6, 7]), th.tensor([0.3, 0.5, 2.0])
+
+    with_penalty = _policy()
+    with_penalty.set_mean_penalty(idx, coef)
+    _, log_prob, _ = with_penalty.evaluate_actions(obs, actions)
+    (-log_prob.mean()).backward()
+
+    by_hand = _policy()
+    _, log_prob, _ = by_hand.evaluate_actions(obs, actions)
+    mean = by_hand.get_distribution(obs).distribution.mean
+    term = (coef * mean[:, idx] ** 2).sum(dim=1).mean()
+    (-log_prob.mean() + term).backward()
+
+    for got, want in zip(_actor_grads(with_penalty), _actor_grads(by_hand)):
+        th.testing.assert_close(got, want, rtol=1e-5, atol=1e-7)
+    assert with_penalty.pop_mean_penalty_stats() == [pytest.approx(float(term.detach()), rel=1e-5)]
+    assert with_penalty.pop_mean_penalty_stats() == []
+
+    # Removed: the plain gradient again.
+    plain, removed = _policy(), _policy()
+    removed.set_mean_penalty(idx, coef)
+    removed.set_mean_penalty(None)
+    for p in (plain, removed):
+        _, log_prob, _ = p.evaluate_actions(obs, actions)
+        (-log_prob.mean()).backward()
+    for got, want in zip(_actor_grads(removed), _actor_grads(plain)):
+        th.testing.assert_close(got, want)
+
+
+@pytest.mark.parametrize("coef", [[-1.0], [float("nan")], [1.0, 2.0]])
+def test_set_mean_penalty_refuses_bad_coefficients(coef):
+    with pytest.raises(ValueError, match="set_mean_penalty"):
+        _policy().set_mean_penalty(th.tensor([6]), th.tensor(coef))
+
+
+@pytest.mark.parametrize("kwargs", [{"weight": -0.1}, {"weight": float("nan")}, {"start": -1.0}])
+def test_the_callback_refuses_bad_settings(kwargs):
+    with pytest.raises(ValueError, match="ResidualMeanPenalty"):
+        ResidualMeanPenalty(**kwargs)
+
+
+class _Capture(BaseCallback):
+    """After each rollout (following the penalty callback): the coefficient it set, the std of
+    the rollout's advantages, and the mean |residual| of the policy's mean on the rollout."""
+
+    def __init__(self, first: int):
+        super().__init__()
+        self.first = first
+        self.rollouts: list[tuple[int, th.Tensor | None, float, float]] = []
+
+    def _on_rollout_end(self) -> None:
+        policy = self.model.policy
+        penalty = policy._mean_penalty
+        buf = self.model.rollout_buffer
+        obs = th.as_tensor(buf.observations.reshape(-1, buf.observations.shape[-1]))
+        with th.no_grad():
+            mean = policy.get_distribution(obs).distribution.mean
+        self.rollouts.append((self.num_timesteps, None if penalty is None else penalty[1].clone(),
+                              float(np.std(buf.advantages)), float(mean[:, self.first:].abs().mean())))
+
+    def _on_step(self) -> bool:
+        return True
+
+
+def _run(tmp_path, weight: float, start: float = 0.0, timesteps: int = 96):
+    from rfc_gym.sb3.train import train
+    from tests.conftest import tiny_train_config
+
+    nj = gym.make("RFCHumanoid-Implicit-v0", clip="cartwheel").unwrapped.num_joint_actions
+    capture = _Capture(nj)
+    cfg = tiny_train_config(tmp_path / f"run-{weight}-{start}", timesteps=timesteps, eval_every=0,
+                            env_kwargs={"residual_scale": 1000, "residual_bound": 1},
+                            extra_callbacks=[ResidualMeanPenalty(weight=weight, start=start), capture])
+    result = train(cfg)
+    return capture.rollouts, result
+
+
+def test_train_sets_the_coefficient_from_the_unit_and_the_advantages(tmp_path):
+    """In a real tiny rfc-gym train run (×1000 N per unit): from ``start`` on, each update's
+    coefficient on the six wrench dims is w · k_r · (1000 / 100)² / std(advantages); before it,
+    no penalty."""
+    rollouts, _ = _run(tmp_path, weight=0.1, start=64)
+    assert [r[0] for r in rollouts] == [32, 64, 96]
+    assert rollouts[0][1] is None  # 32 samples < start
+    for _, coef, adv_std, _ in rollouts[1:]:
+        assert coef is not None and coef.shape == (6,)
+        np.testing.assert_allclose(coef.numpy(), 0.1 * 1.0 * 10.0 ** 2 / adv_std, rtol=1e-5)
+
+
+def test_a_heavy_penalty_drives_the_mean_residual_to_zero(tmp_path):
+    """The penalty acts: after a few updates with a heavy weight the policy's mean residual on
+    the rollout's states is a small fraction of the unpenalised run's (same seed, same samples
+    up to the first update)."""
+    free, _ = _run(tmp_path, weight=0.0, timesteps=128)
+    heavy, _ = _run(tmp_path, weight=1e3, timesteps=128)
+    assert free[0][3] == pytest.approx(heavy[0][3])  # identical until the first update
+    # 30 Adam steps at the recipe's lr 5e-5 bound how far it can go (about half the initial mean).
+    # The unpenalised mean grows under the updates.
+    assert heavy[-1][3] < 0.4 * free[-1][3], (heavy[-1][3], free[-1][3])
+    assert heavy[-1][3] < 0.6 * heavy[0][3], (heavy[-1][3], heavy[0][3])  # below the initial policy's
+    assert math.isfinite(heavy[-1][3])
+
+
+def test_the_penalty_refuses_the_no_residual_env(tmp_path):
+    from rfc_gym.sb3.train import train
+    from tests.conftest import tiny_train_config
+
+    cfg = tiny_train_config(tmp_path / "run", env_id="RFCHumanoid-NoResidual-v0", timesteps=32, eval_every=0,
+                            extra_callbacks=[ResidualMeanPenalty()])
+    with pytest.raises(ValueError, match="needs an env with a residual force"):
+        train(cfg)
