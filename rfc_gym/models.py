@@ -122,7 +122,9 @@ def package(
     commit: str | None = None,
     eval_report: dict | None = None,
 ) -> Path:
-    """Make a shipped model folder ``out_dir`` from the latest checkpoint of an ``rfc-gym train`` run.
+    """Make a shipped model folder ``out_dir`` from the latest checkpoint of an ``rfc-gym train`` run,
+    or from one of its milestone snapshots (``RUN/milestones/itNNNNNN``: the policy that first met
+    a target).
 
     Copies the verified model and statistics (each written atomically) and writes manifest.json
     last (atomically). The manifest carries the env id, clip, env kwargs, recipe (hyperparams),
@@ -133,19 +135,23 @@ def package(
     """
     from rfc_gym._atomic import atomic_path, atomic_write_text
     from rfc_gym.mocap.data import sha256_file
-    from rfc_gym.sb3.checkpoint import read_checkpoint
+    from rfc_gym.sb3.checkpoint import MANIFEST_NAME, SNAPSHOT_MANIFEST, read_checkpoint
 
-    ckpt = read_checkpoint(run_dir)
+    if (Path(run_dir) / SNAPSHOT_MANIFEST).is_file() and not (Path(run_dir) / MANIFEST_NAME).is_file():
+        m, sources = _snapshot(Path(run_dir))
+    else:
+        ckpt = read_checkpoint(run_dir)
+        m, sources = ckpt.manifest, {"model": ckpt.model_path, "vec_normalize": ckpt.vec_normalize_path}
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     files: dict[str, dict[str, str]] = {}
-    for key, src, name in (("model", ckpt.model_path, "model.zip"), ("vec_normalize", ckpt.vec_normalize_path, "vecnormalize.pkl")):
+    for key, name in (("model", "model.zip"), ("vec_normalize", "vecnormalize.pkl")):
+        src = sources.get(key)
         if src is None:
             continue
         with atomic_path(out / name) as tmp:
             shutil.copyfile(src, tmp)
         files[key] = {"path": name, "sha256": sha256_file(out / name)}
-    m = ckpt.manifest
     manifest = {
         "format": 1,
         **{k: m.get(k) for k in ("env_id", "clip", "cvae", "env_kwargs", "num_timesteps", "iteration", "seed",
@@ -154,6 +160,7 @@ def package(
         # What a curriculum moved during training (the policy's settings now) is kept apart from
         # the constructor kwargs the run started with; rfc-gym eval applies it on top.
         **({"eval_env_kwargs": m["eval_env_kwargs"]} if m.get("eval_env_kwargs") else {}),
+        **({"milestone": m["milestone"]} if m.get("milestone") else {}),
         "source_run": str(Path(run_dir).resolve()),
         "commit": commit,
         "notes": notes,
@@ -163,3 +170,24 @@ def package(
     path = out / "manifest.json"
     atomic_write_text(path, json.dumps(manifest, indent=2, sort_keys=True) + "\n")
     return path
+
+
+def _snapshot(folder: Path) -> tuple[dict[str, Any], dict[str, Path | None]]:
+    """(manifest, {"model", "vec_normalize": path}) of a snapshot folder, its files verified."""
+    from rfc_gym.mocap.data import sha256_file
+    from rfc_gym.sb3.checkpoint import SNAPSHOT_MANIFEST, CheckpointError
+
+    path = folder / SNAPSHOT_MANIFEST
+    try:
+        manifest = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise CheckpointError(f"cannot read {path} ({exc}); the snapshot is damaged.") from exc
+    sources: dict[str, Path | None] = {"vec_normalize": None}
+    for key, entry in (manifest.get("files") or {}).items():
+        file = folder / entry["path"]
+        if not file.is_file() or sha256_file(file) != entry["sha256"]:
+            raise CheckpointError(f"{file} is missing or does not match the SHA-256 in {path}.")
+        sources[key] = file
+    if "model" not in sources:
+        raise CheckpointError(f"{path} names no model file.")
+    return manifest, sources

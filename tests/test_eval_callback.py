@@ -333,3 +333,13 @@ def test_the_policy_that_first_met_each_target_is_kept(tmp_path: Path, cmu_env):
         for key in ("num_frames", "mpjpe_root_relative_mm", "residual_force_mean_n"):
             assert records[iteration]["frame0"][key] == pytest.approx(episode[key], rel=1e-9), key
     assert records[0]["frame0"]["residual_force_mean_n"] != records[-1]["frame0"]["residual_force_mean_n"]
+
+    # A snapshot packages like a run (rfc_gym.models.package), the milestone noted.
+    from rfc_gym import models
+
+    shipped = models.package(out / MILESTONE_DIR / "it000000", tmp_path / "models" / "first")
+    manifest = json.loads(shipped.read_text())
+    assert manifest["num_timesteps"] == 0 and "all" in manifest["milestone"]
+    report = evaluate(shipped.parent, clip=CLIP, episodes=1, seed=0, start_modes=["frame0"])
+    assert report["results"]["frame0"]["episodes"][0]["mpjpe_root_relative_mm"] == pytest.approx(
+        records[0]["frame0"]["mpjpe_root_relative_mm"], rel=1e-9)

@@ -68,7 +68,17 @@ def test_set_mean_penalty_refuses_bad_coefficients(coef):
         _policy().set_mean_penalty(th.tensor([6]), th.tensor(coef))
 
 
-@pytest.mark.parametrize("kwargs", [{"weight": -0.1}, {"weight": float("nan")}, {"start": -1.0}])
+def test_the_weight_is_off_then_ramps_linearly_then_holds():
+    ramp = ResidualMeanPenalty(weight=0.1, start=1e6, ramp_end=3e6)
+    assert ramp.weight_at(0) == 0 and ramp.weight_at(1e6) == 0
+    assert ramp.weight_at(1.5e6) == pytest.approx(0.025) and ramp.weight_at(2e6) == pytest.approx(0.05)
+    assert ramp.weight_at(3e6) == 0.1 and ramp.weight_at(9e6) == 0.1
+    step = ResidualMeanPenalty(weight=0.2, start=64)
+    assert [step.weight_at(x) for x in (32, 63, 64, 96)] == [0, 0, 0.2, 0.2]
+
+
+@pytest.mark.parametrize("kwargs", [{"weight": -0.1}, {"weight": float("nan")}, {"start": -1.0},
+                                    {"start": 2e6, "ramp_end": 1e6}])
 def test_the_callback_refuses_bad_settings(kwargs):
     with pytest.raises(ValueError, match="ResidualMeanPenalty"):
         ResidualMeanPenalty(**kwargs)
