@@ -35,7 +35,7 @@ Output: a markdown table (printed, and written to ``OUT/learn_table.md``) with o
 (means over its seeds; "first met" = samples and wall-clock of the first periodic evaluation that
 met each imitation target, mean over the seeds that met it), the reports as JSON (``--json``) and
 the learning-curve figure (``--figure``, default ``benchmarks/learn_curve.png``): root-relative
-MPJPE and completion of the frame-0 evaluations and the training episode length, against samples
+MPJPE, completion and mean residual force of the frame-0 evaluations and the training episode length, against samples
 and against training wall-clock, one colour per variant (one line per seed; filled markers where
 the frame-0 episode completed). Needs the ``bench`` extra (matplotlib).
 """
@@ -61,6 +61,7 @@ _NAME_RE = re.compile(r"^[A-Za-z0-9_.+-]+$")
 _PANELS = (
     ("mpjpe_root_relative_mm", "frame-0 MPJPE root-relative (mm)"),
     ("completion", "frame-0 completion"),
+    ("residual_force_mean_n", "frame-0 mean residual |F| (N)"),
     ("train_episode_length", "training episode length (steps)"),
 )
 DEFAULT_FIGURE = Path(__file__).resolve().parent / "learn_curve.png"

@@ -33,7 +33,8 @@ def learn():
 def record(samples: int, wall_s: float, rr: float, completion: float, completed: bool, length: float | None) -> dict:
     return {
         "samples": samples, "wall_s": wall_s, "iteration": samples // 1000, "train_episode_length": length,
-        "frame0": {"mpjpe_root_relative_mm": rr, "completion": completion, "completed": completed},
+        "frame0": {"mpjpe_root_relative_mm": rr, "completion": completion, "completed": completed,
+                   "residual_force_mean_n": rr / 10.0},
         "targets_met": {"completes": completed},
     }
 
@@ -53,10 +54,11 @@ def test_figure_from_a_synthetic_log(learn, tmp_path: Path):
     fig = learn.plot_curves(SYNTHETIC, path, "synthetic", target_mm=60.0)
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 10_000
     axes = fig.axes
-    assert len(axes) == 6  # 3 quantities x (samples, wall-clock)
-    labels = [ax.get_ylabel() for ax in axes[:3]]
-    assert labels == ["frame-0 MPJPE root-relative (mm)", "frame-0 completion", "training episode length (steps)"]
-    assert [ax.get_xlabel() for ax in (axes[0], axes[3])] == ["samples (millions)", "training wall-clock (min)"]
+    assert len(axes) == 8  # 4 quantities x (samples, wall-clock)
+    labels = [ax.get_ylabel() for ax in axes[:4]]
+    assert labels == ["frame-0 MPJPE root-relative (mm)", "frame-0 completion", "frame-0 mean residual |F| (N)",
+                      "training episode length (steps)"]
+    assert [ax.get_xlabel() for ax in (axes[0], axes[4])] == ["samples (millions)", "training wall-clock (min)"]
     # Top-left: MPJPE against samples; one line per seed, plus a marker line where it completed.
     lines = [ln for ln in axes[0].get_lines() if ln.get_linestyle() == "-"]
     assert len(lines) == 3
@@ -65,11 +67,14 @@ def test_figure_from_a_synthetic_log(learn, tmp_path: Path):
     markers = [ln for ln in axes[0].get_lines() if ln.get_marker() == "o"]
     assert [list(m.get_ydata()) for m in markers] == [[120.0], [100.0]]  # the completed evaluations
     # Bottom-middle: completion against wall-clock minutes.
-    fast = [ln for ln in axes[4].get_lines() if ln.get_linestyle() == "-"][2]
+    fast = [ln for ln in axes[5].get_lines() if ln.get_linestyle() == "-"][2]
     assert list(fast.get_xdata()) == pytest.approx([1.0 / 60, 5.0 / 60])
     assert list(fast.get_ydata()) == pytest.approx([0.1, 1.0])
+    # Top, third: the residual force against samples.
+    residual = [ln for ln in axes[2].get_lines() if ln.get_linestyle() == "-"][0]
+    assert list(residual.get_ydata()) == pytest.approx([30.0, 25.0, 12.0])
     # Episode length: no finished training episode before the first update is a gap (NaN).
-    first = [ln for ln in axes[2].get_lines() if ln.get_linestyle() == "-"][0]
+    first = [ln for ln in axes[3].get_lines() if ln.get_linestyle() == "-"][0]
     assert math.isnan(first.get_ydata()[0]) and list(first.get_ydata()[1:]) == [20.0, 45.0]
     legend = [t.get_text() for t in axes[0].get_legend().get_texts()]
     assert legend == ["paper", "fast", "target"]

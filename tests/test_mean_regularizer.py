@@ -154,3 +154,23 @@ def test_the_penalty_refuses_the_no_residual_env(tmp_path):
                             extra_callbacks=[ResidualMeanPenalty()])
     with pytest.raises(ValueError, match="needs an env with a residual force"):
         train(cfg)
+
+
+def test_rl_zoo_style_envs(tmp_path):
+    """RL Zoo's envs (DummyVecEnv of gym.make + ResidualRegularizer + Monitor) and a plain SB3 PPO
+    with RFCPolicy: the unit comes from the sub-envs, k_r is the paper's."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from rfc_gym.wrappers.residual_regularizer import ResidualRegularizer
+
+    make = lambda: Monitor(ResidualRegularizer(gym.make("RFCHumanoid-Implicit-v0", clip="cartwheel",  # noqa: E731
+                                                        residual_scale=500, residual_bound=1)))
+    venv = DummyVecEnv([make] * 2)
+    capture = _Capture(venv.envs[0].unwrapped.num_joint_actions)
+    model = PPO(RFCPolicy, venv, n_steps=16, batch_size=32, n_epochs=1, device="cpu", seed=0)
+    model.learn(64, callback=[ResidualMeanPenalty(weight=0.1), capture])
+    for _, coef, adv_std, _ in capture.rollouts:
+        np.testing.assert_allclose(coef.numpy(), 0.1 * 5.0 ** 2 / adv_std, rtol=1e-5)
+    assert model.policy._mean_penalty is None  # removed at the end of training
