@@ -105,3 +105,11 @@ variants:
         - rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty: {weight: 0.1, start: 1500000, ramp_end: 4000000}
         - rfc_gym.sb3.callbacks.RFCTensorboardCallback
         - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
+  - name: explicit5_limb10
+    env: RFCHumanoid-Explicit-v0
+    env_kwargs: {residual_scale: 1000, residual_bound: 1, residual_bodies: [root, lfoot, rfoot, lwrist, rwrist]}
+    recipe:
+      callback:
+        - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 0.01, end_std: 0.01, anneal_start: 0, anneal_end: 0, bodies: [lfoot, rfoot, lwrist, rwrist]}
+        - rfc_gym.sb3.callbacks.RFCTensorboardCallback
+        - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}

@@ -91,3 +91,26 @@ def test_schedule_refuses_an_env_without_residual(tmp_path):
     )
     with pytest.raises(ValueError, match="needs an env with a residual force"):
         train(cfg)
+
+
+def test_the_schedule_can_name_the_bodies_it_sets(tmp_path):
+    """RFC-Explicit with residual bodies root and lwrist: ``bodies=["lwrist"]`` sets the std of the
+    wrist's six wrench components only (after 52 joints and the root's 9: 52 + 9 + 3 … 52 + 9 + 8);
+    the root's wrench, the contact points and the joints keep 0.1. An unknown body is refused."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv
+    import gymnasium as gym
+
+    from rfc_gym.sb3.policy import RFCPolicy
+
+    venv = DummyVecEnv([lambda: gym.make("RFCHumanoid-Explicit-v0", clip="cartwheel", residual_bodies=["root", "lwrist"])])
+    model = PPO(RFCPolicy, venv, n_steps=16, batch_size=16, n_epochs=1, device="cpu", seed=0)
+    model.learn(16, callback=ResidualStdSchedule(start_std=0.01, end_std=0.01, anneal_start=0, anneal_end=0,
+                                                 bodies=["lwrist"]))
+    std = model.policy.log_std.exp().detach().numpy()
+    wrist = np.arange(52 + 9 + 3, 52 + 9 + 9)
+    np.testing.assert_allclose(std[wrist], 0.01, rtol=1e-6)
+    np.testing.assert_allclose(np.delete(std, wrist), 0.1, rtol=1e-6)
+    with pytest.raises(ValueError, match="not residual bodies of this env"):
+        PPO(RFCPolicy, venv, n_steps=16, batch_size=16, device="cpu").learn(
+            16, callback=ResidualStdSchedule(bodies=["head"]))

@@ -34,12 +34,13 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
 from rfc_gym.envs.residual import residual_wrench_indices
 from rfc_gym.sb3.ramps import check_window, geometric_ramp
-from rfc_gym.sb3.vec_regularizer import require_residual
+from rfc_gym.sb3.vec_regularizer import require_residual, residual_body_names
 
 __all__ = ["ResidualStdSchedule"]
 
@@ -51,6 +52,9 @@ class ResidualStdSchedule(BaseCallback):
     :param end_std: std from ``anneal_end`` samples on (0.1: the paper's).
     :param anneal_start, anneal_end: samples (training timesteps) between which the std goes
         geometrically from ``start_std`` to ``end_std``.
+    :param bodies: RFC-Explicit: only the wrenches of these residual bodies (names from the env's
+        ``residual_bodies``; None: every residual body's). E.g. the light hands and feet can
+        explore with a tenth of the root's newtons.
     """
 
     def __init__(
@@ -59,9 +63,11 @@ class ResidualStdSchedule(BaseCallback):
         end_std: float = 0.1,
         anneal_start: float = 1e6,
         anneal_end: float = 3e6,
+        bodies: list[str] | None = None,
         verbose: int = 0,
     ) -> None:
         super().__init__(verbose)
+        self.bodies = None if bodies is None else [str(b) for b in bodies]
         for name, value in (("start_std", start_std), ("end_std", end_std)):
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"ResidualStdSchedule: {name} must be a positive std in action units, got {value!r}.")
@@ -83,7 +89,18 @@ class ResidualStdSchedule(BaseCallback):
                 "ResidualStdSchedule needs a policy with a fixed (untrained) log_std per action dimension, "
                 f"as rfc_gym.sb3.policy.RFCPolicy; {type(self.model.policy).__name__} has none."
             )
-        self._indices = th.as_tensor(residual_wrench_indices(mode, num_joint, num_bodies), device=log_std.device)
+        indices = residual_wrench_indices(mode, num_joint, num_bodies)
+        if self.bodies is not None:
+            names = residual_body_names(self.training_env)
+            unknown = [b for b in self.bodies if b not in names]
+            if unknown:
+                raise ValueError(
+                    f"ResidualStdSchedule: bodies {unknown} are not residual bodies of this env ({names}); "
+                    "name bodies from its residual_bodies."
+                )
+            per_body = indices.reshape(len(names), -1)  # six wrench components per body, in body order
+            indices = np.concatenate([per_body[names.index(b)] for b in self.bodies])
+        self._indices = th.as_tensor(indices, device=log_std.device)
 
     def _on_rollout_start(self) -> None:
         assert self._indices is not None

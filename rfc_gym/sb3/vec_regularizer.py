@@ -27,34 +27,39 @@ from rfc_gym.wrappers.residual_regularizer import (
     residual_regularizer_from_action,
 )
 
-__all__ = ["VecResidualRegularizer", "require_residual", "residual_layout", "residual_scale_of"]
+__all__ = ["VecResidualRegularizer", "require_residual", "residual_body_names", "residual_layout", "residual_scale_of"]
 
 _LAYOUT_ATTRS = ("residual_mode", "num_joint_actions", "residual_body_names")
 
 
-def residual_layout(venv: VecEnv) -> tuple[str, int, int]:
-    """``(residual_mode, num_joint_actions, num_residual_bodies)`` of an RFC vector env.
+def _layout_attr(venv: VecEnv, name: str) -> Any:
+    """Attribute ``name`` of the vector env itself (or what it wraps), else of sub-env 0 through
+    ``get_attr`` (works for ``DummyVecEnv`` / ``SubprocVecEnv`` over RFC envs)."""
+    obj: Any = venv
+    while obj is not None:
+        if name in getattr(obj, "__dict__", {}) or hasattr(type(obj), name):
+            return getattr(obj, name)
+        obj = getattr(obj, "venv", None)
+    try:
+        return venv.get_attr(name, indices=[0])[0]
+    except (AttributeError, NotImplementedError) as exc:
+        raise ValueError(
+            f"VecResidualRegularizer needs an RFC vector env exposing {name!r} (on the vector "
+            f"env or through get_attr); {type(venv).__name__} has none ({exc}). Wrap a vector "
+            "env of RFCHumanoid-Implicit/Explicit envs, or give the layout explicitly."
+        ) from exc
 
-    Looks for the attributes on the vector env itself (and what it wraps) first, then asks sub-env
-    0 through ``get_attr`` (works for ``DummyVecEnv`` / ``SubprocVecEnv`` over RFC envs).
-    """
-    values: dict[str, Any] = {}
-    for name in _LAYOUT_ATTRS:
-        obj: Any = venv
-        while obj is not None and name not in values:
-            if name in getattr(obj, "__dict__", {}) or hasattr(type(obj), name):
-                values[name] = getattr(obj, name)
-            obj = getattr(obj, "venv", None)
-        if name not in values:
-            try:
-                values[name] = venv.get_attr(name, indices=[0])[0]
-            except (AttributeError, NotImplementedError) as exc:
-                raise ValueError(
-                    f"VecResidualRegularizer needs an RFC vector env exposing {name!r} (on the vector "
-                    f"env or through get_attr); {type(venv).__name__} has none ({exc}). Wrap a vector "
-                    "env of RFCHumanoid-Implicit/Explicit envs, or give the layout explicitly."
-                ) from exc
+
+def residual_layout(venv: VecEnv) -> tuple[str, int, int]:
+    """``(residual_mode, num_joint_actions, num_residual_bodies)`` of an RFC vector env."""
+    values = {name: _layout_attr(venv, name) for name in _LAYOUT_ATTRS}
     return str(values["residual_mode"]), int(values["num_joint_actions"]), len(values["residual_body_names"])
+
+
+def residual_body_names(venv: VecEnv) -> list[str]:
+    """The bodies an RFC vector env applies residual wrenches to, in action order (RFC-Explicit:
+    its ``residual_bodies``; RFC-Implicit: the root)."""
+    return [str(n) for n in _layout_attr(venv, "residual_body_names")]
 
 
 def require_residual(venv: VecEnv, owner: str) -> tuple[str, int, int]:
