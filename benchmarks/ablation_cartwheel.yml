@@ -5,8 +5,10 @@
 # late_anneal 5 M (sixth session; one more variant, the same with the mean's gain scaled with the
 # std, ran at commit 43b3b02 and did not shrink the residual, BENCHMARKS.md), strong_reg 5 M
 # (seventh session), kd01_scale_curriculum 3.3 M (eighth session, stopped for time; its first
-# 1.5 M samples are kd01's, which is the default recipe since then). explicit5 and
-# scale_curriculum not yet run.
+# 1.5 M samples are kd01's, which is the default recipe since then); ninth session (2026-12-21):
+# meanreg 1.25 M and meanreg_ramp 3.25 M (stopped), explicit5 0.75 M (stopped: 14-step
+# episodes), explicit5_limb10 (the RFC-Explicit entry of zoo_configs/ppo.yml since then).
+# scale_curriculum and meanreg_late not yet run.
 clip: cartwheel
 timesteps: 5000000
 seeds: [0]

@@ -47,9 +47,13 @@ def test_rfc_gym_train_reads_the_same_file():
     assert hp.ppo_kwargs["max_grad_norm"] == 1e10
     assert hp.normalize_kwargs == {"norm_obs": True, "norm_reward": False, "gamma": 0.95}
     assert hp.wrappers == [(REGULARIZER, {})]
-    # Explicit keeps the env's x100 unit and the paper's fixed std: 10 N of noise on each of its
-    # 21 bodies (100 N on each fells the body); every entry damps the joints with kd = 0.1 kp.
-    assert hp.recipe_callbacks == [] and hp.env_kwargs == {"kd_ratio": 0.1}
+    # Explicit: five residual bodies at x1000, 100 N of noise at the root and 10 N on the hands
+    # and feet (100 N on them fells the body); every entry damps the joints with kd = 0.1 kp.
+    assert hp.env_kwargs == {"residual_scale": 1000, "residual_bound": 1, "kd_ratio": 0.1,
+                             "residual_bodies": ["root", "lfoot", "rfoot", "lwrist", "rwrist"]}
+    assert hp.recipe_callbacks == [("rfc_gym.sb3.exploration.ResidualStdSchedule", {
+        "start_std": 0.01, "end_std": 0.01, "anneal_start": 0, "anneal_end": 0,
+        "bodies": ["lfoot", "rfoot", "lwrist", "rwrist"]})]
     # Implicit: x1000 in a +-1 Box under the fixed std 0.1 (100 N of residual noise), no schedule,
     # kd = 0.1 kp; preset scale1000 is the same with the paper's kd = 0.2 kp (the env default).
     implicit = load_hyperparams("RFCHumanoid-Implicit-v0")

@@ -103,11 +103,17 @@ RFCHumanoid-Implicit-v0-anneal:
 
 RFCHumanoid-Explicit-v0:
   <<: *rfc_ppo
-  # The env's x100 unit with the fixed std 0.1: 10 N of noise per body. 100 N on each of
-  # Explicit's 21 bodies hammers the body (measured on the cartwheel with std 1.0 at x100:
-  # training episodes 7.6-8.2 steps over the first 0.5 M samples, against ~21 for Implicit).
-  # The same joint damping as the Implicit entry (kd = 0.1 kp).
-  env_kwargs: {kd_ratio: 0.1}
+  # Residual wrenches on five bodies (root, feet, hands: 97 action dimensions, not 241), x1000 in
+  # a +-1 Box like the Implicit entry, and the same joint damping (kd = 0.1 kp). The root explores
+  # with the fixed std 0.1 (100 N, as Implicit's); the 0.7-1.3 kg hands and feet with 0.01
+  # (10 N), because 100 N of noise on them fells the body: measured on the cartwheel (ninth
+  # session), training episodes stayed at 14 steps over 0.75 M samples with 100 N on all five,
+  # and grew to 39 by then with 10 N on the limbs, completing from frame 0 after 0.5 M samples.
+  env_kwargs: {residual_scale: 1000, residual_bound: 1, residual_bodies: [root, lfoot, rfoot, lwrist, rwrist], kd_ratio: 0.1}
+  callback:
+    - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 0.01, end_std: 0.01, anneal_start: 0, anneal_end: 0, bodies: [lfoot, rfoot, lwrist, rwrist]}
+    - rfc_gym.sb3.callbacks.RFCTensorboardCallback
+    - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
 
 RFCHumanoid-NoResidual-v0:
   <<: *rfc_ppo

@@ -314,6 +314,7 @@ class RFCPolicy(ActorCriticPolicy):
         self.value_lr_ratio = float(value_lr_ratio)
         # (indices, coefficients) of a penalty on the action mean (set_mean_penalty); None: off.
         self._mean_penalty: tuple[th.Tensor, th.Tensor] | None = None
+        self._mean_penalty_log: list[float] = []
 
         if optimizer_kwargs is None:
             optimizer_kwargs = {"eps": SB3_ADAM_EPS} if issubclass(optimizer_class, th.optim.Adam) else {}
@@ -464,11 +465,10 @@ class RFCPolicy(ActorCriticPolicy):
         if not bool(th.all(th.isfinite(coef) & (coef >= 0))):
             raise ValueError(f"set_mean_penalty: coefficients must be finite and >= 0, got {coef.tolist()}.")
         self._mean_penalty = (idx, coef)
-        self._mean_penalty_log: list[float] = []
 
     def pop_mean_penalty_stats(self) -> list[float]:
         """The penalty term's value on each mini-batch since the last call (loss units)."""
-        values, self._mean_penalty_log = getattr(self, "_mean_penalty_log", []), []
+        values, self._mean_penalty_log = self._mean_penalty_log, []
         return values
 
     def _add_mean_penalty_gradient(self, mean: th.Tensor) -> None:

@@ -17,8 +17,9 @@ Run folder: ``checkpoint.json`` + ``checkpoints/`` (see :mod:`rfc_gym.sb3.checkp
 :mod:`rfc_gym.sb3.eval_callback`; the manifest copies the summary and ``train_wall_s``),
 ``milestones/itNNNNNN/`` (the policy of the evaluation that first met a target, in the shipped
 model layout, never pruned: ``rfc-gym eval RUN/milestones/it000035``), ``run.lock`` (held for
-the whole run: a second training into the folder is refused, see :mod:`rfc_gym.sb3.run_lock`). On resume, temporary files of a killed write are removed and the
-TensorBoard curve is cut back to the checkpoint's step (no step appears twice).
+the whole run: a second training into the folder is refused, see :mod:`rfc_gym.sb3.run_lock`).
+On resume, temporary files of a killed write are removed and the TensorBoard curve is cut back
+to the checkpoint's step (no step appears twice).
 
 Presets: the YAML entry ``<ENV_ID>-<PRESET>`` (e.g. ``RFCHumanoid-Implicit-v0-fast``) is a second
 recipe for the same env, selected with ``preset="fast"`` (``rfc-gym train --preset fast``).
