@@ -34,6 +34,7 @@ __all__ = [
     "max_body_error",
     "success",
     "mean_magnitude",
+    "total_magnitude",
     "episode_metrics",
     "aggregate",
 ]
@@ -147,6 +148,14 @@ def mean_magnitude(vectors: np.ndarray) -> float:
     return float(np.linalg.norm(v, axis=-1).mean()) if v.size else math.nan
 
 
+def total_magnitude(vectors: np.ndarray) -> float:
+    """Mean over frames of the Euclidean norms summed over bodies, of ``(T, nb, 3)`` vectors."""
+    v = np.asarray(vectors, dtype=np.float64)
+    if v.shape[-1:] != (3,) or v.ndim != 3:
+        raise ValueError(f"expected (T, nb, 3) vectors, got {v.shape}.")
+    return float(np.linalg.norm(v, axis=-1).sum(axis=1).mean()) if v.size else math.nan
+
+
 def episode_metrics(
     sim_body_pos: np.ndarray,
     ref_body_pos: np.ndarray,
@@ -170,7 +179,9 @@ def episode_metrics(
         ``velocity_error_mm_per_frame``, ``acceleration_error_mm_per_frame2``,
         ``max_body_error_m``, ``success`` (bool), ``completed`` (bool), ``num_frames``,
         ``clip_length``, ``completion`` (num_frames / clip_length, capped at 1), and, when given,
-        ``residual_force_mean_n`` / ``residual_torque_mean_nm`` (mean norm over steps and bodies).
+        ``residual_force_mean_n`` / ``residual_torque_mean_nm`` (mean norm over steps and bodies)
+        and ``residual_force_total_n`` (mean over steps of the norms summed over the residual
+        bodies: RFC-Explicit's whole help, comparable with RFC-Implicit's one root force).
     """
     if clip_length <= 0:
         raise ValueError(f"clip_length must be a positive number of frames, got {clip_length}.")
@@ -190,6 +201,7 @@ def episode_metrics(
     }
     if residual_force is not None:
         out["residual_force_mean_n"] = mean_magnitude(residual_force)
+        out["residual_force_total_n"] = total_magnitude(residual_force)
     if residual_torque is not None:
         out["residual_torque_mean_nm"] = mean_magnitude(residual_torque)
     return out

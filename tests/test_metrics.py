@@ -12,6 +12,7 @@ from rfc_gym.metrics import (
     aggregate,
     episode_metrics,
     mean_magnitude,
+    total_magnitude,
     mpjpe,
     root_relative_mpjpe,
     rotation_error,
@@ -96,6 +97,9 @@ def test_mean_residual_magnitudes():
     torque[1, 1] = [0.0, 0.0, -8.0]  # 8 N·m once in 8 body-steps → 1 N·m
     assert mean_magnitude(force) == pytest.approx(2.5)
     assert mean_magnitude(torque) == pytest.approx(1.0)
+    # Summed over the bodies: 5 N every step; the torque's 8 N·m in one of 4 steps → 2 N·m.
+    assert total_magnitude(force) == pytest.approx(5.0)
+    assert total_magnitude(torque) == pytest.approx(2.0)
 
 
 def test_episode_metrics_and_aggregate():

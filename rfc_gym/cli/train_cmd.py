@@ -52,6 +52,7 @@ TABLE_METRICS: tuple[tuple[str, str], ...] = (
     ("completion", "completion"),
     ("num_frames", "frames per episode"),
     ("residual_force_mean_n", "residual force (N)"),
+    ("residual_force_total_n", "residual force, all bodies (N)"),
     ("residual_torque_mean_nm", "residual torque (N·m)"),
     ("return", "return"),
     ("num_episodes", "episodes"),

@@ -33,8 +33,9 @@ Each evaluation is
 with every body within 0.5 m of the reference throughout, the metrics' ``success``: a body that
 crouches through a backflip completes but does not succeed), ``root_relative`` (completes and
 root-relative MPJPE ≤ ``root_relative_mm``), ``global`` (completes and global MPJPE ≤
-``global_mm``), ``residual`` (completes and mean residual force ≤ ``residual_force_n``), and
-``all`` (completes, root_relative, global and residual: issue 12's target 1). MPJPE and residual
+``global_mm``), ``residual`` (completes and mean residual force ≤ ``residual_force_n``, summed
+over the residual bodies: ``residual_force_total_n``, which for RFC-Implicit's one root force is
+its mean), and ``all`` (completes, root_relative, global and residual: issue 12's target 1). MPJPE and residual
 only count on a completed episode: a policy that falls after a few frames has a small error over
 those frames.
 """
@@ -92,6 +93,7 @@ _TB_METRICS: tuple[tuple[str, str], ...] = (
     ("mpjpe_global_mm", "mpjpe_global_mm"),
     ("rotation_error_rad", "rotation_error_rad"),
     ("residual_force_n", "residual_force_mean_n"),
+    ("residual_force_total_n", "residual_force_total_n"),
     ("residual_torque_nm", "residual_torque_mean_nm"),
     ("return", "return"),
 )
@@ -178,8 +180,10 @@ def targets_met(frame0: Mapping[str, Any], targets: ImitationTargets) -> dict[st
         "completes": completes,
         "root_relative": within("mpjpe_root_relative_mm", targets.root_relative_mm),
         "global": within("mpjpe_global_mm", targets.global_mm),
+        # The total over residual bodies (RFC-Explicit's whole help; older records: the mean).
         # NoResidual episodes report 0 N, and so meet it whenever they complete.
-        "residual": within("residual_force_mean_n", targets.residual_force_n),
+        "residual": within("residual_force_total_n" if "residual_force_total_n" in frame0 else "residual_force_mean_n",
+                           targets.residual_force_n),
     }
     met["all"] = all(met.values())
     met["succeeds"] = completes and bool(frame0.get("success"))
