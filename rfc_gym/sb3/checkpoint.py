@@ -7,6 +7,9 @@ Layout of a run folder::
     RUN_DIR/vecnormalize.pkl                      its VecNormalize statistics
     RUN_DIR/checkpoints/model_it000010.zip        SB3 model (PPO.save)
     RUN_DIR/checkpoints/vec_normalize_it000010.pkl VecNormalize statistics (VecNormalize.save)
+    RUN_DIR/milestones/it000035/                  the policy that first met an imitation target
+                                                  (save_snapshot: model.zip, vecnormalize.pkl,
+                                                  manifest.json, the shipped-model layout)
 
 ``model.zip`` + ``vecnormalize.pkl`` are the layout SB3 users expect (``PPO.load(RUN/model.zip)``,
 ``VecNormalize.load(RUN/vecnormalize.pkl, venv)``); each is replaced atomically at every
