@@ -149,7 +149,8 @@ def mean_magnitude(vectors: np.ndarray) -> float:
 
 
 def total_magnitude(vectors: np.ndarray) -> float:
-    """Mean over frames of the Euclidean norms summed over bodies, of ``(T, nb, 3)`` vectors."""
+    """Mean over frames of the Euclidean norms summed over bodies, of ``(T, nb, 3)`` vectors (same
+    unit as input; the norm is frame-independent)."""
     v = np.asarray(vectors, dtype=np.float64)
     if v.shape[-1:] != (3,) or v.ndim != 3:
         raise ValueError(f"expected (T, nb, 3) vectors, got {v.shape}.")

@@ -55,7 +55,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import VecNormalize
 
 import rfc_gym
-from rfc_gym.sb3.checkpoint import CheckpointError, check_model_zip, find_checkpoint, read_checkpoint
+from rfc_gym.sb3.checkpoint import SNAPSHOT_MANIFEST, CheckpointError, check_model_zip, find_checkpoint, read_checkpoint
 from rfc_gym.mocap.data import sha256_file
 
 __all__ = [
@@ -63,8 +63,9 @@ __all__ = [
     "check_same_moment", "read_zoo_yaml", "SHIPPED_MANIFEST", "MAX_RESET_LAG",
 ]
 
-#: The manifest of a shipped model folder (``models/NAME``; :mod:`rfc_gym.models`).
-SHIPPED_MANIFEST = "manifest.json"
+#: The manifest of a shipped model folder (``models/NAME``; :mod:`rfc_gym.models`) and of a
+#: run's milestone snapshot (the same layout).
+SHIPPED_MANIFEST = SNAPSHOT_MANIFEST
 #: A pair saved together has count − num_timesteps ≤ this × num_envs (one reset per learn() call:
 #: a run resumed a few times; RL Zoo's final pair: 1).
 MAX_RESET_LAG = 8

@@ -32,7 +32,6 @@ term per sample, loss units, mean over the update's mini-batches) and ``rfc/mean
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import numpy as np
 import torch as th
@@ -40,7 +39,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from rfc_gym.envs.residual import residual_wrench_indices
 from rfc_gym.sb3.ramps import check_window, linear_ramp
-from rfc_gym.sb3.vec_regularizer import VecResidualRegularizer, require_residual, residual_scale_of
+from rfc_gym.sb3.vec_regularizer import find_vec_regularizer, require_residual, residual_scale_of
 from rfc_gym.wrappers.residual_regularizer import DEFAULT_K_F, DEFAULT_K_R, DEFAULT_W_REG, PAPER_WRENCH_UNIT
 
 __all__ = ["ResidualMeanPenalty"]
@@ -90,9 +89,7 @@ class ResidualMeanPenalty(BaseCallback):
                 f"{type(policy).__name__} has none."
             )
         self._indices = th.as_tensor(residual_wrench_indices(mode, num_joint, num_bodies))
-        env: Any = self.training_env
-        while env is not None and not isinstance(env, VecResidualRegularizer):
-            env = getattr(env, "venv", None)
+        env = find_vec_regularizer(self.training_env)
         # The regulariser's own k when it is a vector wrapper; the paper's otherwise.
         if mode == "implicit":
             self._k = env.k_r if env is not None else DEFAULT_K_R

@@ -23,12 +23,11 @@ sub-env, through Gymnasium's ``set_wrapper_attr``).
 from __future__ import annotations
 
 import math
-from typing import Any
 
 from stable_baselines3.common.callbacks import BaseCallback
 
 from rfc_gym.sb3.ramps import check_window, linear_ramp
-from rfc_gym.sb3.vec_regularizer import VecResidualRegularizer
+from rfc_gym.sb3.vec_regularizer import VecResidualRegularizer, find_vec_regularizer
 from rfc_gym.wrappers.residual_regularizer import DEFAULT_W_REG, ResidualRegularizer
 
 __all__ = ["RegularizerWeightSchedule"]
@@ -65,9 +64,7 @@ class RegularizerWeightSchedule(BaseCallback):
         return linear_ramp(samples, self.ramp_start, self.ramp_end, self.start_w, self.end_w)
 
     def _on_training_start(self) -> None:
-        env: Any = self.training_env
-        while env is not None and not isinstance(env, VecResidualRegularizer):
-            env = getattr(env, "venv", None)
+        env = find_vec_regularizer(self.training_env)
         self._vec = env
         if env is None:
             try:

@@ -25,12 +25,11 @@ run records only its constructor kwargs: evaluate it with ``residual_scale`` = `
 from __future__ import annotations
 
 import math
-from typing import Any
 
 from stable_baselines3.common.callbacks import BaseCallback
 
 from rfc_gym.sb3.ramps import check_window, geometric_ramp
-from rfc_gym.sb3.vec_regularizer import VecResidualRegularizer, require_residual, residual_scale_of
+from rfc_gym.sb3.vec_regularizer import VecResidualRegularizer, find_vec_regularizer, require_residual, residual_scale_of
 from rfc_gym.wrappers.residual_regularizer import PAPER_WRENCH_UNIT, ResidualRegularizer
 
 __all__ = ["ResidualScaleSchedule"]
@@ -83,9 +82,7 @@ class ResidualScaleSchedule(BaseCallback):
                     f"ResidualScaleSchedule cannot read a positive residual_scale from the training env (got "
                     f"{self.start_scale!r}); give start_scale."
                 )
-        env: Any = self.training_env
-        while env is not None and not isinstance(env, VecResidualRegularizer):
-            env = getattr(env, "venv", None)
+        env = find_vec_regularizer(self.training_env)
         self._vec_regularizer = env
         if env is None:
             try:

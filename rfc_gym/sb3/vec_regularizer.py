@@ -27,7 +27,7 @@ from rfc_gym.wrappers.residual_regularizer import (
     residual_regularizer_from_action,
 )
 
-__all__ = ["VecResidualRegularizer", "require_residual", "residual_body_names", "residual_layout", "residual_scale_of"]
+__all__ = ["VecResidualRegularizer", "find_vec_regularizer", "require_residual", "residual_body_names", "residual_layout", "residual_scale_of"]
 
 _LAYOUT_ATTRS = ("residual_mode", "num_joint_actions", "residual_body_names")
 
@@ -86,6 +86,15 @@ def residual_scale_of(venv: VecEnv) -> float | None:
         return float(venv.get_attr("residual_scale", indices=[0])[0])
     except (AttributeError, NotImplementedError, TypeError, ValueError):
         return None
+
+
+def find_vec_regularizer(venv: VecEnv) -> "VecResidualRegularizer | None":
+    """The :class:`VecResidualRegularizer` among ``venv`` and the vector envs it wraps, or None
+    (e.g. RL Zoo's per-env :class:`~rfc_gym.wrappers.residual_regularizer.ResidualRegularizer`)."""
+    env: Any = venv
+    while env is not None and not isinstance(env, VecResidualRegularizer):
+        env = getattr(env, "venv", None)
+    return env
 
 
 class VecResidualRegularizer(VecEnvWrapper):
