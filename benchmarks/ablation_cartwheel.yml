@@ -134,3 +134,10 @@ variants:
   # for other seeds' time to imitation.
   - name: default
     env: RFCHumanoid-Implicit-v0
+  # The default recipe with feedforward PD targets (eleventh session): the zero action's target
+  # makes each servo give the reference's inverse-dynamics torque instead of dragging behind it
+  # (rfc_gym.envs.control.feedforward_targets). Zero action from frame 0: root-relative error at
+  # frame 10 13 mm against 42 mm, 60 steps before the fall against 53.
+  - name: feedforward
+    env: RFCHumanoid-Implicit-v0
+    env_kwargs: {feedforward: true}

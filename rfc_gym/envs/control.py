@@ -13,6 +13,12 @@ Action mapping (joint part, per hinge i, a_i ∈ [-1, 1]):
   u_i = 0 + a_i · ``reference_target_scale`` (rad) about the fixed neutral pose, the skeleton's
   rest pose (all hinges 0: standing, arms out).
 
+Feedforward (``feedforward=True``, "reference" mode only): the zero action's target q̂_i(t+1) is
+replaced by :func:`feedforward_targets`, the target at which the PD servo, on the reference, gives
+the joint torque the reference needs (its inverse dynamics) instead of a drag: with kd = 0.1 kp
+a joint moving at q̇ gets about −kd q̇ + kp Δq/2 ≈ −0.083 kp q̇ from the servo at the next frame's
+angle (−208 N·m at 5 rad/s for kp 500).
+
 Controllers:
 
 * ``"native"``: MuJoCo position actuators (force = kp(u − q) − kd q̇, clamped to the torque limit)
@@ -31,6 +37,39 @@ import numpy as np
 
 CONTROLLERS = ("native", "stable_pd")
 TARGET_MODES = ("reference", "range", "neutral")
+
+
+def feedforward_targets(
+    hinge_qpos: np.ndarray, hinge_torque: np.ndarray, kp: np.ndarray, kd: np.ndarray, dt: float
+) -> np.ndarray:
+    """PD targets that make a servo on the reference produce the reference's joint torques.
+
+    Over the control step from frame n−1 to n the servo's torque kp(u − q) − kd q̇ averages, on the
+    reference, to kp(u − q̄) − kd v̄ with q̄ = (q̂(n−1) + q̂(n)) / 2 and v̄ = (q̂(n) − q̂(n−1)) / dt;
+    setting that to τ̄ = (τ(n−1) + τ(n)) / 2, the inverse-dynamics torques averaged over the step,
+    gives u(n) = q̄ + (τ̄ + kd v̄) / kp. The servo's torque limit still applies (MuJoCo clamps it).
+
+    :param hinge_qpos: (T, nj) reference hinge angles, rad.
+    :param hinge_torque: (T, nj) joint torques the reference needs, N·m
+        (:func:`rfc_gym.mocap.inverse_dynamics.reference_inverse_dynamics`).
+    :param kp: (nj,) stiffness, N·m/rad; ``kd``: (nj,) damping, N·m·s/rad.
+    :param dt: control step, s (one reference frame).
+    :return: (T, nj) targets, rad; row n is the target of the step that ends at frame n (row 0,
+        never a target, is frame 0's angles).
+    """
+    q = np.asarray(hinge_qpos, dtype=np.float64)
+    tau = np.asarray(hinge_torque, dtype=np.float64)
+    if q.shape != tau.shape or q.ndim != 2 or q.shape[0] < 2:
+        raise ValueError(f"hinge_qpos and hinge_torque must both be (T >= 2, nj); got {q.shape} and {tau.shape}")
+    if not (np.all(np.asarray(kp) > 0) and dt > 0):
+        raise ValueError("feedforward targets need kp > 0 on every hinge and dt > 0")
+    q_mid = 0.5 * (q[:-1] + q[1:])
+    v_mid = np.diff(q, axis=0) / dt
+    tau_mid = 0.5 * (tau[:-1] + tau[1:])
+    out = np.empty_like(q)
+    out[0] = q[0]
+    out[1:] = q_mid + (tau_mid + kd * v_mid) / kp
+    return out
 
 
 class StablePD:

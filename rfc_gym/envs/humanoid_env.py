@@ -55,6 +55,10 @@ target_mode               "reference"      joint action → target: "reference" 
                                            joint's range: absolute targets) or "neutral" (the
                                            paper's: rest pose + action × reference_target_scale)
 reference_target_scale    0.5              rad per unit action ("reference", "neutral")
+feedforward               False            "reference" mode: the zero action's targets make the
+                                           servos give the reference's inverse-dynamics joint
+                                           torques instead of dragging behind it
+                                           (rfc_gym.envs.control.feedforward_targets)
 config                    DEFAULT_HUMANOID the humanoid's physical table (rfc_gym.config)
 render_mode               None             "rgb_array" (frames with the reference ghost, residual
                                            and contact arrows, caption) or "human" (MuJoCo's
@@ -95,10 +99,12 @@ import numpy as np
 from gymnasium.error import ResetNeeded
 
 from rfc_gym.config import DEFAULT_HUMANOID, REWARDS, HumanoidConfig, RewardSpec
+from rfc_gym.envs.control import feedforward_targets
 from rfc_gym.envs.observations import OBS_FRAMES, observation_structure, write_observation
 from rfc_gym.envs.residual import RESIDUAL_BOUND, action_bounds
 from rfc_gym.envs.rewards import ImitationReward
 from rfc_gym.envs.simulation import MAX_QPOS_NORM, MAX_QVEL_NORM, HumanoidSim, SimOptions
+from rfc_gym.mocap.inverse_dynamics import reference_inverse_dynamics
 from rfc_gym.mocap.reference import ReferenceMotion, load_reference
 
 
@@ -230,11 +236,21 @@ class RFCHumanoidEnv(gym.Env):
         camera_name: str | None = "track",
         reference: ReferenceMotion | None = None,
         anchor_root: bool = False,
+        feedforward: bool = False,
     ):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         if not isinstance(anchor_root, (bool, np.bool_)):
             raise ValueError(f"anchor_root must be True or False, got {anchor_root!r}")
+        if not isinstance(feedforward, (bool, np.bool_)):
+            raise ValueError(f"feedforward must be True or False, got {feedforward!r}")
+        if feedforward and target_mode != "reference":
+            raise ValueError(
+                f"feedforward=True needs target_mode='reference' (it replaces the next reference angle as the "
+                f"zero action's target), got target_mode={target_mode!r}"
+            )
+        #: Whether the zero action's PD targets carry the reference's inverse-dynamics torques.
+        self.feedforward = bool(feedforward)
         self.render_mode = render_mode
         self._render_options = {"width": int(width), "height": int(height),
                                 "camera": -1 if camera_name is None else camera_name}
@@ -319,6 +335,7 @@ class RFCHumanoidEnv(gym.Env):
         self.action_space = gym.spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
         self._action_low, self._action_high = low, high
         self._min_root_z = ref.min_root_height - self.termination_margin
+        self.joint_targets = self._joint_targets(ref)
         self._imitation: ImitationReward | None = None  # built on first use for self.reference
         self._obs_dim = obs_dim
         self._action_shape = self.action_space.shape
@@ -361,6 +378,16 @@ class RFCHumanoidEnv(gym.Env):
     def data(self):
         return self.sim.data
 
+    def _joint_targets(self, reference: ReferenceMotion) -> np.ndarray:
+        """(T, nj) hinge targets of the zero joint action in "reference" mode, rad: row n for the
+        step that ends at frame n. The reference's own angles, or with ``feedforward`` the targets
+        that add its inverse-dynamics torques (~0.1 s for an 85-frame clip)."""
+        hinges = reference.qpos[:, 7:]
+        if not self.feedforward:
+            return hinges
+        forces = reference_inverse_dynamics(reference, self.sim.humanoid)
+        return feedforward_targets(hinges, forces.hinge_torque, self.sim.kp, self.sim.kd, self.dt)
+
     # ----------------------------------------------------------------- API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
@@ -402,6 +429,7 @@ class RFCHumanoidEnv(gym.Env):
         check_reference(reference)
         self.reference = reference
         self._min_root_z = reference.min_root_height - self.termination_margin
+        self.joint_targets = self._joint_targets(reference)
         self._imitation = None  # the reward's reference tables are rebuilt on first use
         self.ref_index = int(index)
 
@@ -411,7 +439,7 @@ class RFCHumanoidEnv(gym.Env):
         action = self._check_action(action)
         sim, ref = self.sim, self.reference
         nxt = self.ref_index + 1
-        sim.apply_action(action, ref.qpos[nxt, 7:])
+        sim.apply_action(action, self.joint_targets[nxt])
         ok = sim.simulate()
         residual = sim.residual_state()
         self.last_residual = (residual.force, residual.torque, residual.point)

@@ -140,7 +140,7 @@ class RFCHumanoidVectorEnv(gym.vector.VectorEnv):
 
         n, ref = self.num_envs, self.reference
         self._num_frames = ref.num_frames
-        self._ref_next_hinges = ref.qpos[:, 7:]
+        self._ref_next_hinges = proto.joint_targets  # the zero action's hinge targets (feedforward or not)
         self._imitation = proto.reward_function()
         self.ref_index = np.zeros(n, dtype=np.int64)
         self._rngs: list[np.random.Generator | None] = [None] * n
