@@ -141,3 +141,14 @@ variants:
   - name: feedforward
     env: RFCHumanoid-Implicit-v0
     env_kwargs: {feedforward: true}
+  # feedforward, then the regulariser on the policy's mean residual at the paper's weight, ramped
+  # in over 1.0-2.25 M samples (by 1.0 M feedforward tracks at root-relative 37 mm / global 207 mm
+  # with 53 N): whether the joints, now given the reference's torques, can take over.
+  - name: ff_meanreg_ramp
+    env: RFCHumanoid-Implicit-v0
+    env_kwargs: {feedforward: true}
+    recipe:
+      callback:
+        - rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty: {weight: 0.1, start: 1000000, ramp_end: 2250000}
+        - rfc_gym.sb3.callbacks.RFCTensorboardCallback
+        - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
