@@ -146,7 +146,8 @@ def test_tiny_ablation_end_to_end(learn, tmp_path: Path, cmu_env, capsys):
     assert m["num_timesteps"] == 32
     assert read_checkpoint(out / "paper-s0").manifest["hyperparams"]["learning_rate"] == 5e-5
     recipe = yaml.safe_load((out / "scale432-s0" / "ppo.yml").read_text())
-    assert recipe["RFCHumanoid-Implicit-v0"]["env_kwargs"] == {"residual_scale": 432.0, "residual_bound": 1, "kd_ratio": 0.1}
+    assert recipe["RFCHumanoid-Implicit-v0"]["env_kwargs"] == {"residual_scale": 432.0, "residual_bound": 1, "kd_ratio": 0.1,
+                                                                "feedforward": True}
     # Run again: nothing is retrained (the manifests are untouched).
     saved = (out / "paper-s0" / "checkpoint.json").read_text()
     assert learn.main(argv) == 0

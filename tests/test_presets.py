@@ -76,7 +76,7 @@ def test_load_hyperparams_picks_the_preset_entry(config: Path):
     assert hp.env_kwargs == {"residual_scale": FAST_SCALE, "termination_margin": FAST_MARGIN}
     paper = load_hyperparams(ENV_ID, config)
     assert paper.entry == ENV_ID and paper.ppo_kwargs["learning_rate"] == 5e-5
-    assert paper.env_kwargs == {"residual_scale": 1000, "residual_bound": 1, "kd_ratio": 0.1}
+    assert paper.env_kwargs == {"residual_scale": 1000, "residual_bound": 1, "kd_ratio": 0.1, "feedforward": True}
     with pytest.raises(ValueError, match="presets of RFCHumanoid-Implicit-v0: anneal, fast, scale1000"):
         load_hyperparams(ENV_ID, config, preset="turbo")
     with pytest.raises(ValueError, match="presets of RFCHumanoid-Explicit-v0: none"):

@@ -111,7 +111,7 @@ def test_first_run_manifest_and_normalisation(one_iteration_run: Path):
     # The fixed std 0.1 everywhere; the default recipe's x1000 residual unit (100 N of noise) reached
     # the env and the manifest.
     assert model.policy.log_std.exp().detach().numpy() == pytest.approx(0.1)
-    assert m["env_kwargs"] == {"residual_scale": 1000, "residual_bound": 1, "kd_ratio": 0.1, "clip": CLIP}
+    assert m["env_kwargs"] == {"residual_scale": 1000, "residual_bound": 1, "kd_ratio": 0.1, "feedforward": True, "clip": CLIP}
     assert model.action_space.high[-6:] == pytest.approx(1.0)
     assert model.num_timesteps == PER_ITER
 

@@ -48,16 +48,18 @@ def test_rfc_gym_train_reads_the_same_file():
     assert hp.normalize_kwargs == {"norm_obs": True, "norm_reward": False, "gamma": 0.95}
     assert hp.wrappers == [(REGULARIZER, {})]
     # Explicit: five residual bodies at x1000, 100 N of noise at the root and 10 N on the hands
-    # and feet (100 N on them fells the body); every entry damps the joints with kd = 0.1 kp.
-    assert hp.env_kwargs == {"residual_scale": 1000, "residual_bound": 1, "kd_ratio": 0.1,
+    # and feet (100 N on them fells the body); every entry damps the joints with kd = 0.1 kp and
+    # gives them the reference's inverse-dynamics torques (feedforward).
+    assert hp.env_kwargs == {"residual_scale": 1000, "residual_bound": 1, "kd_ratio": 0.1, "feedforward": True,
                              "residual_bodies": ["root", "lfoot", "rfoot", "lwrist", "rwrist"]}
     assert hp.recipe_callbacks == [("rfc_gym.sb3.exploration.ResidualStdSchedule", {
         "start_std": 0.01, "end_std": 0.01, "anneal_start": 0, "anneal_end": 0,
         "bodies": ["lfoot", "rfoot", "lwrist", "rwrist"]})]
     # Implicit: x1000 in a +-1 Box under the fixed std 0.1 (100 N of residual noise), no schedule,
-    # kd = 0.1 kp; preset scale1000 is the same with the paper's kd = 0.2 kp (the env default).
+    # kd = 0.1 kp, feedforward; preset scale1000 is the seventh session's: the paper's kd = 0.2 kp
+    # (the env default), no feedforward.
     implicit = load_hyperparams("RFCHumanoid-Implicit-v0")
-    assert implicit.env_kwargs == {"residual_scale": 1000, "residual_bound": 1, "kd_ratio": 0.1}
+    assert implicit.env_kwargs == {"residual_scale": 1000, "residual_bound": 1, "kd_ratio": 0.1, "feedforward": True}
     assert implicit.recipe_callbacks == []
     shipped = load_hyperparams("RFCHumanoid-Implicit-v0", preset="scale1000")  # models/cartwheel-implicit's recipe
     assert shipped.env_kwargs == {"residual_scale": 1000, "residual_bound": 1} and shipped.recipe_callbacks == []
@@ -67,7 +69,7 @@ def test_rfc_gym_train_reads_the_same_file():
         ("rfc_gym.sb3.exploration.ResidualStdSchedule", {"start_std": 1.0, "end_std": 0.1, "anneal_start": 1_000_000, "anneal_end": 3_000_000})
     ]
     no_residual = load_hyperparams("RFCHumanoid-NoResidual-v0")
-    assert no_residual.wrappers == [] and no_residual.recipe_callbacks == [] and no_residual.env_kwargs == {"kd_ratio": 0.1}
+    assert no_residual.wrappers == [] and no_residual.recipe_callbacks == [] and no_residual.env_kwargs == {"kd_ratio": 0.1, "feedforward": True}
     with pytest.raises(ValueError, match="only sizes"):
         load_hyperparams("RFCHumanoid-Explicit-v0", overrides={"gamma": 1})
     with pytest.raises(ValueError, match="no entry"):
@@ -92,8 +94,10 @@ def _zoo_train(tmp_path: Path, config: Path, env_kwargs: list[str]) -> Path:
 def test_rl_zoo_cli_trains_with_our_yaml(tmp_path: Path, cmu_env):
     pytest.importorskip("rl_zoo3")
     env_id = "RFCHumanoid-Implicit-v0"
-    # RL Zoo's --env-kwargs replaces the entry's env_kwargs, so the x1000 unit and kd are given with the clip.
-    run = _zoo_train(tmp_path, CONFIG, ["clip:'cartwheel'", "residual_scale:1000", "residual_bound:1", "kd_ratio:0.1"])
+    # RL Zoo's --env-kwargs replaces the entry's env_kwargs, so the x1000 unit, kd and feedforward
+    # are given with the clip.
+    run = _zoo_train(tmp_path, CONFIG, ["clip:'cartwheel'", "residual_scale:1000", "residual_bound:1", "kd_ratio:0.1",
+                                        "feedforward:True"])
     model_path = run / f"{env_id}.zip"
     assert model_path.is_file()
 
@@ -112,7 +116,8 @@ def test_rl_zoo_cli_trains_with_our_yaml(tmp_path: Path, cmu_env):
     assert stats.norm_obs and not stats.norm_reward
     saved = yaml.load((run / env_id / "config.yml").read_text(), Loader=yaml.UnsafeLoader)
     assert dict(saved)["env_wrapper"] == REGULARIZER
-    assert dict(saved)["env_kwargs"] == {"clip": "cartwheel", "residual_scale": 1000, "residual_bound": 1, "kd_ratio": 0.1}
+    assert dict(saved)["env_kwargs"] == {"clip": "cartwheel", "residual_scale": 1000, "residual_bound": 1, "kd_ratio": 0.1,
+                                         "feedforward": True}
 
 
 def test_rl_zoo_trains_a_preset_from_a_file_of_its_own(tmp_path: Path, cmu_env):

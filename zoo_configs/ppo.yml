@@ -2,7 +2,7 @@
 #
 # This file is the ONE source of hyper-parameters for both training paths:
 #   python -m rl_zoo3.train --algo ppo --env RFCHumanoid-Implicit-v0 --gym-packages rfc_gym \
-#       -conf zoo_configs/ppo.yml --env-kwargs clip:"'cartwheel'" residual_scale:1000 residual_bound:1 kd_ratio:0.1
+#       -conf zoo_configs/ppo.yml --env-kwargs clip:"'cartwheel'" residual_scale:1000 residual_bound:1 kd_ratio:0.1 feedforward:True
 #   rfc-gym train --env RFCHumanoid-Implicit-v0 --clip cartwheel      (reads this file; its CLI
 #       flags only override sizes: --timesteps, --n-envs, --n-steps, --batch-size)
 # (a pip install without the source tree puts a copy in <prefix>/share/rfc_gym/ppo.yml).
@@ -47,7 +47,7 @@
 # medium, tanh / relu) and drops policy_kwargs unless rfc_gym.sb3.zoo_sampler is imported:
 #   python -m rl_zoo3.train --algo ppo --env RFCHumanoid-Implicit-v0 \
 #       --gym-packages rfc_gym rfc_gym.sb3.zoo_sampler -conf zoo_configs/ppo.yml \
-#       --env-kwargs clip:"'cartwheel'" residual_scale:1000 residual_bound:1 kd_ratio:0.1 \
+#       --env-kwargs clip:"'cartwheel'" residual_scale:1000 residual_bound:1 kd_ratio:0.1 feedforward:True \
 #       -optimize --n-trials 20 -n 2000000
 # keeps RFCPolicy's (512, 256) ReLU actor / critic and value_lr_ratio and samples the rest.
 # NB: floats in exponent notation need !!float (PyYAML reads a bare 5e-5 as a string).
@@ -76,8 +76,15 @@ RFCHumanoid-Implicit-v0: &rfc_ppo
   # root-relative 58 mm after 1.0 M (kd 0.2: 0.75 M, and 244 mm at 1.5 M), and the backflip flips
   # (360 deg, 79 mm at 5 M), where under kd 0.2 it crouched and stood up again. It leans on the
   # residual: ~100 N against the original's 15-21 N.
-  # RL Zoo: --env-kwargs REPLACES this mapping, so give these three with the clip there.
-  env_kwargs: {residual_scale: 1000, residual_bound: 1, kd_ratio: 0.1}
+  # Feedforward PD targets (feedforward: true, eleventh session): the zero joint action's target
+  # makes each servo give the reference's inverse-dynamics torque instead of dragging behind it
+  # (at kd = 0.1 kp the servo at the next frame's angle resists a joint moving at q' with about
+  # 0.083 kp q'). Measured on the cartwheel (seed 0, BENCHMARKS.md "Eleventh session"): root-
+  # relative <= 60 mm after 0.5 M samples instead of 1.0 M, global <= 223 mm and success after
+  # 1.0 M instead of 1.5-2.0 M; at 2.0 M 34.5 / 140 mm with 80.5 N, against 43-45 / 169-176 mm with
+  # 105-107 N without it.
+  # RL Zoo: --env-kwargs REPLACES this mapping, so give these four with the clip there.
+  env_kwargs: {residual_scale: 1000, residual_bound: 1, kd_ratio: 0.1, feedforward: true}
   # (&no_anneal: the callback list without a residual exploration schedule, reused below.)
   callback: &no_anneal
     - rfc_gym.sb3.callbacks.RFCTensorboardCallback
@@ -109,7 +116,7 @@ RFCHumanoid-Explicit-v0:
   # (10 N), because 100 N of noise on them fells the body: measured on the cartwheel (ninth
   # session), training episodes stayed at 14 steps over 0.75 M samples with 100 N on all five,
   # and grew to 39 by then with 10 N on the limbs, completing from frame 0 after 0.5 M samples.
-  env_kwargs: {residual_scale: 1000, residual_bound: 1, residual_bodies: [root, lfoot, rfoot, lwrist, rwrist], kd_ratio: 0.1}
+  env_kwargs: {residual_scale: 1000, residual_bound: 1, residual_bodies: [root, lfoot, rfoot, lwrist, rwrist], kd_ratio: 0.1, feedforward: true}
   callback:
     - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 0.01, end_std: 0.01, anneal_start: 0, anneal_end: 0, bodies: [lfoot, rfoot, lwrist, rwrist]}
     - rfc_gym.sb3.callbacks.RFCTensorboardCallback
@@ -118,9 +125,10 @@ RFCHumanoid-Explicit-v0:
 RFCHumanoid-NoResidual-v0:
   <<: *rfc_ppo
   # No residual force, so nothing to regularise and no residual unit to choose; the same joint
-  # damping as the Implicit entry (kd = 0.1 kp), so the baseline differs only by the residual.
+  # damping and feedforward targets as the Implicit entry, so the baseline differs only by the
+  # residual.
   env_wrapper: null
-  env_kwargs: {kd_ratio: 0.1}
+  env_kwargs: {kd_ratio: 0.1, feedforward: true}
 
 # Extended motion synthesis (RFC supplement): the humanoid tracks motion that the CVAE kinematic
 # policy proposes from the humanoid's own past (rfc_gym.wrappers.kinematic_targets; 30 s episodes).
@@ -133,7 +141,7 @@ RFCHumanoid-NoResidual-v0:
 # to change that (RL Zoo needs one to train those ids).
 #   python -m rl_zoo3.train --algo ppo --env RFCHumanoidSynthesis-Implicit-v0 \
 #       --gym-packages rfc_gym -conf zoo_configs/ppo.yml \
-#       --env-kwargs cvae_model:"'DIR'" clip:"'cartwheel'" residual_scale:1000 residual_bound:1 kd_ratio:0.1
+#       --env-kwargs cvae_model:"'DIR'" clip:"'cartwheel'" residual_scale:1000 residual_bound:1 kd_ratio:0.1 feedforward:True
 RFCHumanoidSynthesis-Implicit-v0:
   <<: *rfc_ppo
   n_timesteps: !!float 1.5e8
