@@ -10,6 +10,11 @@
 # episodes), explicit5_limb10 (the RFC-Explicit entry of zoo_configs/ppo.yml since then).
 # Tenth session (2026-12-21): explicit5_limb10 resumed to 5 M, anchor 1.75 M and jointscale1
 # 1.5 M (stopped: no change in the residual), meanreg_late. scale_curriculum, jointscale2 not run.
+# Eleventh session (2026-12-22): feedforward 2 M, ff_meanreg_ramp 3 M. Since then every entry of
+# zoo_configs/ppo.yml has feedforward: true, so the variants above that inherit the entry (all but
+# those with a preset) now train WITH feedforward; they were measured without it (the entry as of
+# commit ab44776), and benchmarks/learn.py refuses to resume such a run folder under the changed
+# recipe (its ppo.yml differs).
 clip: cartwheel
 timesteps: 5000000
 seeds: [0]

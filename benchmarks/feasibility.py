@@ -11,7 +11,9 @@ provide. Printed per clip:
   of hinge-frames above the limit;
 * the root wrench's force and torque: mean (the force: comparable with a policy's mean residual
   ``residual_force_total_n``), median and 95th percentile, the force as a multiple of the body's
-  weight m·g (N, N·m).
+  weight m·g (N, N·m);
+* the root force again with geoms up to 2, 3 and 5 cm above the floor allowed to push on it
+  (``--margins``): how much of it is a hand or foot hovering just above its support.
 
 Where the root wrench is a large part of m·g in most frames, the clip is not reachable with joint
 torques alone on this body (the contacts cannot supply it); that is what RFC's residual is for.
@@ -28,7 +30,7 @@ import numpy as np
 from rfc_gym.mocap.asf import read_asf
 from rfc_gym.mocap.clips import CLIPS
 from rfc_gym.mocap.humanoid import build_humanoid
-from rfc_gym.mocap.inverse_dynamics import reference_inverse_dynamics
+from rfc_gym.mocap.inverse_dynamics import CONTACT_MARGIN, reference_inverse_dynamics
 from rfc_gym.mocap.reference import load_reference
 
 GROUPS = {
@@ -43,17 +45,17 @@ GROUPS = {
 }
 
 
-def inverse_dynamics(clip: str) -> dict:
+def inverse_dynamics(clip: str, contact_margin: float = CONTACT_MARGIN) -> dict:
     """Per-frame generalized forces of ``clip``'s reference: hinge torques (T, nj) N·m, root force
     (T, 3) N and torque (T, 3) N·m (world frame), the hinge table and the body weight (N)."""
     ref = load_reference(clip)
     hum = build_humanoid(read_asf(ref.skeleton_path))
-    r = reference_inverse_dynamics(ref, hum)
+    r = reference_inverse_dynamics(ref, hum, contact_margin=contact_margin)
     return {"ref": ref, "hum": hum, "tau": r.hinge_torque, "root_force": r.root_force,
             "root_torque": r.root_torque, "weight": r.weight}
 
 
-def report(clip: str) -> None:
+def report(clip: str, margins: list[float]) -> None:
     r = inverse_dynamics(clip)
     hum, tau = r["hum"], r["tau"]
     limit = hum.torque_limit
@@ -71,14 +73,22 @@ def report(clip: str) -> None:
     print(f"\nroot wrench: force mean {fn.mean():.0f} N, median {np.median(fn):.0f} N ({np.median(fn) / w:.2f} m·g), "
           f"p95 {np.percentile(fn, 95):.0f} N ({np.percentile(fn, 95) / w:.2f} m·g); "
           f"torque median {np.median(tn):.0f} N·m, p95 {np.percentile(tn, 95):.0f} N·m")
+    # How much of it is a hand or foot hovering just above the floor: the same split with geoms
+    # farther from the floor allowed to push on it.
+    for margin in margins:
+        fn = np.linalg.norm(inverse_dynamics(clip, margin)["root_force"], axis=1)
+        print(f"root force with contacts within {100 * margin:g} cm: mean {fn.mean():.1f} N, median "
+              f"{np.median(fn):.1f} N, p95 {np.percentile(fn, 95):.0f} N")
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--clips", nargs="*", default=list(CLIPS))
+    p.add_argument("--margins", nargs="*", type=float, default=[0.02, 0.03, 0.05],
+                   help=f"other contact margins (m) to report the root force at (default margin {CONTACT_MARGIN} m)")
     args = p.parse_args()
     for clip in args.clips:
-        report(clip)
+        report(clip, args.margins)
 
 
 if __name__ == "__main__":
