@@ -10,8 +10,8 @@ the sampled actions, so its pull on the *mean* residual is what survives the exp
 * with our default unit (×1000, std 0.1 = 100 N of noise, six components) the noise alone makes
   ``E[r_reg] ≈ 3⁻³ exp(−‖μ‖²/3)``: 27 times flatter, and the policy's estimate of its gradient is
   lost in the tracking reward's. Nothing then pulls back a residual the tracking does not need:
-  the shipped cartwheel policy pushes 130–250 N forward (world x) while it stands, where its legs
-  hold against the push, and its mean residual is 126 N (the original: 20.6 N).
+  the eighth session's cartwheel policy pushes 130–250 N forward (world x) while it stands,
+  where its legs hold against the push, and its mean residual is 126 N (the original: 20.6 N).
 
 :class:`ResidualMeanPenalty` adds the pull back without touching the exploration: each PPO update
 also minimises ``w · k ‖η(μ(s))‖²`` per sample (``μ``: the policy's mean action; ``k``: the
