@@ -37,6 +37,23 @@ def test_the_floor_holds_a_standing_frame(references, humanoid08):
     assert r.weight == pytest.approx(mujoco.mj_getTotalmass(humanoid08.model) * 9.81)
 
 
+def test_a_hand_just_above_the_floor_is_a_contact(references, humanoid08):
+    """Cartwheel frame 40: the left hand's capsule is 6 mm above the floor (MuJoCo's own geom
+    distance), inside the 1 cm contact margin, and carries the inverted body. MuJoCo's midphase
+    would skip it (its bounding boxes do not grow with a margin set after compiling; the hand's
+    body has two geoms), leaving ~470 N on the root; the floor must supply the body's support."""
+    ref = references["cartwheel"]
+    m = humanoid08.model
+    d = mujoco.MjData(m)
+    d.qpos[:] = ref.qpos[40]
+    mujoco.mj_forward(m, d)
+    hand = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "lhand_geom")
+    assert 0.0 < mujoco.mj_geomDistance(m, d, 0, hand, 0.1, None) < 0.01
+    r = reference_inverse_dynamics(ref, humanoid08)
+    assert r.contact_force[40, 2] > 0.7 * r.weight
+    assert np.linalg.norm(r.root_force[40]) < 0.1 * r.weight
+
+
 def test_the_forces_reproduce_the_reference_acceleration_in_flight(references, humanoid08):
     """In the backflip's flight frames (no floor contact) forward dynamics, driven by the returned
     root wrench (applied in the world frame at the root's centre of mass) and hinge torques,

@@ -115,6 +115,11 @@ def reference_inverse_dynamics(
     """
     m = copy.deepcopy(humanoid.model)
     m.geom_margin[:] = contact_margin
+    # MuJoCo's midphase tests a multi-geom body by bounding boxes made when the model was
+    # compiled, which a margin set afterwards does not widen: a hand 6 mm above the floor (its
+    # body has two geoms) then makes no contact at a 1 cm margin. Without the midphase every geom
+    # pair is tested with its margin (the cartwheel's root force: 35 N on average, not 47 N).
+    m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_MIDPHASE)
     d = mujoco.MjData(m)
     friction = float(humanoid.config.friction)
     qacc = np.gradient(reference.qvel, 1.0 / reference.fps, axis=0)
