@@ -82,8 +82,8 @@ RFCHumanoid-Implicit-v0: &rfc_ppo
   # 0.083 kp q'). Measured on the cartwheel (seed 0, BENCHMARKS.md "Eleventh session"): root-
   # relative <= 60 mm after 0.5 M samples instead of 1.0 M, global <= 223 mm and success after
   # 1.0 M instead of 1.5-2.0 M; at 2.0 M 34.5 / 140 mm with 80.5 N, against 43-45 / 169-176 mm with
-  # 105-107 N without it. On the backflip (3.75 M samples) it takes off and flies as high as the
-  # reference but has not yet got through the landing (without it: completes from 1.75 M).
+  # 105-107 N without it. On the backflip it flies as high as the reference (root-relative 30 mm
+  # against 79 mm) but first completes at 3.75 M samples (without it: 1.75 M).
   # RL Zoo: --env-kwargs REPLACES this mapping, so give these four with the clip there.
   env_kwargs: {residual_scale: 1000, residual_bound: 1, kd_ratio: 0.1, feedforward: true}
   # (&no_anneal: the callback list without a residual exploration schedule, reused below.)
