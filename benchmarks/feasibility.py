@@ -45,12 +45,12 @@ GROUPS = {
 }
 
 
-def inverse_dynamics(clip: str, contact_margin: float = CONTACT_MARGIN) -> dict:
+def inverse_dynamics(clip: str) -> dict:
     """Per-frame generalized forces of ``clip``'s reference: hinge torques (T, nj) N·m, root force
     (T, 3) N and torque (T, 3) N·m (world frame), the hinge table and the body weight (N)."""
     ref = load_reference(clip)
     hum = build_humanoid(read_asf(ref.skeleton_path))
-    r = reference_inverse_dynamics(ref, hum, contact_margin=contact_margin)
+    r = reference_inverse_dynamics(ref, hum)
     return {"ref": ref, "hum": hum, "tau": r.hinge_torque, "root_force": r.root_force,
             "root_torque": r.root_torque, "weight": r.weight}
 
@@ -76,7 +76,7 @@ def report(clip: str, margins: list[float]) -> None:
     # How much of it is a hand or foot hovering just above the floor: the same split with geoms
     # farther from the floor allowed to push on it.
     for margin in margins:
-        fn = np.linalg.norm(inverse_dynamics(clip, margin)["root_force"], axis=1)
+        fn = np.linalg.norm(reference_inverse_dynamics(r["ref"], hum, contact_margin=margin).root_force, axis=1)
         print(f"root force with contacts within {100 * margin:g} cm: mean {fn.mean():.1f} N, median "
               f"{np.median(fn):.1f} N, p95 {np.percentile(fn, 95):.0f} N")
 

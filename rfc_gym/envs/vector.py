@@ -140,7 +140,7 @@ class RFCHumanoidVectorEnv(gym.vector.VectorEnv):
 
         n, ref = self.num_envs, self.reference
         self._num_frames = ref.num_frames
-        self._ref_next_hinges = proto.joint_targets  # the zero action's hinge targets (feedforward or not)
+        self._joint_targets = proto.joint_targets  # the zero action's hinge targets (feedforward or not), rad
         self._imitation = proto.reward_function()
         self.ref_index = np.zeros(n, dtype=np.int64)
         self._rngs: list[np.random.Generator | None] = [None] * n
@@ -374,7 +374,7 @@ class RFCHumanoidVectorEnv(gym.vector.VectorEnv):
 
     def _step_chunk(self, rows: np.ndarray) -> None:
         """Everything per env of one step (the same calls, in the same order, as the single env)."""
-        hinges, actions, details = self._ref_next_hinges, self._actions, self.vector_info_details
+        hinges, actions, details = self._joint_targets, self._actions, self.vector_info_details
         reward, xquat, vec, root_z, obs = self._imitation, self._xquat, self._reward_vec, self._root_z, self._last_obs
         proto = self._proto
         body_pos = proto.reference.body_pos if proto.termination_distance is not None else None

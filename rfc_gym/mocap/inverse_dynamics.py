@@ -42,8 +42,6 @@ class InverseDynamics:
     :ivar hinge_torque: (T, nj) joint torques the motion needs after the floor's share, N·m.
     :ivar root_force: (T, 3) residual force on the root the floor cannot supply, world frame, N.
     :ivar root_torque: (T, 3) residual torque on the root, world frame, N·m.
-    :ivar root_torque_local: (T, 3) the same torque in the root body's frame (the free joint's
-        rotational dofs), N·m.
     :ivar contact_force: (T, 3) total floor force on the body, world frame, N.
     :ivar weight: the body's weight m·g, N.
     """
@@ -51,7 +49,6 @@ class InverseDynamics:
     hinge_torque: np.ndarray
     root_force: np.ndarray
     root_torque: np.ndarray
-    root_torque_local: np.ndarray
     contact_force: np.ndarray
     weight: float
 
@@ -127,7 +124,6 @@ def reference_inverse_dynamics(
     tau = np.empty((T, humanoid.num_hinges))
     root_f = np.empty((T, 3))
     root_t = np.empty((T, 3))
-    root_tl = np.empty((T, 3))
     contact = np.empty((T, 3))
     no_contact = int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
     for t in range(T):
@@ -144,7 +140,6 @@ def reference_inverse_dynamics(
         f = need - J @ lam
         tau[t] = f[6:]
         root_f[t] = f[0:3]  # the free joint's translational dofs are world-frame
-        root_tl[t] = f[3:6]  # its rotational dofs are root-local
-        root_t[t] = d.xmat[1].reshape(3, 3) @ f[3:6]
+        root_t[t] = d.xmat[1].reshape(3, 3) @ f[3:6]  # its rotational dofs are root-local
         contact[t] = lam @ dirs if lam.size else 0.0
-    return InverseDynamics(tau, root_f, root_t, root_tl, contact, float(mujoco.mj_getTotalmass(m)) * 9.81)
+    return InverseDynamics(tau, root_f, root_t, contact, float(mujoco.mj_getTotalmass(m)) * 9.81)
