@@ -157,3 +157,15 @@ variants:
         - rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty: {weight: 0.1, start: 1000000, ramp_end: 2250000}
         - rfc_gym.sb3.callbacks.RFCTensorboardCallback
         - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
+  # ff_meanreg_ramp with the torque components' penalty at a tenth of the force's: the reference's
+  # root wrench is almost all angular (inverse dynamics with a cheap root torque: 1.4 N / 74 N.m,
+  # against 35 N / 44 N.m at equal cost), so the policy may take its help as torque and leave the
+  # linear momentum to the floor (twelfth session).
+  - name: ff_forcereg_ramp
+    env: RFCHumanoid-Implicit-v0
+    env_kwargs: {feedforward: true}
+    recipe:
+      callback:
+        - rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty: {weight: 0.1, start: 1000000, ramp_end: 2250000, torque_weight: 0.1}
+        - rfc_gym.sb3.callbacks.RFCTensorboardCallback
+        - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}

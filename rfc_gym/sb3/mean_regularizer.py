@@ -57,10 +57,20 @@ class ResidualMeanPenalty(BaseCallback):
     :param start: samples (training timesteps) before which the penalty is off.
     :param ramp_end: samples at which the weight reaches ``weight``, rising linearly from 0 at
         ``start`` (None: the full weight from ``start`` on).
+    :param torque_weight: factor on the torque components' weight (1: the paper's ``‖η‖²`` over
+        force and torque alike). Below 1 the policy is pushed to take the help it needs as torque
+        rather than force: the cartwheel's reference needs almost no root force once the root
+        torque is free (inverse dynamics: 1.4 N with 74 N·m, against 35 N with 44 N·m when both
+        cost the same; BENCHMARKS.md "Twelfth session").
     """
 
     def __init__(
-        self, weight: float = DEFAULT_W_REG, start: float = 0.0, ramp_end: float | None = None, verbose: int = 0
+        self,
+        weight: float = DEFAULT_W_REG,
+        start: float = 0.0,
+        ramp_end: float | None = None,
+        torque_weight: float = 1.0,
+        verbose: int = 0,
     ) -> None:
         super().__init__(verbose)
         if not (math.isfinite(weight) and weight >= 0):
@@ -70,8 +80,14 @@ class ResidualMeanPenalty(BaseCallback):
         self.start, self.ramp_end = check_window(
             "ResidualMeanPenalty", start, start if ramp_end is None else ramp_end, ("start", "ramp_end")
         )
+        if not (math.isfinite(torque_weight) and torque_weight >= 0):
+            raise ValueError(
+                f"ResidualMeanPenalty: torque_weight must be a finite factor >= 0, got {torque_weight!r}."
+            )
         self.weight = float(weight)
+        self.torque_weight = float(torque_weight)
         self._indices: th.Tensor | None = None
+        self._factors: th.Tensor | None = None
         self._k = DEFAULT_K_R
 
     def weight_at(self, samples: float) -> float:
@@ -88,7 +104,11 @@ class ResidualMeanPenalty(BaseCallback):
                 "ResidualMeanPenalty needs a policy with set_mean_penalty (rfc_gym.sb3.policy.RFCPolicy); "
                 f"{type(policy).__name__} has none."
             )
-        self._indices = th.as_tensor(residual_wrench_indices(mode, num_joint, num_bodies))
+        indices = residual_wrench_indices(mode, num_joint, num_bodies)
+        self._indices = th.as_tensor(indices)
+        # Wrench components come in groups of six, force (N) then torque (N·m), in both modes.
+        is_torque = (np.arange(len(indices)) % 6) >= 3
+        self._factors = th.as_tensor(np.where(is_torque, self.torque_weight, 1.0), dtype=th.float32)
         env = find_vec_regularizer(self.training_env)
         # The regulariser's own k when it is a vector wrapper; the paper's otherwise.
         if mode == "implicit":
@@ -114,7 +134,7 @@ class ResidualMeanPenalty(BaseCallback):
         advantage_std = max(float(np.std(self.model.rollout_buffer.advantages)), _MIN_ADVANTAGE_STD)
         # Per action unit²: k (scale / 100)² turns the action into the paper's η.
         coef = weight * self._k * (scale / PAPER_WRENCH_UNIT) ** 2 / advantage_std
-        policy.set_mean_penalty(self._indices, th.full((len(self._indices),), coef))
+        policy.set_mean_penalty(self._indices, coef * self._factors)
         self.logger.record("rfc/mean_penalty_coef", coef)
 
     def _on_training_end(self) -> None:
