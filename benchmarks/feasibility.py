@@ -13,7 +13,9 @@ provide. Printed per clip:
   ``residual_force_total_n``), median and 95th percentile, the force as a multiple of the body's
   weight m·g (N, N·m);
 * the root force again with geoms up to 2, 3 and 5 cm above the floor allowed to push on it
-  (``--margins``): how much of it is a hand or foot hovering just above its support.
+  (``--margins``): how much of it is a hand or foot hovering just above its support;
+* the root wrench when root torque costs a tenth of root force (``--torque-cost``): the least
+  root force the clip needs, i.e. how much of the residual could be a torque instead.
 
 Where the root wrench is a large part of m·g in most frames, the clip is not reachable with joint
 torques alone on this body (the contacts cannot supply it); that is what RFC's residual is for.
@@ -55,7 +57,7 @@ def inverse_dynamics(clip: str) -> dict:
             "root_torque": r.root_torque, "weight": r.weight}
 
 
-def report(clip: str, margins: list[float]) -> None:
+def report(clip: str, margins: list[float], torque_cost: float) -> None:
     r = inverse_dynamics(clip)
     hum, tau = r["hum"], r["tau"]
     limit = hum.torque_limit
@@ -79,6 +81,10 @@ def report(clip: str, margins: list[float]) -> None:
         fn = np.linalg.norm(reference_inverse_dynamics(r["ref"], hum, contact_margin=margin).root_force, axis=1)
         print(f"root force with contacts within {100 * margin:g} cm: mean {fn.mean():.1f} N, median "
               f"{np.median(fn):.1f} N, p95 {np.percentile(fn, 95):.0f} N")
+    cheap = reference_inverse_dynamics(r["ref"], hum, torque_cost=torque_cost)
+    fn, tn = (np.linalg.norm(v, axis=1) for v in (cheap.root_force, cheap.root_torque))
+    print(f"root wrench with root torque at {torque_cost:g}x the cost of force: force mean {fn.mean():.1f} N, "
+          f"median {np.median(fn):.1f} N; torque mean {tn.mean():.1f} N·m")
 
 
 def main() -> None:
@@ -86,9 +92,11 @@ def main() -> None:
     p.add_argument("--clips", nargs="*", default=list(CLIPS))
     p.add_argument("--margins", nargs="*", type=float, default=[0.02, 0.03, 0.05],
                    help=f"other contact margins (m) to report the root force at (default margin {CONTACT_MARGIN} m)")
+    p.add_argument("--torque-cost", type=float, default=0.1,
+                   help="relative cost of root torque (N·m) against root force (N) for the last line (default 0.1)")
     args = p.parse_args()
     for clip in args.clips:
-        report(clip, args.margins)
+        report(clip, args.margins, args.torque_cost)
 
 
 if __name__ == "__main__":

@@ -54,6 +54,32 @@ def test_a_hand_just_above_the_floor_is_a_contact(references, humanoid08):
     assert np.linalg.norm(r.root_force[40]) < 0.1 * r.weight
 
 
+def test_cheap_root_torque_leaves_the_linear_momentum_to_the_floor(references, humanoid08):
+    """torque_cost moves the root's share between force and torque, never the total: the floor's
+    force plus the root force is the same at any cost (m·a_com − m·g, which no split changes).
+    At a small cost the cartwheel's frames on a hand or foot need (almost) no root force, and the
+    backflip's flight frames, with nothing to push on, need the same root force at any cost."""
+    for clip in ("cartwheel", "backflip"):
+        equal = reference_inverse_dynamics(references[clip], humanoid08)
+        cheap = reference_inverse_dynamics(references[clip], humanoid08, torque_cost=0.01)
+        w = equal.weight
+        np.testing.assert_allclose(cheap.root_force + cheap.contact_force,
+                                   equal.root_force + equal.contact_force, atol=1e-6 * w)
+        if clip == "cartwheel":  # always on a hand or a foot
+            on_floor = cheap.contact_force[:, 2] > 0.2 * w
+            assert on_floor.all()
+            # (frame 34 asks more sideways push of the hand than its friction pyramid gives: 70 N stay)
+            cheap_f = np.linalg.norm(cheap.root_force, axis=1)
+            assert (cheap_f < 0.01 * w).mean() > 0.95
+            assert cheap_f.mean() < 0.1 * np.linalg.norm(equal.root_force, axis=1).mean()
+        else:
+            airborne = np.linalg.norm(equal.contact_force, axis=1) == 0.0
+            assert airborne.sum() > 5
+            np.testing.assert_allclose(cheap.root_force[airborne], equal.root_force[airborne], atol=1e-9 * w)
+    with pytest.raises(ValueError, match="torque_cost"):
+        reference_inverse_dynamics(references["cartwheel"], humanoid08, torque_cost=0.0)
+
+
 def test_the_forces_reproduce_the_reference_acceleration_in_flight(references, humanoid08):
     """In the backflip's flight frames (no floor contact) forward dynamics, driven by the returned
     root wrench (applied in the world frame at the root's centre of mass) and hinge torques,

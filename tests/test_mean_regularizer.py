@@ -78,7 +78,8 @@ def test_the_weight_is_off_then_ramps_linearly_then_holds():
 
 
 @pytest.mark.parametrize("kwargs", [{"weight": -0.1}, {"weight": float("nan")}, {"start": -1.0},
-                                    {"start": 2e6, "ramp_end": 1e6}])
+                                    {"start": 2e6, "ramp_end": 1e6}, {"torque_weight": -1.0},
+                                    {"torque_weight": float("inf")}])
 def test_the_callback_refuses_bad_settings(kwargs):
     with pytest.raises(ValueError, match="ResidualMeanPenalty"):
         ResidualMeanPenalty(**kwargs)
@@ -107,15 +108,16 @@ class _Capture(BaseCallback):
         return True
 
 
-def _run(tmp_path, weight: float, start: float = 0.0, timesteps: int = 96):
+def _run(tmp_path, weight: float, start: float = 0.0, timesteps: int = 96, torque_weight: float = 1.0):
     from rfc_gym.sb3.train import train
     from tests.conftest import tiny_train_config
 
     nj = gym.make("RFCHumanoid-Implicit-v0", clip="cartwheel").unwrapped.num_joint_actions
     capture = _Capture(nj)
-    cfg = tiny_train_config(tmp_path / f"run-{weight}-{start}", timesteps=timesteps, eval_every=0,
+    penalty = ResidualMeanPenalty(weight=weight, start=start, torque_weight=torque_weight)
+    cfg = tiny_train_config(tmp_path / f"run-{weight}-{start}-{torque_weight}", timesteps=timesteps, eval_every=0,
                             env_kwargs={"residual_scale": 1000, "residual_bound": 1},
-                            extra_callbacks=[ResidualMeanPenalty(weight=weight, start=start), capture])
+                            extra_callbacks=[penalty, capture])
     result = train(cfg)
     return capture.rollouts, result
 
@@ -130,6 +132,15 @@ def test_train_sets_the_coefficient_from_the_unit_and_the_advantages(tmp_path):
     for _, coef, adv_std, _ in rollouts[1:]:
         assert coef is not None and coef.shape == (6,)
         np.testing.assert_allclose(coef.numpy(), 0.1 * 1.0 * 10.0 ** 2 / adv_std, rtol=1e-5)
+
+
+def test_torque_weight_scales_only_the_torque_components(tmp_path):
+    """Implicit's wrench is (force, torque) in the heading frame: with torque_weight 0.1 the last
+    three of the six coefficients are a tenth of the first three, which keep the full weight."""
+    rollouts, _ = _run(tmp_path, weight=0.1, timesteps=64, torque_weight=0.1)
+    for _, coef, adv_std, _ in rollouts:
+        full = 0.1 * 1.0 * 10.0 ** 2 / adv_std
+        np.testing.assert_allclose(coef.numpy(), [full] * 3 + [0.1 * full] * 3, rtol=1e-5)
 
 
 def test_a_heavy_penalty_drives_the_mean_residual_to_zero(tmp_path):

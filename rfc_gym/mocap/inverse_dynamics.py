@@ -9,6 +9,13 @@ free joint's six rows are found by non-negative least squares on the pyramid edg
 on the free joint is the *root wrench* no joint can produce (what a residual force would have to
 supply); the hinge rows minus the contacts' share are the joint torques the clip needs.
 
+The least squares weighs a newton of root force against a newton-metre of root torque
+(``torque_cost`` = 1: equal). A small ``torque_cost`` asks for the wrench with the least root
+*force*: the contacts then supply all the linear momentum they can, and what the root still needs
+is torque (angular momentum the contact points cannot give), which tells a clip whose residual
+could be a torque (the cartwheel: 1.4 N with 74 N·m at cost 0.1) from one whose centre of mass
+leaves its contacts' reach (the backflip's flight: 207 N whatever the cost).
+
 MuJoCo's own ``mj_inverse`` with contacts would compute contact forces from the soft-contact
 model's penetration, which a kinematic reference does not have (every standing frame would then
 need its full weight as residual): hence the least-squares split.
@@ -102,14 +109,22 @@ def _floor_contact_basis(m: mujoco.MjModel, d: mujoco.MjData, friction: float) -
 
 
 def reference_inverse_dynamics(
-    reference: ReferenceMotion, humanoid: Humanoid, contact_margin: float = CONTACT_MARGIN
+    reference: ReferenceMotion,
+    humanoid: Humanoid,
+    contact_margin: float = CONTACT_MARGIN,
+    torque_cost: float = 1.0,
 ) -> InverseDynamics:
     """The forces ``reference`` needs on ``humanoid`` (see the module docstring).
 
     :param humanoid: the body the reference was computed for (``build_humanoid``); its model is
         copied (the contact margin is changed on the copy only).
     :param contact_margin: distance (m) within which a geom counts as touching the floor.
+    :param torque_cost: weight of the root torque's rows (N·m) against the root force's (N) in the
+        least squares (see the module docstring); > 0.
     """
+    if not (np.isfinite(torque_cost) and torque_cost > 0):
+        raise ValueError(f"torque_cost must be a finite weight > 0, got {torque_cost!r}.")
+    row_weight = np.array([1.0, 1.0, 1.0, torque_cost, torque_cost, torque_cost])
     m = copy.deepcopy(humanoid.model)
     m.geom_margin[:] = contact_margin
     # MuJoCo's midphase tests a multi-geom body by bounding boxes made when the model was
@@ -136,7 +151,7 @@ def reference_inverse_dynamics(
         mujoco.mj_inverse(m, d)
         m.opt.disableflags &= ~no_contact
         need = d.qfrc_inverse.copy()  # M·q̈ + c
-        lam = nnls(J[:6], need[:6]) if J.shape[1] else np.zeros(0)
+        lam = nnls(row_weight[:, None] * J[:6], row_weight * need[:6]) if J.shape[1] else np.zeros(0)
         f = need - J @ lam
         tau[t] = f[6:]
         root_f[t] = f[0:3]  # the free joint's translational dofs are world-frame
