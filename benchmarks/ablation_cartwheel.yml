@@ -169,3 +169,16 @@ variants:
         - rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty: {weight: 0.1, start: 1000000, ramp_end: 2250000, torque_weight: 0.1}
         - rfc_gym.sb3.callbacks.RFCTensorboardCallback
         - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
+  # ff_forcereg_ramp with the residual's exploration noise annealed while the penalty comes in
+  # (100 N -> 30 N per axis over the same 1.0-2.25 M samples): 100 N of random force per step
+  # scatters the body by ~0.5 m/s over a cartwheel, which only the residual can correct; under the
+  # penalty that correction is what the policy gives up.
+  - name: ff_forcereg_quiet
+    env: RFCHumanoid-Implicit-v0
+    env_kwargs: {feedforward: true}
+    recipe:
+      callback:
+        - rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty: {weight: 0.1, start: 1000000, ramp_end: 2250000, torque_weight: 0.1}
+        - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 0.1, end_std: 0.03, anneal_start: 1000000, anneal_end: 2250000}
+        - rfc_gym.sb3.callbacks.RFCTensorboardCallback
+        - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
