@@ -10,11 +10,14 @@
 # episodes), explicit5_limb10 (the RFC-Explicit entry of zoo_configs/ppo.yml since then).
 # Tenth session (2026-12-21): explicit5_limb10 resumed to 5 M, anchor 1.75 M and jointscale1
 # 1.5 M (stopped: no change in the residual), meanreg_late. scale_curriculum, jointscale2 not run.
-# Eleventh session (2026-12-22): feedforward 2 M, ff_meanreg_ramp 3 M. Since then every entry of
-# zoo_configs/ppo.yml has feedforward: true, so the variants above that inherit the entry (all but
-# those with a preset) now train WITH feedforward; they were measured without it (the entry as of
-# commit ab44776), and benchmarks/learn.py refuses to resume such a run folder under the changed
-# recipe (its ppo.yml differs).
+# Eleventh session (2026-12-22): feedforward 2 M, ff_meanreg_ramp 3 M. Twelfth session
+# (2026-12-22): ff_forcereg_ramp 3 M, ff_forcereg_quiet 5 M (the default recipe since then).
+# The Implicit entry of zoo_configs/ppo.yml has changed under these variants (feedforward from the
+# eleventh session, the mean-residual penalty and noise schedule from the twelfth), so each
+# variant measured before names the recipe it was measured with: preset ff (the eleventh
+# session's default: the entry without the penalty and schedule), plus feedforward: false for those
+# measured before feedforward (the entry as of commit ab44776). A run folder started under an
+# older form of a variant's recipe is refused by benchmarks/learn.py (its ppo.yml differs).
 clip: cartwheel
 timesteps: 5000000
 seeds: [0]
@@ -94,6 +97,8 @@ variants:
         - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
   - name: meanreg
     env: RFCHumanoid-Implicit-v0
+    preset: ff
+    env_kwargs: {feedforward: false}
     recipe:
       callback:
         - rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty: {weight: 0.1}
@@ -101,6 +106,8 @@ variants:
         - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
   - name: meanreg_late
     env: RFCHumanoid-Implicit-v0
+    preset: ff
+    env_kwargs: {feedforward: false}
     recipe:
       callback:
         - rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty: {weight: 0.1, start: 1000000}
@@ -108,6 +115,8 @@ variants:
         - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
   - name: meanreg_ramp
     env: RFCHumanoid-Implicit-v0
+    preset: ff
+    env_kwargs: {feedforward: false}
     recipe:
       callback:
         - rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty: {weight: 0.1, start: 1500000, ramp_end: 4000000}
@@ -125,27 +134,32 @@ variants:
   # and hands do not slide; rfc_gym.mocap.anchoring): the pose relative to the root is unchanged.
   - name: anchor
     env: RFCHumanoid-Implicit-v0
-    env_kwargs: {anchor_root: true}
+    preset: ff
+    env_kwargs: {feedforward: false, anchor_root: true}
   # The default recipe with twice the joint action's reach: PD target = next reference angle +
   # 1.0 rad x action, so the fixed std 0.1 explores 0.1 rad per joint (the original's a_scale is 1
   # or 5 rad per unit, i.e. 0.1-0.5 rad of exploration; ours was 0.05 rad).
   - name: jointscale1
     env: RFCHumanoid-Implicit-v0
-    env_kwargs: {reference_target_scale: 1.0}
+    preset: ff
+    env_kwargs: {feedforward: false, reference_target_scale: 1.0}
   - name: jointscale2
     env: RFCHumanoid-Implicit-v0
-    env_kwargs: {reference_target_scale: 2.0}
-  # The default recipe as it stands (the RFCHumanoid-Implicit-v0 entry of zoo_configs/ppo.yml),
-  # for other seeds' time to imitation.
+    preset: ff
+    env_kwargs: {feedforward: false, reference_target_scale: 2.0}
+  # The tenth session's default recipe (kd = 0.1 kp, no feedforward), for other seeds' time to
+  # imitation (benchmarks/results/default-s1, -s2).
   - name: default
     env: RFCHumanoid-Implicit-v0
+    preset: ff
+    env_kwargs: {feedforward: false}
   # The default recipe with feedforward PD targets (eleventh session): the zero action's target
   # makes each servo give the reference's inverse-dynamics torque instead of dragging behind it
   # (rfc_gym.envs.control.feedforward_targets). Zero action from frame 0: root-relative error at
   # frame 10 13 mm against 42 mm, 60 steps before the fall against 53.
   - name: feedforward
     env: RFCHumanoid-Implicit-v0
-    env_kwargs: {feedforward: true}
+    preset: ff
   # feedforward, then the regulariser on the policy's mean residual at the paper's weight, ramped
   # in over 1.0-2.25 M samples (by 1.0 M feedforward tracks at root-relative 37 mm / global 207 mm
   # with 53 N): whether the joints, now given the reference's torques, can take over.
@@ -180,5 +194,17 @@ variants:
       callback:
         - rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty: {weight: 0.1, start: 1000000, ramp_end: 2250000, torque_weight: 0.1}
         - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 0.1, end_std: 0.03, anneal_start: 1000000, anneal_end: 2250000}
+        - rfc_gym.sb3.callbacks.RFCTensorboardCallback
+        - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
+  # ff_forcereg_quiet (the default recipe since the twelfth session) with three times the penalty's
+  # weight (the torque's effective weight kept at 0.01) and both schedules half a million samples
+  # earlier and shorter (0.5-1.5 M): whether the residual reaches the original's 20.6 N with the
+  # tracking within 3-3.5 M samples.
+  - name: ff_forcereg_quiet_early3
+    env: RFCHumanoid-Implicit-v0
+    recipe:
+      callback:
+        - rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty: {weight: 0.3, start: 500000, ramp_end: 1500000, torque_weight: 0.033}
+        - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 0.1, end_std: 0.03, anneal_start: 500000, anneal_end: 1500000}
         - rfc_gym.sb3.callbacks.RFCTensorboardCallback
         - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}

@@ -55,15 +55,24 @@ def test_rfc_gym_train_reads_the_same_file():
     assert hp.recipe_callbacks == [("rfc_gym.sb3.exploration.ResidualStdSchedule", {
         "start_std": 0.01, "end_std": 0.01, "anneal_start": 0, "anneal_end": 0,
         "bodies": ["lfoot", "rfoot", "lwrist", "rwrist"]})]
-    # Implicit: x1000 in a +-1 Box under the fixed std 0.1 (100 N of residual noise), no schedule,
-    # kd = 0.1 kp, feedforward; preset scale1000 is the seventh session's: the paper's kd = 0.2 kp
-    # (the env default), no feedforward.
+    # Implicit: x1000 in a +-1 Box under the fixed std 0.1 (100 N of residual noise) until 1 M
+    # samples, then the mean-residual penalty (torque at a tenth) and the noise down to 30 N by
+    # 2.25 M; kd = 0.1 kp, feedforward. Preset ff is the eleventh session's (no penalty, no
+    # schedule); scale1000 the seventh's: the paper's kd = 0.2 kp (the env default), no feedforward.
     implicit = load_hyperparams("RFCHumanoid-Implicit-v0")
     assert implicit.env_kwargs == {"residual_scale": 1000, "residual_bound": 1, "kd_ratio": 0.1, "feedforward": True}
-    assert implicit.recipe_callbacks == []
-    shipped = load_hyperparams("RFCHumanoid-Implicit-v0", preset="scale1000")  # models/cartwheel-implicit's recipe
-    assert shipped.env_kwargs == {"residual_scale": 1000, "residual_bound": 1} and shipped.recipe_callbacks == []
-    assert shipped.ppo_kwargs == implicit.ppo_kwargs and shipped.wrappers == implicit.wrappers
+    assert implicit.recipe_callbacks == [
+        ("rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty",
+         {"weight": 0.1, "start": 1_000_000, "ramp_end": 2_250_000, "torque_weight": 0.1}),
+        ("rfc_gym.sb3.exploration.ResidualStdSchedule",
+         {"start_std": 0.1, "end_std": 0.03, "anneal_start": 1_000_000, "anneal_end": 2_250_000}),
+    ]
+    ff = load_hyperparams("RFCHumanoid-Implicit-v0", preset="ff")  # models/backflip-implicit's recipe
+    assert ff.env_kwargs == implicit.env_kwargs and ff.recipe_callbacks == []
+    assert ff.ppo_kwargs == implicit.ppo_kwargs and ff.wrappers == implicit.wrappers
+    scale1000 = load_hyperparams("RFCHumanoid-Implicit-v0", preset="scale1000")
+    assert scale1000.env_kwargs == {"residual_scale": 1000, "residual_bound": 1} and scale1000.recipe_callbacks == []
+    assert scale1000.ppo_kwargs == implicit.ppo_kwargs and scale1000.wrappers == implicit.wrappers
     anneal = load_hyperparams("RFCHumanoid-Implicit-v0", preset="anneal")
     assert anneal.env_kwargs == {} and anneal.recipe_callbacks == [
         ("rfc_gym.sb3.exploration.ResidualStdSchedule", {"start_std": 1.0, "end_std": 0.1, "anneal_start": 1_000_000, "anneal_end": 3_000_000})

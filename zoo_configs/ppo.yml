@@ -33,8 +33,8 @@
 # used. The entry's env_kwargs reach the env (the CLI's --clip / --env-kwarg on top) and are stored
 # in the run's manifest, from which `rfc-gym eval RUN` rebuilds the same env. RL Zoo reads only the
 # entry named exactly like --env: to train a preset there, copy it into a file of its own under
-# the env id (-conf that file). Presets defined here: scale1000 (the default with kd 0.2 kp) and
-# anneal (below, measured in BENCHMARKS.md).
+# the env id (-conf that file). Presets defined here: ff (the eleventh session's default), scale1000
+# (the seventh's) and anneal (the fifth's), each measured in BENCHMARKS.md.
 # Periodic evaluation (frame 0, completion, MPJPE, residual; OUT/evaluations.jsonl): rfc-gym
 # train runs it every 5 iterations (--eval-every); RL Zoo runs it from the entry's callback list
 # below (it reads the env id and clip from the training env; evaluations.jsonl goes to the
@@ -86,17 +86,39 @@ RFCHumanoid-Implicit-v0: &rfc_ppo
   # against 79 mm) but first completes at 3.75 M samples (without it: 1.75 M).
   # RL Zoo: --env-kwargs REPLACES this mapping, so give these four with the clip there.
   env_kwargs: {residual_scale: 1000, residual_bound: 1, kd_ratio: 0.1, feedforward: true}
-  # (&no_anneal: the callback list without a residual exploration schedule, reused below.)
-  callback: &no_anneal
+  # The residual is made small in two steps once the tracking is learnt (twelfth session,
+  # BENCHMARKS.md): from 1.0 M samples, ramped in by 2.25 M, each PPO update also penalises the
+  # policy's MEAN residual at the paper's weight w_reg = 0.1 (ResidualMeanPenalty; the 100 N of
+  # exploration noise saturates the sampled r_reg), with the torque components at a tenth of the
+  # force's (the cartwheel's reference needs almost no root force once root torque is allowed:
+  # inverse dynamics 1.4 N with 74 N.m), and over the same window the residual's exploration noise
+  # falls from 100 N to 30 N per axis (ResidualStdSchedule, geometric), which would otherwise
+  # scatter the body by ~0.5 m/s over a cartwheel. Cartwheel, seed 0: at 3.0 M samples root-
+  # relative 22.8 mm, global 120 mm, 33.9 N, where the penalty alone (noise kept at 100 N) gave
+  # 43.9 / 270 mm / 18.2 N and neither (the eleventh session's default, preset ff) 34.5 / 140 mm /
+  # 80.5 N at 2.0 M.
+  callback:
+    - rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty: {weight: 0.1, start: 1000000, ramp_end: 2250000, torque_weight: 0.1}
+    - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 0.1, end_std: 0.03, anneal_start: 1000000, anneal_end: 2250000}
     - rfc_gym.sb3.callbacks.RFCTensorboardCallback
     - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
 
-# The seventh session's default: the default recipe with the paper's damping kd = 0.2 kp, under
-# which the shipped cartwheel policy and the sixth and seventh sessions' runs were measured:
+# The eleventh session's default: feedforward, kd = 0.1 kp, 100 N of residual noise throughout and
+# no penalty on the mean residual; models/backflip-implicit was trained with it:
+#   rfc-gym train --env RFCHumanoid-Implicit-v0 --clip backflip --preset ff --timesteps 5000000
+RFCHumanoid-Implicit-v0-ff:
+  <<: *rfc_ppo
+  callback: &plain_callbacks
+    - rfc_gym.sb3.callbacks.RFCTensorboardCallback
+    - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
+
+# The seventh session's default: 100 N of residual noise throughout, the paper's damping
+# kd = 0.2 kp and no feedforward, under which the sixth and seventh sessions' runs were measured:
 #   rfc-gym train --env RFCHumanoid-Implicit-v0 --clip cartwheel --preset scale1000 --timesteps 5000000
 RFCHumanoid-Implicit-v0-scale1000:
   <<: *rfc_ppo
   env_kwargs: {residual_scale: 1000, residual_bound: 1}
+  callback: *plain_callbacks
 
 # The fifth session's default: the env's x100 unit, the residual wrench exploring with std 1.0
 # (100 N) for 1 M samples, then annealed to the paper's 0.1 (10 N) by 3 M (rfc_gym.sb3.exploration;
@@ -127,9 +149,10 @@ RFCHumanoid-NoResidual-v0:
   <<: *rfc_ppo
   # No residual force, so nothing to regularise and no residual unit to choose; the same joint
   # damping and feedforward targets as the Implicit entry, so the baseline differs only by the
-  # residual.
+  # residual (no residual, so no penalty or noise schedule for it either).
   env_wrapper: null
   env_kwargs: {kd_ratio: 0.1, feedforward: true}
+  callback: *plain_callbacks
 
 # Extended motion synthesis (RFC supplement): the humanoid tracks motion that the CVAE kinematic
 # policy proposes from the humanoid's own past (rfc_gym.wrappers.kinematic_targets; 30 s episodes).
@@ -145,4 +168,6 @@ RFCHumanoid-NoResidual-v0:
 #       --env-kwargs cvae_model:"'DIR'" clip:"'cartwheel'" residual_scale:1000 residual_bound:1 kd_ratio:0.1 feedforward:True
 RFCHumanoidSynthesis-Implicit-v0:
   <<: *rfc_ppo
+  # (the residual's penalty and noise schedule of the Implicit entry are not measured on synthesis)
+  callback: *plain_callbacks
   n_timesteps: !!float 1.5e8
