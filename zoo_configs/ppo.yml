@@ -93,10 +93,11 @@ RFCHumanoid-Implicit-v0: &rfc_ppo
   # force's (the cartwheel's reference needs almost no root force once root torque is allowed:
   # inverse dynamics 1.4 N with 74 N.m), and over the same window the residual's exploration noise
   # falls from 100 N to 30 N per axis (ResidualStdSchedule, geometric), which would otherwise
-  # scatter the body by ~0.5 m/s over a cartwheel. Cartwheel, seed 0: at 3.0 M samples root-
-  # relative 22.8 mm, global 120 mm, 33.9 N, where the penalty alone (noise kept at 100 N) gave
-  # 43.9 / 270 mm / 18.2 N and neither (the eleventh session's default, preset ff) 34.5 / 140 mm /
-  # 80.5 N at 2.0 M.
+  # scatter the body by ~0.5 m/s over a cartwheel. Cartwheel, seed 0 (models/cartwheel-implicit):
+  # completes and root-relative <= 60 mm at 0.25 M samples, global <= 223 mm at 1.25 M; at 3.0 M
+  # 22.8 / 120 mm with 33.9 N, at 5.0 M 21.5 / 127 mm with 22.9 N (the original: 60 / 223 mm,
+  # 20.6 N), where the penalty alone (noise kept at 100 N) gave 43.9 / 270 mm / 18.2 N at 3.0 M and
+  # neither (the eleventh session's default, preset ff) 34.5 / 140 mm / 80.5 N at 2.0 M.
   callback:
     - rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty: {weight: 0.1, start: 1000000, ramp_end: 2250000, torque_weight: 0.1}
     - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 0.1, end_std: 0.03, anneal_start: 1000000, anneal_end: 2250000}
