@@ -18,7 +18,8 @@ also minimises ``w · k ‖η(μ(s))‖²`` per sample (``μ``: the policy's mea
 regulariser's ``k_r`` or ``k_f``), the regulariser's exponent at the mean. It is a per-step cost in
 reward units: SB3 normalises each mini-batch's advantages to unit std, so the term is divided by
 the std of the rollout's advantages (reward units), and ``w = w_reg = 0.1`` gives it the weight
-the paper's ``w_reg · r_reg ≈ w_reg (1 − k ‖η‖²)`` has near zero residual. Its gradient is
+the paper's ``w_reg · r_reg ≈ w_reg (1 − k ‖η‖²)`` has near zero residual (``torque_weight``
+scales the torque components' share of ``‖η‖²``; 1, the default, is the paper's). Its gradient is
 deterministic and grows with the residual, where ``exp`` flattens out, so a residual that buys no
 tracking is driven back to zero while one the tracking needs stays if it is worth more than its
 cost. The sampled ``w_reg · r_reg`` reward stays as it is.
