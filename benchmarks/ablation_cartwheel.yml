@@ -11,7 +11,8 @@
 # Tenth session (2026-12-21): explicit5_limb10 resumed to 5 M, anchor 1.75 M and jointscale1
 # 1.5 M (stopped: no change in the residual), meanreg_late. scale_curriculum, jointscale2 not run.
 # Eleventh session (2026-12-22): feedforward 2 M, ff_meanreg_ramp 3 M. Twelfth session
-# (2026-12-22): ff_forcereg_ramp 3 M, ff_forcereg_quiet 5 M (the default recipe since then).
+# (2026-12-22): ff_forcereg_ramp 3 M, ff_forcereg_quiet 5 M, ff_forcereg_quiet_early3 3.25 M (the
+# default recipe since then: it met every threshold of target 1 at 2.25 M samples).
 # The Implicit entry of zoo_configs/ppo.yml has changed under these variants (feedforward from the
 # eleventh session, the mean-residual penalty and noise schedule from the twelfth), so each
 # variant measured before names the recipe it was measured with: preset ff (the eleventh
@@ -196,7 +197,7 @@ variants:
         - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 0.1, end_std: 0.03, anneal_start: 1000000, anneal_end: 2250000}
         - rfc_gym.sb3.callbacks.RFCTensorboardCallback
         - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
-  # ff_forcereg_quiet (the default recipe since the twelfth session) with three times the penalty's
+  # ff_forcereg_quiet with three times the penalty's
   # weight (the torque's effective weight kept at 0.01) and both schedules half a million samples
   # earlier and shorter (0.5-1.5 M): whether the residual reaches the original's 20.6 N with the
   # tracking within 3-3.5 M samples.

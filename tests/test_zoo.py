@@ -55,17 +55,17 @@ def test_rfc_gym_train_reads_the_same_file():
     assert hp.recipe_callbacks == [("rfc_gym.sb3.exploration.ResidualStdSchedule", {
         "start_std": 0.01, "end_std": 0.01, "anneal_start": 0, "anneal_end": 0,
         "bodies": ["lfoot", "rfoot", "lwrist", "rwrist"]})]
-    # Implicit: x1000 in a +-1 Box under the fixed std 0.1 (100 N of residual noise) until 1 M
-    # samples, then the mean-residual penalty (torque at a tenth) and the noise down to 30 N by
-    # 2.25 M; kd = 0.1 kp, feedforward. Preset ff is the eleventh session's (no penalty, no
+    # Implicit: x1000 in a +-1 Box under the fixed std 0.1 (100 N of residual noise) until 0.5 M
+    # samples, then the mean-residual penalty (weight 0.3, torque at 0.033 of it) and the noise
+    # down to 30 N by 1.5 M; kd = 0.1 kp, feedforward. Preset ff is the eleventh session's (no penalty, no
     # schedule); scale1000 the seventh's: the paper's kd = 0.2 kp (the env default), no feedforward.
     implicit = load_hyperparams("RFCHumanoid-Implicit-v0")
     assert implicit.env_kwargs == {"residual_scale": 1000, "residual_bound": 1, "kd_ratio": 0.1, "feedforward": True}
     assert implicit.recipe_callbacks == [
         ("rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty",
-         {"weight": 0.1, "start": 1_000_000, "ramp_end": 2_250_000, "torque_weight": 0.1}),
+         {"weight": 0.3, "start": 500_000, "ramp_end": 1_500_000, "torque_weight": 0.033}),
         ("rfc_gym.sb3.exploration.ResidualStdSchedule",
-         {"start_std": 0.1, "end_std": 0.03, "anneal_start": 1_000_000, "anneal_end": 2_250_000}),
+         {"start_std": 0.1, "end_std": 0.03, "anneal_start": 500_000, "anneal_end": 1_500_000}),
     ]
     ff = load_hyperparams("RFCHumanoid-Implicit-v0", preset="ff")  # models/backflip-implicit's recipe
     assert ff.env_kwargs == implicit.env_kwargs and ff.recipe_callbacks == []

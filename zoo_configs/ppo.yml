@@ -86,21 +86,22 @@ RFCHumanoid-Implicit-v0: &rfc_ppo
   # against 79 mm) but first completes at 3.75 M samples (without it: 1.75 M).
   # RL Zoo: --env-kwargs REPLACES this mapping, so give these four with the clip there.
   env_kwargs: {residual_scale: 1000, residual_bound: 1, kd_ratio: 0.1, feedforward: true}
-  # The residual is made small in two steps once the tracking is learnt (twelfth session,
-  # BENCHMARKS.md): from 1.0 M samples, ramped in by 2.25 M, each PPO update also penalises the
-  # policy's MEAN residual at the paper's weight w_reg = 0.1 (ResidualMeanPenalty; the 100 N of
-  # exploration noise saturates the sampled r_reg), with the torque components at a tenth of the
-  # force's (the cartwheel's reference needs almost no root force once root torque is allowed:
-  # inverse dynamics 1.4 N with 74 N.m), and over the same window the residual's exploration noise
-  # falls from 100 N to 30 N per axis (ResidualStdSchedule, geometric), which would otherwise
-  # scatter the body by ~0.5 m/s over a cartwheel. Cartwheel, seed 0 (models/cartwheel-implicit):
-  # completes and root-relative <= 60 mm at 0.25 M samples, global <= 223 mm at 1.25 M; at 3.0 M
-  # 22.8 / 120 mm with 33.9 N, at 5.0 M 21.5 / 127 mm with 22.9 N (the original: 60 / 223 mm,
-  # 20.6 N), where the penalty alone (noise kept at 100 N) gave 43.9 / 270 mm / 18.2 N at 3.0 M and
-  # neither (the eleventh session's default, preset ff) 34.5 / 140 mm / 80.5 N at 2.0 M.
+  # The residual is made small once the tracking is learnt (twelfth session, BENCHMARKS.md): from
+  # 0.5 M samples, ramped in by 1.5 M, each PPO update also penalises the policy's MEAN residual
+  # (ResidualMeanPenalty; the 100 N of exploration noise saturates the sampled r_reg) at weight
+  # 0.3, with the torque components at 0.033 of it (the cartwheel's reference needs almost no root
+  # force once root torque is allowed: inverse dynamics 1.4 N with 74 N.m), and over the same
+  # window the residual's exploration noise falls from 100 N to 30 N per axis (ResidualStdSchedule,
+  # geometric), which would otherwise scatter the body by ~0.5 m/s over a cartwheel. Cartwheel,
+  # seed 0 (models/cartwheel-implicit): completes and root-relative <= 60 mm at 0.25 M samples, and
+  # every threshold of target 1 at 2.25 M (31 min): 30.0 / 128 mm with 12.3 N (the original:
+  # 60 / 223 mm, 20.6 N). At weight 0.1 over 1.0-2.25 M (variant ff_forcereg_quiet) the tracking
+  # held but the residual came down slowly (22.9 N at 5.0 M); with the noise kept at 100 N
+  # (ff_forcereg_ramp) the global error rose to 258-381 mm; without either (the eleventh session's
+  # default, preset ff) 34.5 / 140 mm with 80.5 N at 2.0 M.
   callback:
-    - rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty: {weight: 0.1, start: 1000000, ramp_end: 2250000, torque_weight: 0.1}
-    - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 0.1, end_std: 0.03, anneal_start: 1000000, anneal_end: 2250000}
+    - rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty: {weight: 0.3, start: 500000, ramp_end: 1500000, torque_weight: 0.033}
+    - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 0.1, end_std: 0.03, anneal_start: 500000, anneal_end: 1500000}
     - rfc_gym.sb3.callbacks.RFCTensorboardCallback
     - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
 
