@@ -57,6 +57,12 @@ def residual_wrench_indices(mode: str, num_joints: int, num_bodies: int) -> np.n
     return np.arange(0)
 
 
+def residual_wrench_is_torque(mode: str, num_joints: int, num_bodies: int) -> np.ndarray:
+    """For each index of :func:`residual_wrench_indices`: True where it is a torque component
+    (N·m), False where a force (N). Each wrench is force (3) then torque (3) in both modes."""
+    return (np.arange(len(residual_wrench_indices(mode, num_joints, num_bodies))) % 6) >= 3
+
+
 def residual_action_size(mode: str, num_bodies: int) -> int:
     if mode == "none":
         return 0

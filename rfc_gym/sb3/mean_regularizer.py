@@ -38,7 +38,7 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
-from rfc_gym.envs.residual import residual_wrench_indices
+from rfc_gym.envs.residual import residual_wrench_indices, residual_wrench_is_torque
 from rfc_gym.sb3.ramps import check_window, linear_ramp
 from rfc_gym.sb3.vec_regularizer import find_vec_regularizer, require_residual, residual_scale_of
 from rfc_gym.wrappers.residual_regularizer import DEFAULT_K_F, DEFAULT_K_R, DEFAULT_W_REG, PAPER_WRENCH_UNIT
@@ -105,10 +105,8 @@ class ResidualMeanPenalty(BaseCallback):
                 "ResidualMeanPenalty needs a policy with set_mean_penalty (rfc_gym.sb3.policy.RFCPolicy); "
                 f"{type(policy).__name__} has none."
             )
-        indices = residual_wrench_indices(mode, num_joint, num_bodies)
-        self._indices = th.as_tensor(indices)
-        # Wrench components come in groups of six, force (N) then torque (N·m), in both modes.
-        is_torque = (np.arange(len(indices)) % 6) >= 3
+        self._indices = th.as_tensor(residual_wrench_indices(mode, num_joint, num_bodies))
+        is_torque = residual_wrench_is_torque(mode, num_joint, num_bodies)
         self._factors = th.as_tensor(np.where(is_torque, self.torque_weight, 1.0), dtype=th.float32)
         env = find_vec_regularizer(self.training_env)
         # The regulariser's own k when it is a vector wrapper; the paper's otherwise.
