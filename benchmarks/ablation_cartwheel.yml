@@ -12,7 +12,8 @@
 # 1.5 M (stopped: no change in the residual), meanreg_late. scale_curriculum, jointscale2 not run.
 # Eleventh session (2026-12-22): feedforward 2 M, ff_meanreg_ramp 3 M. Twelfth session
 # (2026-12-22): ff_forcereg_ramp 3 M, ff_forcereg_quiet 5 M, ff_forcereg_quiet_early3 3.25 M (the
-# default recipe since then: it met every threshold of target 1 at 2.25 M samples).
+# default recipe since then: it met every threshold of target 1 at 2.25 M samples). Thirteenth
+# session: explicit5_forcereg.
 # The Implicit entry of zoo_configs/ppo.yml has changed under these variants (feedforward from the
 # eleventh session, the mean-residual penalty and noise schedule from the twelfth), so each
 # variant measured before names the recipe it was measured with: preset ff (the eleventh
@@ -125,7 +126,7 @@ variants:
         - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
   - name: explicit5_limb10
     env: RFCHumanoid-Explicit-v0
-    env_kwargs: {residual_scale: 1000, residual_bound: 1, residual_bodies: [root, lfoot, rfoot, lwrist, rwrist]}
+    env_kwargs: {residual_scale: 1000, residual_bound: 1, residual_bodies: [root, lfoot, rfoot, lwrist, rwrist], feedforward: false}
     recipe:
       callback:
         - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 0.01, end_std: 0.01, anneal_start: 0, anneal_end: 0, bodies: [lfoot, rfoot, lwrist, rwrist]}
@@ -207,5 +208,18 @@ variants:
       callback:
         - rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty: {weight: 0.3, start: 500000, ramp_end: 1500000, torque_weight: 0.033}
         - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 0.1, end_std: 0.03, anneal_start: 500000, anneal_end: 1500000}
+        - rfc_gym.sb3.callbacks.RFCTensorboardCallback
+        - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
+  # RFC-Explicit (the entry of zoo_configs/ppo.yml: five bodies, feedforward, 10 N of noise on the
+  # hands and feet) under the Implicit default's residual schedule: the mean-residual penalty
+  # (w 0.3 ramped in over 0.5-1.5 M samples, torques at 0.033) on every residual body's wrench,
+  # and the root's noise 100 N -> 30 N over the same window (the limbs keep 10 N).
+  - name: explicit5_forcereg
+    env: RFCHumanoid-Explicit-v0
+    recipe:
+      callback:
+        - rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty: {weight: 0.3, start: 500000, ramp_end: 1500000, torque_weight: 0.033}
+        - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 0.1, end_std: 0.03, anneal_start: 500000, anneal_end: 1500000, bodies: [root]}
+        - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 0.01, end_std: 0.01, anneal_start: 0, anneal_end: 0, bodies: [lfoot, rfoot, lwrist, rwrist]}
         - rfc_gym.sb3.callbacks.RFCTensorboardCallback
         - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}

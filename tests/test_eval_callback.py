@@ -83,14 +83,16 @@ def metrics(completed: bool, rr: float, g: float, force: float, success: bool | 
     "m, expect",
     [
         # A fall: nothing counts, however small the error over the frames it lasted.
-        (metrics(False, 10.0, 10.0, 1.0), dict(completes=False, succeeds=False, root_relative=False, **{"global": False}, residual=False, all=False)),
-        (metrics(True, 84.0, 541.0, 67.0), dict(completes=True, succeeds=True, root_relative=False, **{"global": False}, residual=False, all=False)),
-        (metrics(True, 59.0, 268.0, 79.0), dict(completes=True, succeeds=True, root_relative=True, **{"global": False}, residual=False, all=False)),
-        (metrics(True, 60.0, 223.0, 20.6), dict(completes=True, succeeds=True, root_relative=True, **{"global": True}, residual=True, all=True)),
+        (metrics(False, 10.0, 10.0, 1.0), dict(completes=False, succeeds=False, root_relative=False, **{"global": False}, residual=False, local=False, all=False)),
+        (metrics(True, 84.0, 541.0, 67.0), dict(completes=True, succeeds=True, root_relative=False, **{"global": False}, residual=False, local=False, all=False)),
+        (metrics(True, 59.0, 268.0, 79.0), dict(completes=True, succeeds=True, root_relative=True, **{"global": False}, residual=False, local=False, all=False)),
+        (metrics(True, 60.0, 223.0, 20.6), dict(completes=True, succeeds=True, root_relative=True, **{"global": True}, residual=True, local=True, all=True)),
+        # Tracks the pose with little help, off the reference's world path: target 2 (local), not 1.
+        (metrics(True, 59.0, 900.0, 10.0), dict(completes=True, succeeds=True, root_relative=True, **{"global": False}, residual=True, local=True, all=False)),
         # Survived to the end without following it (some body > 0.5 m off): completes, no success.
         (metrics(True, 223.0, 444.0, 64.0, success=False),
-         dict(completes=True, succeeds=False, root_relative=False, **{"global": False}, residual=False, all=False)),
-        (metrics(True, 59.0, 200.0, math.nan), dict(completes=True, succeeds=True, root_relative=True, **{"global": True}, residual=False, all=False)),
+         dict(completes=True, succeeds=False, root_relative=False, **{"global": False}, residual=False, local=False, all=False)),
+        (metrics(True, 59.0, 200.0, math.nan), dict(completes=True, succeeds=True, root_relative=True, **{"global": True}, residual=False, local=False, all=False)),
     ],
 )
 def test_targets_met_by_hand(m: dict, expect: dict):
@@ -110,6 +112,9 @@ def test_first_crossings_are_the_first_records_that_met_each_target():
     assert first["root_relative"] == {"samples": 200, "wall_s": 20.0, "iteration": 4}
     assert first["global"]["samples"] == first["residual"]["samples"] == first["all"]["samples"] == 300
     assert first_crossings(records[:2])["all"] is None
+    # local (target 2) leaves the global error aside: met where root-relative and residual are.
+    records.insert(4, {"samples": 250, "wall_s": 25.0, "iteration": 5, "targets_met": targets_met(metrics(True, 50, 900, 15), T)})
+    assert first_crossings(records)["local"]["samples"] == 250 and first_crossings(records)["all"]["samples"] == 300
 
 
 # ------------------------------------------------------------------ during training
@@ -300,7 +305,7 @@ def test_rfc_gym_eval_prints_when_targets_were_first_met(evaluated_run: Path, tm
     lines = capsys.readouterr().out.splitlines()
     start = next(i for i, line in enumerate(lines) if line.startswith("during training (4 evaluations"))
     assert lines[start + 1] == f"  completes: first met at {PER_ITER} samples, {records[1]['wall_s'] / 60:.1f} min"
-    assert lines[start + 2:start + 7] == [f"  {k}: not yet met" for k in ("succeeds", "root_relative", "global", "residual", "all")]
+    assert lines[start + 2:start + 7] == [f"  {k}: not yet met" for k in ("succeeds", "root_relative", "global", "residual", "local", "all")]
 
 
 def test_the_policy_that_first_met_each_target_is_kept(tmp_path: Path, cmu_env):

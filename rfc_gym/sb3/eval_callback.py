@@ -35,7 +35,10 @@ crouches through a backflip completes but does not succeed), ``root_relative`` (
 root-relative MPJPE ≤ ``root_relative_mm``), ``global`` (completes and global MPJPE ≤
 ``global_mm``), ``residual`` (completes and mean residual force ≤ ``residual_force_n``, summed
 over the residual bodies: ``residual_force_total_n``, which for RFC-Implicit's one root force is
-its mean), and ``all`` (completes, root_relative, global and residual: issue 12's target 1). MPJPE and residual
+its mean), ``local`` (completes, root_relative and residual, the global error aside: issue 12's
+target 2, for the backflip, whose reference flight no body with the original's residual budget
+follows in the world frame) and ``all`` (completes, root_relative, global and residual: issue 12's
+target 1). MPJPE and residual
 only count on a completed episode: a policy that falls after a few frames has a small error over
 those frames.
 """
@@ -82,7 +85,7 @@ EVALUATIONS_NAME = "evaluations.jsonl"
 #: Targets, first crossings and the latest evaluation.
 SUMMARY_NAME = "imitation.json"
 #: Names of the targets, in the order they are usually met.
-TARGET_KEYS: tuple[str, ...] = ("completes", "succeeds", "root_relative", "global", "residual", "all")
+TARGET_KEYS: tuple[str, ...] = ("completes", "succeeds", "root_relative", "global", "residual", "local", "all")
 #: The frame-0 metrics logged to TensorBoard (``eval/<name>``) and what they are read from.
 _TB_METRICS: tuple[tuple[str, str], ...] = (
     ("completion", "completion"),
@@ -185,7 +188,8 @@ def targets_met(frame0: Mapping[str, Any], targets: ImitationTargets) -> dict[st
         "residual": within("residual_force_total_n" if "residual_force_total_n" in frame0 else "residual_force_mean_n",
                            targets.residual_force_n),
     }
-    met["all"] = all(met.values())
+    met["local"] = met["completes"] and met["root_relative"] and met["residual"]
+    met["all"] = met["local"] and met["global"]
     met["succeeds"] = completes and bool(frame0.get("success"))
     return {key: met[key] for key in TARGET_KEYS}
 
