@@ -305,7 +305,7 @@ def test_rfc_gym_eval_prints_when_targets_were_first_met(evaluated_run: Path, tm
     lines = capsys.readouterr().out.splitlines()
     start = next(i for i, line in enumerate(lines) if line.startswith("during training (4 evaluations"))
     assert lines[start + 1] == f"  completes: first met at {PER_ITER} samples, {records[1]['wall_s'] / 60:.1f} min"
-    assert lines[start + 2:start + 7] == [f"  {k}: not yet met" for k in ("succeeds", "root_relative", "global", "residual", "local", "all")]
+    assert lines[start + 2:start + 8] == [f"  {k}: not yet met" for k in ("succeeds", "root_relative", "global", "residual", "local", "all")]
 
 
 def test_the_policy_that_first_met_each_target_is_kept(tmp_path: Path, cmu_env):
