@@ -178,3 +178,20 @@ def test_only_trains_the_named_variants(learn, tmp_path: Path, cmu_env):
     assert read_checkpoint(out / "kd01-s0").manifest["env_kwargs"]["kd_ratio"] == 0.1
     table = (out / "learn_table.md").read_text()
     assert "| kd01 |" in table and "| paper |" not in table
+
+
+@pytest.mark.parametrize("path", sorted((REPO / "benchmarks").glob("ablation_*.yml")), ids=lambda p: p.name)
+def test_every_shipped_ablation_variant_builds(learn, path: Path, tmp_path: Path):
+    """Each variant of the ablation files in benchmarks/ resolves to an entry rfc-gym train
+    accepts, and its recipe callbacks construct with their YAML kwargs (a misspelt kwarg or value
+    fails here, not an hour into a run)."""
+    from rfc_gym.sb3.train import _import, load_hyperparams
+
+    spec = learn.parse_spec(yaml.safe_load(path.read_text()), str(path))
+    assert spec.variants
+    for variant in spec.variants:
+        recipe = tmp_path / f"{variant.name}.yml"
+        recipe.write_text(yaml.safe_dump({variant.env: learn.variant_entry(variant)}))
+        hp = load_hyperparams(variant.env, recipe)
+        for name, kwargs in hp.recipe_callbacks:
+            _import(name)(**kwargs)

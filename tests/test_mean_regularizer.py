@@ -62,6 +62,57 @@ def test_the_penalty_gradient_is_that_of_the_loss_term():
         th.testing.assert_close(got, want)
 
 
+def test_the_magnitude_penalty_gradient_is_that_of_its_loss_term():
+    """The magnitude form on dims 2–7 (two 3-vectors, a force and a torque) gives the actor the
+    gradient of −mean(log π) + mean_b Σ_g c_g (√(‖μ_{b,g}‖² + ε²) − ε), written out by hand."""
+    obs = th.randn(16, 5, generator=th.Generator().manual_seed(3))
+    actions = th.rand(16, 8, generator=th.Generator().manual_seed(4)) * 2 - 1
+    idx, coef, eps = th.arange(2, 8), th.tensor([0.4] * 3 + [0.05] * 3), 0.02
+
+    with_penalty = _policy()
+    with_penalty.set_mean_penalty(idx, coef, magnitude_eps=eps)
+    _, log_prob, _ = with_penalty.evaluate_actions(obs, actions)
+    (-log_prob.mean()).backward()
+
+    by_hand = _policy()
+    _, log_prob, _ = by_hand.evaluate_actions(obs, actions)
+    mean = by_hand.get_distribution(obs).distribution.mean
+    force = th.sqrt((mean[:, 2:5] ** 2).sum(dim=1) + eps**2) - eps
+    torque = th.sqrt((mean[:, 5:8] ** 2).sum(dim=1) + eps**2) - eps
+    term = (0.4 * force + 0.05 * torque).mean()
+    (-log_prob.mean() + term).backward()
+
+    for got, want in zip(_actor_grads(with_penalty), _actor_grads(by_hand)):
+        th.testing.assert_close(got, want, rtol=1e-5, atol=1e-7)
+    assert with_penalty.pop_mean_penalty_stats() == [pytest.approx(float(term.detach()), rel=1e-5)]
+
+
+def test_the_magnitude_form_costs_a_burst_like_a_steady_push_of_the_same_mean():
+    """Why the form exists: 10 samples with one at length 1 and nine at 0 against ten at 0.1.
+    Squared, the burst costs 10 times more; by magnitude both cost the same (to within ε)."""
+    policy = _policy()
+    burst = th.zeros(10, 8)
+    burst[0, 2] = 1.0
+    steady = th.zeros(10, 8)
+    steady[:, 2] = 0.1
+    cost = {}
+    for form, eps in (("squared", None), ("magnitude", 1e-4)):
+        policy.set_mean_penalty(th.arange(2, 5), th.ones(3), magnitude_eps=eps)
+        for name, mean in (("burst", burst), ("steady", steady)):
+            policy._add_mean_penalty_gradient(mean.clone().requires_grad_())
+            cost[form, name] = policy.pop_mean_penalty_stats()[0]
+    assert cost["squared", "burst"] == pytest.approx(10 * cost["squared", "steady"])
+    assert cost["magnitude", "burst"] == pytest.approx(cost["magnitude", "steady"], rel=1e-3)
+    assert cost["magnitude", "burst"] == pytest.approx(0.1, rel=1e-3)
+
+
+@pytest.mark.parametrize("n, coef, eps", [(3, [1.0, 1.0, 1.0], 0.0), (3, [1.0, 1.0, 1.0], float("nan")),
+                                          (4, [1.0] * 4, 0.01), (6, [1.0, 1.0, 0.5, 1.0, 1.0, 1.0], 0.01)])
+def test_the_magnitude_form_refuses_what_is_not_3_vectors(n, coef, eps):
+    with pytest.raises(ValueError, match="set_mean_penalty: .*magnitude"):
+        _policy().set_mean_penalty(th.arange(n), th.tensor(coef), magnitude_eps=eps)
+
+
 @pytest.mark.parametrize("coef", [[-1.0], [float("nan")], [1.0, 2.0]])
 def test_set_mean_penalty_refuses_bad_coefficients(coef):
     with pytest.raises(ValueError, match="set_mean_penalty"):
@@ -79,7 +130,7 @@ def test_the_weight_is_off_then_ramps_linearly_then_holds():
 
 @pytest.mark.parametrize("kwargs", [{"weight": -0.1}, {"weight": float("nan")}, {"start": -1.0},
                                     {"start": 2e6, "ramp_end": 1e6}, {"torque_weight": -1.0},
-                                    {"torque_weight": float("inf")}])
+                                    {"torque_weight": float("inf")}, {"form": "cubic"}])
 def test_the_callback_refuses_bad_settings(kwargs):
     with pytest.raises(ValueError, match="ResidualMeanPenalty"):
         ResidualMeanPenalty(**kwargs)
@@ -93,6 +144,7 @@ class _Capture(BaseCallback):
         super().__init__()
         self.first = first
         self.rollouts: list[tuple[int, th.Tensor | None, float, float]] = []
+        self.eps: list[float | None] = []
 
     def _on_rollout_end(self) -> None:
         policy = self.model.policy
@@ -103,22 +155,26 @@ class _Capture(BaseCallback):
             mean = policy.get_distribution(obs).distribution.mean
         self.rollouts.append((self.num_timesteps, None if penalty is None else penalty[1].clone(),
                               float(np.std(buf.advantages)), float(mean[:, self.first:].abs().mean())))
+        self.eps.append(policy._mean_penalty_eps)
 
     def _on_step(self) -> bool:
         return True
 
 
-def _run(tmp_path, weight: float, start: float = 0.0, timesteps: int = 96, torque_weight: float = 1.0):
+def _run(tmp_path, weight: float, start: float = 0.0, timesteps: int = 96, torque_weight: float = 1.0,
+         form: str = "squared", capture_eps: list | None = None):
     from rfc_gym.sb3.train import train
     from tests.conftest import tiny_train_config
 
     nj = gym.make("RFCHumanoid-Implicit-v0", clip="cartwheel").unwrapped.num_joint_actions
     capture = _Capture(nj)
-    penalty = ResidualMeanPenalty(weight=weight, start=start, torque_weight=torque_weight)
-    cfg = tiny_train_config(tmp_path / f"run-{weight}-{start}-{torque_weight}", timesteps=timesteps, eval_every=0,
+    penalty = ResidualMeanPenalty(weight=weight, start=start, torque_weight=torque_weight, form=form)
+    cfg = tiny_train_config(tmp_path / f"run-{weight}-{start}-{torque_weight}-{form}", timesteps=timesteps, eval_every=0,
                             env_kwargs={"residual_scale": 1000, "residual_bound": 1},
                             extra_callbacks=[penalty, capture])
     result = train(cfg)
+    if capture_eps is not None:
+        capture_eps.extend(capture.eps)
     return capture.rollouts, result
 
 
@@ -141,6 +197,18 @@ def test_torque_weight_scales_only_the_torque_components(tmp_path):
     for _, coef, adv_std, _ in rollouts:
         full = 0.1 * 1.0 * 10.0 ** 2 / adv_std
         np.testing.assert_allclose(coef.numpy(), [full] * 3 + [0.1 * full] * 3, rtol=1e-5)
+
+
+def test_the_magnitude_form_is_per_paper_unit_of_length(tmp_path):
+    """form="magnitude" (×1000 N per unit): the coefficient is w · (1000 / 100) / std(advantages)
+    per action unit of length (no k: it is not the regulariser's exponent), the torque's scaled by
+    torque_weight, and ε is 1 N = 0.001 action units."""
+    eps: list = []
+    rollouts, _ = _run(tmp_path, weight=0.15, timesteps=64, torque_weight=0.1, form="magnitude", capture_eps=eps)
+    for _, coef, adv_std, _ in rollouts:
+        full = 0.15 * 10.0 / adv_std
+        np.testing.assert_allclose(coef.numpy(), [full] * 3 + [0.1 * full] * 3, rtol=1e-5)
+    assert eps == [pytest.approx(1.0 / 1000)] * len(rollouts)
 
 
 def test_a_heavy_penalty_drives_the_mean_residual_to_zero(tmp_path):

@@ -24,6 +24,14 @@ deterministic and grows with the residual, where ``exp`` flattens out, so a resi
 tracking is driven back to zero while one the tracking needs stays if it is worth more than its
 cost. The sampled ``w_reg · r_reg`` reward stays as it is.
 
+``form="magnitude"`` penalises the wrench's *lengths* instead, ``w (‖F(μ)‖ + t ‖T(μ)‖)`` per step
+in paper units (smoothed within 1 N of zero, :meth:`RFCPolicy.set_mean_penalty`), the quantity
+the imitation targets measure (mean residual |F| over a clip). The squared form's cost of a
+residual grows with its square, so a short burst costs far more than a steady push with the same
+mean: a backflip's landing, which a few frames of 200–250 N can cushion (the ``ff`` preset's
+policy does), costs ~20 times more there than the same mean force spread over the clip; the
+magnitude form costs both alike.
+
 The unit follows the env's ``residual_scale`` at every update (also under
 :class:`~rfc_gym.sb3.residual_scale_schedule.ResidualScaleSchedule`); contact points (RFC-Explicit)
 are not penalised here (their 0.1 noise costs r_reg little). Logged: ``rfc/mean_penalty`` (the
@@ -43,8 +51,12 @@ from rfc_gym.sb3.ramps import check_window, linear_ramp
 from rfc_gym.sb3.vec_regularizer import find_vec_regularizer, require_residual, residual_scale_of
 from rfc_gym.wrappers.residual_regularizer import DEFAULT_K_F, DEFAULT_K_R, DEFAULT_W_REG, PAPER_WRENCH_UNIT
 
-__all__ = ["ResidualMeanPenalty"]
+__all__ = ["FORMS", "MAGNITUDE_EPS", "ResidualMeanPenalty"]
 
+#: Forms of the penalty: ``w k ‖η‖²`` and ``w (‖F‖ + t ‖T‖)`` (η, F, T in the paper's N / 100).
+FORMS = ("squared", "magnitude")
+#: The magnitude form's smoothing of a vector's length near zero, in the paper's units (1 N).
+MAGNITUDE_EPS = 0.01
 #: Floor on the advantages' std (reward units), so a rollout with (near) constant advantages
 #: cannot blow the penalty up.
 _MIN_ADVANTAGE_STD = 1e-3
@@ -63,6 +75,8 @@ class ResidualMeanPenalty(BaseCallback):
         rather than force: the cartwheel's reference needs almost no root force once the root
         torque is free (inverse dynamics: 1.4 N with 74 N·m, against 35 N with 44 N·m when both
         cost the same; BENCHMARKS.md "Twelfth session").
+    :param form: ``"squared"`` (``w k ‖η‖²``, the regulariser's exponent; the default) or
+        ``"magnitude"`` (``w (‖F‖ + torque_weight ‖T‖)``, per paper unit of length; module docstring).
     """
 
     def __init__(
@@ -71,6 +85,7 @@ class ResidualMeanPenalty(BaseCallback):
         start: float = 0.0,
         ramp_end: float | None = None,
         torque_weight: float = 1.0,
+        form: str = "squared",
         verbose: int = 0,
     ) -> None:
         super().__init__(verbose)
@@ -85,6 +100,9 @@ class ResidualMeanPenalty(BaseCallback):
             raise ValueError(
                 f"ResidualMeanPenalty: torque_weight must be a finite factor >= 0, got {torque_weight!r}."
             )
+        if form not in FORMS:
+            raise ValueError(f"ResidualMeanPenalty: form must be one of {FORMS}, got {form!r}.")
+        self.form = form
         self.weight = float(weight)
         self.torque_weight = float(torque_weight)
         self._indices: th.Tensor | None = None
@@ -131,9 +149,13 @@ class ResidualMeanPenalty(BaseCallback):
             return
         scale = residual_scale_of(self.training_env) or PAPER_WRENCH_UNIT
         advantage_std = max(float(np.std(self.model.rollout_buffer.advantages)), _MIN_ADVANTAGE_STD)
-        # Per action unit²: k (scale / 100)² turns the action into the paper's η.
-        coef = weight * self._k * (scale / PAPER_WRENCH_UNIT) ** 2 / advantage_std
-        policy.set_mean_penalty(self._indices, coef * self._factors)
+        unit = scale / PAPER_WRENCH_UNIT  # action unit -> the paper's eta
+        if self.form == "squared":  # per action unit²
+            coef = weight * self._k * unit**2 / advantage_std
+            policy.set_mean_penalty(self._indices, coef * self._factors)
+        else:  # per action unit of length
+            coef = weight * unit / advantage_std
+            policy.set_mean_penalty(self._indices, coef * self._factors, magnitude_eps=MAGNITUDE_EPS / unit)
         self.logger.record("rfc/mean_penalty_coef", coef)
 
     def _on_training_end(self) -> None:

@@ -314,6 +314,8 @@ class RFCPolicy(ActorCriticPolicy):
         self.value_lr_ratio = float(value_lr_ratio)
         # (indices, coefficients) of a penalty on the action mean (set_mean_penalty); None: off.
         self._mean_penalty: tuple[th.Tensor, th.Tensor] | None = None
+        # None: the squared form; a float: the magnitude form's smoothing (action units).
+        self._mean_penalty_eps: float | None = None
         self._mean_penalty_log: list[float] = []
 
         if optimizer_kwargs is None:
@@ -441,22 +443,33 @@ class RFCPolicy(ActorCriticPolicy):
         return values, log_prob, entropy
 
     # ------------------------------------------------------------------ penalty on the action mean
-    def set_mean_penalty(self, indices: th.Tensor | None, coefficients: th.Tensor | None = None) -> None:
-        """Add ``mean_b Σ_i c_i μ_{b,i}²`` over the action mean's dimensions ``indices`` to the
-        loss of every PPO update from now on (None: remove it).
+    def set_mean_penalty(self, indices: th.Tensor | None, coefficients: th.Tensor | None = None,
+                         magnitude_eps: float | None = None) -> None:
+        """Add a penalty on the action mean's dimensions ``indices`` to the loss of every PPO
+        update from now on (None: remove it).
+
+        Squared form (``magnitude_eps`` None): ``mean_b Σ_i c_i μ_{b,i}²``. Magnitude form (a
+        float ε > 0): the indices are taken as consecutive 3-vectors g (a force or a torque) and
+        the term is ``mean_b Σ_g c_g (√(‖μ_{b,g}‖² + ε²) − ε)``, the vectors' lengths smoothed
+        within ε of zero, where ``c_g`` is the (shared) coefficient of the vector's three
+        indices. The squared form costs a short large residual far more than a long small one
+        of the same mean length; the magnitude form costs them the same.
 
         SB3's ``PPO.train`` has no place for an extra loss term, so the term enters as its
-        gradient: :meth:`evaluate_actions` (PPO's only call in the update) adds
-        ``2 c_i μ_{b,i} / B`` to the gradient that reaches the mean of each of its B samples,
-        which is exactly what adding the term to the mini-batch's loss would do. The term is not
-        part of the saved policy; :class:`~rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty`
-        sets it.
+        gradient: :meth:`evaluate_actions` (PPO's only call in the update) adds the term's
+        gradient with respect to the mean of each of its B samples (``2 c_i μ_{b,i} / B`` in the
+        squared form) to the gradient that reaches it, which is exactly what adding the term to
+        the mini-batch's loss would do. The term is not part of the saved policy;
+        :class:`~rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty` sets it.
 
         :param indices: action dimensions (1-D integer tensor).
-        :param coefficients: one non-negative weight per index (loss units per action unit²).
+        :param coefficients: one non-negative weight per index (loss units per action unit², or
+            per action unit in the magnitude form).
+        :param magnitude_eps: ε of the magnitude form (action units, > 0); None: squared form.
         """
         if indices is None:
             self._mean_penalty = None
+            self._mean_penalty_eps = None
             return
         idx = th.as_tensor(indices, dtype=th.long, device=self.device).reshape(-1)
         coef = th.as_tensor(coefficients, dtype=th.float32, device=self.device).reshape(-1)
@@ -464,7 +477,18 @@ class RFCPolicy(ActorCriticPolicy):
             raise ValueError(f"set_mean_penalty: {coef.numel()} coefficients for {idx.numel()} indices.")
         if not bool(th.all(th.isfinite(coef) & (coef >= 0))):
             raise ValueError(f"set_mean_penalty: coefficients must be finite and >= 0, got {coef.tolist()}.")
+        if magnitude_eps is not None:
+            if not (math.isfinite(magnitude_eps) and magnitude_eps > 0):
+                raise ValueError(f"set_mean_penalty: magnitude_eps must be a finite length > 0, got {magnitude_eps!r}.")
+            if idx.numel() % 3 or not bool(th.all(coef.reshape(-1, 3) == coef.reshape(-1, 3)[:, :1])):
+                raise ValueError(
+                    "set_mean_penalty: the magnitude form takes 3-vectors, so it needs a multiple of 3 "
+                    f"indices with one coefficient per vector; got {idx.numel()} indices, coefficients "
+                    f"{coef.tolist()}."
+                )
+            magnitude_eps = float(magnitude_eps)
         self._mean_penalty = (idx, coef)
+        self._mean_penalty_eps = magnitude_eps
 
     def pop_mean_penalty_stats(self) -> list[float]:
         """The penalty term's value on each mini-batch since the last call (loss units)."""
@@ -473,10 +497,20 @@ class RFCPolicy(ActorCriticPolicy):
 
     def _add_mean_penalty_gradient(self, mean: th.Tensor) -> None:
         idx, coef = self._mean_penalty  # type: ignore[misc]
+        eps = self._mean_penalty_eps
         picked = mean.detach()[:, idx]
-        self._mean_penalty_log.append(float((coef * picked * picked).sum(dim=-1).mean()))
+        if eps is None:
+            term = (coef * picked * picked).sum(dim=-1)
+            grad = 2.0 * coef * picked
+        else:
+            vectors = picked.reshape(picked.shape[0], -1, 3)
+            per_vector = coef.reshape(-1, 3)[:, 0]
+            length = th.sqrt((vectors * vectors).sum(dim=-1) + eps * eps)
+            term = (per_vector * (length - eps)).sum(dim=-1)
+            grad = (per_vector[:, None] * vectors / length[..., None]).reshape(picked.shape)
+        self._mean_penalty_log.append(float(term.mean()))
         extra = th.zeros_like(mean)
-        extra[:, idx] = (2.0 / mean.shape[0]) * coef * picked
+        extra[:, idx] = grad / mean.shape[0]
 
         def add(grad: th.Tensor) -> th.Tensor:
             return grad + extra

@@ -1,0 +1,35 @@
+# The backflip (88_01 @60 fps, 101 frames) under the recipes of issue 12 (BENCHMARKS.md "Imitation"),
+# seed 0, the paper's PPO otherwise (zoo_configs/ppo.yml):
+#   python benchmarks/learn.py --ablation benchmarks/ablation_backflip.yml --only NAME --out DIR
+# Target 2: completes from frame 0, root-relative MPJPE <= 71 mm, mean residual <= 15.4 N, within
+# 5 M samples; the no-residual baseline beside it. Fourteenth session (2026-12-23): default 5 M
+# (the run was `rfc-gym train --env RFCHumanoid-Implicit-v0 --clip backflip --timesteps 5000000`,
+# the same recipe), noresidual, magnitude. The ff preset's 5 M run is models/backflip-implicit
+# (eleventh session).
+clip: backflip
+timesteps: 5000000
+seeds: [0]
+variants:
+  # The default recipe (the Implicit entry: feedforward, kd 0.1 kp, the squared penalty on the mean
+  # residual at weight 0.3 and the noise 100 -> 30 N, both over 0.5-1.5 M samples).
+  - name: default
+    env: RFCHumanoid-Implicit-v0
+  # The eleventh session's default: no penalty, 100 N of residual noise throughout.
+  - name: ff
+    env: RFCHumanoid-Implicit-v0
+    preset: ff
+  # The same baseline recipe without a residual (the NoResidual entry: feedforward, kd 0.1 kp).
+  - name: noresidual
+    env: RFCHumanoid-NoResidual-v0
+  # The default with the mean penalty on the residual's length, w (|F| + 0.1 |T|) per step at
+  # w 0.15 (paper units), instead of 0.3 |eta|^2 (ResidualMeanPenalty form "magnitude"): a few
+  # landing frames of 200-250 N cost what the same mean force spread over the clip costs, not ~20
+  # times more. At 25 N its pull equals the squared form's; below, it pulls harder, above, less.
+  - name: magnitude
+    env: RFCHumanoid-Implicit-v0
+    recipe:
+      callback:
+        - rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty: {weight: 0.15, start: 500000, ramp_end: 1500000, torque_weight: 0.1, form: magnitude}
+        - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 0.1, end_std: 0.03, anneal_start: 500000, anneal_end: 1500000}
+        - rfc_gym.sb3.callbacks.RFCTensorboardCallback
+        - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
