@@ -33,3 +33,13 @@ variants:
         - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 0.1, end_std: 0.03, anneal_start: 500000, anneal_end: 1500000}
         - rfc_gym.sb3.callbacks.RFCTensorboardCallback
         - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
+  # magnitude with the residual's exploration kept at 100 N per axis throughout (no
+  # ResidualStdSchedule): a cushion of ~250 N over the 3-5 landing frames has to be found by the
+  # noise, and 30 N of it changes the body's landing speed by ~0.05 m/s where ~0.4 m/s is missing.
+  - name: magnitude_loud
+    env: RFCHumanoid-Implicit-v0
+    recipe:
+      callback:
+        - rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty: {weight: 0.15, start: 500000, ramp_end: 1500000, torque_weight: 0.1, form: magnitude}
+        - rfc_gym.sb3.callbacks.RFCTensorboardCallback
+        - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
