@@ -2,10 +2,12 @@
 # seed 0, the paper's PPO otherwise (zoo_configs/ppo.yml):
 #   python benchmarks/learn.py --ablation benchmarks/ablation_backflip.yml --only NAME --out DIR
 # Target 2: completes from frame 0, root-relative MPJPE <= 71 mm, mean residual <= 15.4 N, within
-# 5 M samples; the no-residual baseline beside it. Fourteenth session (2026-12-23): default 5 M
-# (the run was `rfc-gym train --env RFCHumanoid-Implicit-v0 --clip backflip --timesteps 5000000`,
-# the same recipe), noresidual, magnitude. The ff preset's 5 M run is models/backflip-implicit
-# (eleventh session).
+# 5 M samples; the no-residual baseline beside it. Fourteenth session (2026-12-23; logs in
+# benchmarks/results/backflip/): default to 3.0 M (run as `rfc-gym train --env
+# RFCHumanoid-Implicit-v0 --clip backflip`, the same recipe), magnitude and magnitude_loud to
+# 2.0 M (stopped: the residual near 0 and the same fall at the landing), noresidual 5 M;
+# ff_then_magnitude not run yet. ff-s0 is the eleventh session's run of the ff recipe (then the
+# default), models/backflip-implicit.
 clip: backflip
 timesteps: 5000000
 seeds: [0]
@@ -41,5 +43,18 @@ variants:
     recipe:
       callback:
         - rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty: {weight: 0.15, start: 500000, ramp_end: 1500000, torque_weight: 0.1, form: magnitude}
+        - rfc_gym.sb3.callbacks.RFCTensorboardCallback
+        - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
+  # The ff recipe until the policy first completes the clip from frame 0 (ff did at 3.75 M), then
+  # magnitude's penalty and noise schedule, each over the next 0.5 M samples (after: completes,
+  # rfc_gym.sb3.progress): the landing is learnt while the mean residual may grow, and the penalty
+  # then charges the steady push (~80 N of the ff policy's 92 N) far more than the cushion that
+  # survival needs. Not run yet.
+  - name: ff_then_magnitude
+    env: RFCHumanoid-Implicit-v0
+    recipe:
+      callback:
+        - rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty: {weight: 0.15, start: 0, ramp_end: 500000, torque_weight: 0.1, form: magnitude, after: completes}
+        - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 0.1, end_std: 0.03, anneal_start: 0, anneal_end: 500000, after: completes}
         - rfc_gym.sb3.callbacks.RFCTensorboardCallback
         - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}

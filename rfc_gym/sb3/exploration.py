@@ -39,6 +39,7 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
 from rfc_gym.envs.residual import residual_wrench_indices
+from rfc_gym.sb3.progress import TargetClock
 from rfc_gym.sb3.ramps import check_window, geometric_ramp
 from rfc_gym.sb3.vec_regularizer import require_residual, residual_body_names
 
@@ -55,6 +56,9 @@ class ResidualStdSchedule(BaseCallback):
     :param bodies: RFC-Explicit: only the wrenches of these residual bodies (names from the env's
         ``residual_bodies``; None: every residual body's). E.g. the light hands and feet can
         explore with a tenth of the root's newtons.
+    :param after: an imitation target (e.g. ``"completes"``): ``anneal_start`` and ``anneal_end``
+        count from the run's first evaluation that met it, and the std stays ``start_std`` until
+        then (:mod:`rfc_gym.sb3.progress`); None: from the run's start.
     """
 
     def __init__(
@@ -64,6 +68,7 @@ class ResidualStdSchedule(BaseCallback):
         anneal_start: float = 1e6,
         anneal_end: float = 3e6,
         bodies: list[str] | None = None,
+        after: str | None = None,
         verbose: int = 0,
     ) -> None:
         super().__init__(verbose)
@@ -75,13 +80,19 @@ class ResidualStdSchedule(BaseCallback):
             "ResidualStdSchedule", anneal_start, anneal_end, ("anneal_start", "anneal_end")
         )
         self.start_std, self.end_std = float(start_std), float(end_std)
+        self.clock = TargetClock("ResidualStdSchedule", after)
         self._indices: th.Tensor | None = None
 
     def std_at(self, samples: float) -> float:
         """The wrench std (action units) after ``samples`` training samples."""
         return geometric_ramp(samples, self.anneal_start, self.anneal_end, self.start_std, self.end_std)
 
+    def follow_evaluation(self, evaluation: object) -> None:
+        """The run's ImitationEvalCallback, for ``after`` (rfc-gym train calls this)."""
+        self.clock.attach(evaluation)
+
     def _on_training_start(self) -> None:
+        self.clock.check()
         mode, num_joint, num_bodies = require_residual(self.training_env, "ResidualStdSchedule")
         log_std = getattr(self.model.policy, "log_std", None)
         if not isinstance(log_std, th.Tensor) or log_std.requires_grad:
@@ -104,7 +115,8 @@ class ResidualStdSchedule(BaseCallback):
 
     def _on_rollout_start(self) -> None:
         assert self._indices is not None
-        std = self.std_at(self.num_timesteps)
+        samples = self.clock.samples(self.num_timesteps)
+        std = self.start_std if samples is None else self.std_at(samples)
         with th.no_grad():
             self.model.policy.log_std[self._indices] = math.log(std)
         self.logger.record("rfc/residual_std", std)

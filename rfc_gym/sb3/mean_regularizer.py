@@ -47,6 +47,7 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
 from rfc_gym.envs.residual import residual_wrench_indices, residual_wrench_is_torque
+from rfc_gym.sb3.progress import TargetClock
 from rfc_gym.sb3.ramps import check_window, linear_ramp
 from rfc_gym.sb3.vec_regularizer import find_vec_regularizer, require_residual, residual_scale_of
 from rfc_gym.wrappers.residual_regularizer import DEFAULT_K_F, DEFAULT_K_R, DEFAULT_W_REG, PAPER_WRENCH_UNIT
@@ -77,6 +78,9 @@ class ResidualMeanPenalty(BaseCallback):
         cost the same; BENCHMARKS.md "Twelfth session").
     :param form: ``"squared"`` (``w k ‖η‖²``, the regulariser's exponent; the default) or
         ``"magnitude"`` (``w (‖F‖ + torque_weight ‖T‖)``, per paper unit of length; module docstring).
+    :param after: an imitation target (e.g. ``"completes"``): ``start`` and ``ramp_end`` count from
+        the run's first evaluation that met it, and the penalty is off until then
+        (:mod:`rfc_gym.sb3.progress`); None: from the run's start.
     """
 
     def __init__(
@@ -86,6 +90,7 @@ class ResidualMeanPenalty(BaseCallback):
         ramp_end: float | None = None,
         torque_weight: float = 1.0,
         form: str = "squared",
+        after: str | None = None,
         verbose: int = 0,
     ) -> None:
         super().__init__(verbose)
@@ -103,6 +108,7 @@ class ResidualMeanPenalty(BaseCallback):
         if form not in FORMS:
             raise ValueError(f"ResidualMeanPenalty: form must be one of {FORMS}, got {form!r}.")
         self.form = form
+        self.clock = TargetClock("ResidualMeanPenalty", after)
         self.weight = float(weight)
         self.torque_weight = float(torque_weight)
         self._indices: th.Tensor | None = None
@@ -115,7 +121,12 @@ class ResidualMeanPenalty(BaseCallback):
             return 0.0
         return linear_ramp(samples, self.start, self.ramp_end, 0.0, self.weight) if self.ramp_end > self.start else self.weight
 
+    def follow_evaluation(self, evaluation: object) -> None:
+        """The run's ImitationEvalCallback, for ``after`` (rfc-gym train calls this)."""
+        self.clock.attach(evaluation)
+
     def _on_training_start(self) -> None:
+        self.clock.check()
         mode, num_joint, num_bodies = require_residual(self.training_env, "ResidualMeanPenalty")
         policy = self.model.policy
         if not hasattr(policy, "set_mean_penalty"):
@@ -142,7 +153,8 @@ class ResidualMeanPenalty(BaseCallback):
         # Called after the rollout's advantages are computed and before the update that uses them.
         assert self._indices is not None
         policy = self.model.policy
-        weight = self.weight_at(self.num_timesteps)
+        samples = self.clock.samples(self.num_timesteps)
+        weight = 0.0 if samples is None else self.weight_at(samples)
         self.logger.record("rfc/mean_penalty_weight", weight)
         if weight == 0.0:
             policy.set_mean_penalty(None)
