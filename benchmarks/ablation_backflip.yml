@@ -2,20 +2,28 @@
 # seed 0, the paper's PPO otherwise (zoo_configs/ppo.yml):
 #   python benchmarks/learn.py --ablation benchmarks/ablation_backflip.yml --only NAME --out DIR
 # Target 2: completes from frame 0, root-relative MPJPE <= 71 mm, mean residual <= 15.4 N, within
-# 5 M samples; the no-residual baseline beside it. Fourteenth session (2026-12-23; logs in
-# benchmarks/results/backflip/): default to 3.0 M (run as `rfc-gym train --env
-# RFCHumanoid-Implicit-v0 --clip backflip`, the same recipe), magnitude and magnitude_loud to
-# 2.0 M (stopped: the residual near 0 and the same fall at the landing), noresidual 5 M;
-# ff_then_magnitude not run yet. ff-s0 is the eleventh session's run of the ff recipe (then the
-# default), models/backflip-implicit.
+# 5 M samples; the no-residual baseline beside it. Logs: benchmarks/results/backflip/NAME-s0.
+# Fourteenth session (2026-12-23): squared (the default recipe; run as `rfc-gym train --env
+# RFCHumanoid-Implicit-v0 --clip backflip`) to 3.0 M, magnitude and magnitude_loud to 2.0 M
+# (stopped: the residual near 0 and the same fall at the landing), noresidual to 3.0 M (lost with its machine; numbers in BENCHMARKS.md). Fifteenth session:
+# ff_then_magnitude to 5 M, and ftm_w04, ftm_w08, ftm_w04_succeeds as branches of its run at its
+# 4.0 M milestone (below); ftm_w04's callbacks are preset after_completion of zoo_configs/ppo.yml.
+# ff-s0 is the eleventh session's run of the ff recipe (then the default), models/backflip-implicit
+# until the fifteenth session.
 clip: backflip
 timesteps: 5000000
 seeds: [0]
 variants:
-  # The default recipe (the Implicit entry: feedforward, kd 0.1 kp, the squared penalty on the mean
-  # residual at weight 0.3 and the noise 100 -> 30 N, both over 0.5-1.5 M samples).
-  - name: default
+  # The default recipe since the twelfth session (feedforward, kd 0.1 kp, the squared penalty on the
+  # mean residual at weight 0.3 and the noise 100 -> 30 N, both over 0.5-1.5 M samples), pinned.
+  - name: squared
     env: RFCHumanoid-Implicit-v0
+    recipe:
+      callback:
+        - rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty: {weight: 0.3, start: 500000, ramp_end: 1500000, torque_weight: 0.033}
+        - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 0.1, end_std: 0.03, anneal_start: 500000, anneal_end: 1500000}
+        - rfc_gym.sb3.callbacks.RFCTensorboardCallback
+        - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
   # The eleventh session's default: no penalty, 100 N of residual noise throughout.
   - name: ff
     env: RFCHumanoid-Implicit-v0
@@ -23,8 +31,8 @@ variants:
   # The same baseline recipe without a residual (the NoResidual entry: feedforward, kd 0.1 kp).
   - name: noresidual
     env: RFCHumanoid-NoResidual-v0
-  # The default with the mean penalty on the residual's length, w (|F| + 0.1 |T|) per step at
-  # w 0.15 (paper units), instead of 0.3 |eta|^2 (ResidualMeanPenalty form "magnitude"): a few
+  # squared with the mean penalty on the residual's length, w (|F| + 0.1 |T|) per step at w 0.15
+  # (paper units), instead of 0.3 |eta|^2 (ResidualMeanPenalty form "magnitude"): a few
   # landing frames of 200-250 N cost what the same mean force spread over the clip costs, not ~20
   # times more. At 25 N its pull equals the squared form's; below, it pulls harder, above, less.
   - name: magnitude
@@ -56,5 +64,38 @@ variants:
       callback:
         - rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty: {weight: 0.15, start: 0, ramp_end: 500000, torque_weight: 0.1, form: magnitude, after: completes}
         - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 0.1, end_std: 0.03, anneal_start: 0, anneal_end: 500000, after: completes}
+        - rfc_gym.sb3.callbacks.RFCTensorboardCallback
+        - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
+  # ff_then_magnitude with a penalty strong enough for the ~1 M samples the budget leaves after the
+  # first completion (4.0 M in ff_then_magnitude's run, whose penalty at w 0.15 took the residual
+  # only from 104 to 71 N by 5 M): w 0.4 / 0.8 ramped in over 0.1 M samples, the noise 100 -> 30 N
+  # over 0.25 M. Fifteenth session: measured as branches of ff_then_magnitude's run at its 4.0 M
+  # milestone (the same policy, the first 4.0 M samples are the same recipe), BENCHMARKS.md.
+  - name: ftm_w04
+    env: RFCHumanoid-Implicit-v0
+    recipe:
+      callback:
+        - rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty: {weight: 0.4, start: 0, ramp_end: 100000, torque_weight: 0.1, form: magnitude, after: completes}
+        - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 0.1, end_std: 0.03, anneal_start: 0, anneal_end: 250000, after: completes}
+        - rfc_gym.sb3.callbacks.RFCTensorboardCallback
+        - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
+  - name: ftm_w08
+    env: RFCHumanoid-Implicit-v0
+    recipe:
+      callback:
+        - rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty: {weight: 0.8, start: 0, ramp_end: 100000, torque_weight: 0.1, form: magnitude, after: completes}
+        - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 0.1, end_std: 0.03, anneal_start: 0, anneal_end: 250000, after: completes}
+        - rfc_gym.sb3.callbacks.RFCTensorboardCallback
+        - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
+  # ftm_w04 anchored on the first evaluation that *succeeds* (completes with every body within
+  # 0.5 m of the reference) instead of the first that completes: on the cartwheel the first
+  # completion comes at 0.25 M samples, 576 mm off the reference's path, and a penalty from then on
+  # takes the residual to ~0.5 N before the path is learnt. Measured as a branch at 4.0 M, as above.
+  - name: ftm_w04_succeeds
+    env: RFCHumanoid-Implicit-v0
+    recipe:
+      callback:
+        - rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty: {weight: 0.4, start: 0, ramp_end: 100000, torque_weight: 0.1, form: magnitude, after: succeeds}
+        - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 0.1, end_std: 0.03, anneal_start: 0, anneal_end: 250000, after: succeeds}
         - rfc_gym.sb3.callbacks.RFCTensorboardCallback
         - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}

@@ -68,8 +68,8 @@ class SeeEnv(BaseCallback):
 
 
 def test_load_hyperparams_picks_the_preset_entry(config: Path):
-    # The project's own presets (anneal, ff, scale1000) and the test's.
-    assert presets_of(ENV_ID, yaml.safe_load(config.read_text())) == ["anneal", "fast", "ff", "scale1000"]
+    # The project's own presets (after_completion, anneal, ff, scale1000) and the test's.
+    assert presets_of(ENV_ID, yaml.safe_load(config.read_text())) == ["after_completion", "anneal", "fast", "ff", "scale1000"]
     hp = load_hyperparams(ENV_ID, config, preset="fast")
     assert hp.entry == f"{ENV_ID}-fast" and hp.preset == "fast"
     assert hp.ppo_kwargs["learning_rate"] == FAST_LR and hp.ppo_kwargs["n_epochs"] == 2
@@ -77,7 +77,7 @@ def test_load_hyperparams_picks_the_preset_entry(config: Path):
     paper = load_hyperparams(ENV_ID, config)
     assert paper.entry == ENV_ID and paper.ppo_kwargs["learning_rate"] == 5e-5
     assert paper.env_kwargs == {"residual_scale": 1000, "residual_bound": 1, "kd_ratio": 0.1, "feedforward": True}
-    with pytest.raises(ValueError, match="presets of RFCHumanoid-Implicit-v0: anneal, fast, ff, scale1000"):
+    with pytest.raises(ValueError, match="presets of RFCHumanoid-Implicit-v0: after_completion, anneal, fast, ff, scale1000"):
         load_hyperparams(ENV_ID, config, preset="turbo")
     with pytest.raises(ValueError, match="presets of RFCHumanoid-Explicit-v0: none"):
         load_hyperparams("RFCHumanoid-Explicit-v0", config, preset="fast")

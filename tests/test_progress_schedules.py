@@ -68,10 +68,11 @@ def test_an_unknown_target_is_refused():
 
 
 def _tiny(tmp_path, callbacks, eval_every):
+    """A real tiny run of preset ff (no schedules of its own) with ``callbacks``."""
     from rfc_gym.sb3.train import train
     from tests.conftest import tiny_train_config
 
-    cfg = tiny_train_config(tmp_path / "run", timesteps=96, eval_every=eval_every,
+    cfg = tiny_train_config(tmp_path / "run", timesteps=96, eval_every=eval_every, preset="ff",
                             env_kwargs={"residual_scale": 1000, "residual_bound": 1}, extra_callbacks=callbacks)
     return train(cfg)
 
@@ -109,3 +110,29 @@ def test_rfc_gym_train_hands_the_run_s_evaluation_to_the_schedule(tmp_path, afte
 def test_without_evaluation_an_anchored_schedule_says_what_it_needs(tmp_path):
     with pytest.raises(ValueError, match=r"ResidualStdSchedule\(after='completes'\) .*--eval-every >= 1"):
         _tiny(tmp_path, [ResidualStdSchedule(after="completes")], eval_every=0)
+
+
+def test_a_schedule_nobody_handed_the_evaluation_finds_the_one_training_its_model(cmu_env):
+    """RL Zoo builds each callback of a YAML entry on its own: the anchored schedule, listed
+    before the evaluation, finds it once SB3 has initialised the run's callbacks, and only its
+    own model's."""
+    import gymnasium as gym
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import CallbackList
+
+    from rfc_gym.sb3.eval_callback import ImitationEvalCallback, evaluation_of
+
+    def model():
+        return PPO("MlpPolicy", gym.make("RFCHumanoid-Implicit-v0", clip="cartwheel"), n_steps=8, batch_size=8,
+                   device="cpu")
+
+    ours, other = model(), model()
+    noise, evaluation = ResidualStdSchedule(after="completes"), ImitationEvalCallback(every=1)
+    assert evaluation_of(ours) is None
+    CallbackList([noise, evaluation]).init_callback(ours)
+    assert evaluation_of(ours) is evaluation and evaluation_of(other) is None
+    noise.clock.check(ours)  # found: no refusal
+    assert noise.clock._evaluation is evaluation
+    lone = TargetClock("ResidualMeanPenalty", "completes")
+    with pytest.raises(ValueError, match="ImitationEvalCallback among the entry's callbacks"):
+        lone.check(other)

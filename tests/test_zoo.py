@@ -5,6 +5,7 @@ The expected numbers are the paper's (supplement Table 2), written out here by h
 
 from __future__ import annotations
 
+import json
 import os
 import pickle
 import subprocess
@@ -67,7 +68,18 @@ def test_rfc_gym_train_reads_the_same_file():
         ("rfc_gym.sb3.exploration.ResidualStdSchedule",
          {"start_std": 0.1, "end_std": 0.03, "anneal_start": 500_000, "anneal_end": 1_500_000}),
     ]
-    ff = load_hyperparams("RFCHumanoid-Implicit-v0", preset="ff")  # models/backflip-implicit's recipe
+    # Preset after_completion (the backflip's): no penalty and 100 N of noise until the run's first
+    # evaluation that completes the clip, then the penalty on the mean residual's length (w 0.4,
+    # torque at 0.1 of it) ramped in over 0.1 M samples and the noise down to 30 N over 0.25 M.
+    landing = load_hyperparams("RFCHumanoid-Implicit-v0", preset="after_completion")
+    assert landing.env_kwargs == implicit.env_kwargs and landing.ppo_kwargs == implicit.ppo_kwargs
+    assert landing.recipe_callbacks == [
+        ("rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty",
+         {"weight": 0.4, "start": 0, "ramp_end": 100_000, "torque_weight": 0.1, "form": "magnitude", "after": "completes"}),
+        ("rfc_gym.sb3.exploration.ResidualStdSchedule",
+         {"start_std": 0.1, "end_std": 0.03, "anneal_start": 0, "anneal_end": 250_000, "after": "completes"}),
+    ]
+    ff = load_hyperparams("RFCHumanoid-Implicit-v0", preset="ff")
     assert ff.env_kwargs == implicit.env_kwargs and ff.recipe_callbacks == []
     assert ff.ppo_kwargs == implicit.ppo_kwargs and ff.wrappers == implicit.wrappers
     scale1000 = load_hyperparams("RFCHumanoid-Implicit-v0", preset="scale1000")
@@ -145,6 +157,30 @@ def test_rl_zoo_trains_a_preset_from_a_file_of_its_own(tmp_path: Path, cmu_env):
     std = model.policy.log_std.exp().detach().numpy()
     assert std[:-6] == pytest.approx(0.1) and std[-6:] == pytest.approx(1.0)
     assert model.action_space.high[-6:] == pytest.approx(10.0)  # the env's x100 unit in its +-10 Box
+
+
+def test_rl_zoo_trains_the_after_completion_preset(tmp_path: Path, cmu_env):
+    """The backflip's preset under RL Zoo, which builds each callback of the entry on its own:
+    its schedules, anchored on the run's first completion, find the entry's
+    ImitationEvalCallback (without it they refuse to start, and RL Zoo exits non-zero), and
+    since 256 samples never complete the clip the residual keeps its 100 N of noise."""
+    pytest.importorskip("rl_zoo3")
+    entry = yaml.safe_load(CONFIG.read_text())["RFCHumanoid-Implicit-v0-after_completion"]
+    evaluation = "rfc_gym.sb3.eval_callback.ImitationEvalCallback"
+    assert list(entry["callback"][0]) == [evaluation]  # first, so it evaluates before they read it
+    entry["callback"][0] = {evaluation: {"every": 1, "log_dir": str(tmp_path / "evals")}}
+    config = tmp_path / "after_completion.yml"
+    config.write_text(yaml.safe_dump({"RFCHumanoid-Implicit-v0": entry}))
+    run = _zoo_train(tmp_path, config, ["clip:'backflip'", "residual_scale:1000", "residual_bound:1", "kd_ratio:0.1",
+                                        "feedforward:True"])
+
+    from stable_baselines3 import PPO
+
+    model = PPO.load(run / "RFCHumanoid-Implicit-v0.zip", device="cpu")
+    assert model.num_timesteps == 256
+    assert model.policy.log_std.exp().detach().numpy() == pytest.approx(0.1)
+    records = [json.loads(line) for line in (tmp_path / "evals" / "evaluations.jsonl").read_text().splitlines()]
+    assert [r["samples"] for r in records] == [0, 128, 256] and not any(r["targets_met"]["completes"] for r in records)
 
 
 def test_synthesis_ids_fall_back_to_the_entry_of_their_rfc_id():

@@ -33,8 +33,9 @@
 # used. The entry's env_kwargs reach the env (the CLI's --clip / --env-kwarg on top) and are stored
 # in the run's manifest, from which `rfc-gym eval RUN` rebuilds the same env. RL Zoo reads only the
 # entry named exactly like --env: to train a preset there, copy it into a file of its own under
-# the env id (-conf that file). Presets defined here: ff (the eleventh session's default), scale1000
-# (the seventh's) and anneal (the fifth's), each measured in BENCHMARKS.md.
+# the env id (-conf that file). Presets defined here: after_completion (the backflip's), ff (the
+# eleventh session's default), scale1000 (the seventh's) and anneal (the fifth's), each measured in
+# BENCHMARKS.md.
 # Periodic evaluation (frame 0, completion, MPJPE, residual; OUT/evaluations.jsonl): rfc-gym
 # train runs it every 5 iterations (--eval-every); RL Zoo runs it from the entry's callback list
 # below (it reads the env id and clip from the training env; evaluations.jsonl goes to the
@@ -98,12 +99,37 @@ RFCHumanoid-Implicit-v0: &rfc_ppo
   # 60 / 223 mm, 20.6 N). At weight 0.1 over 1.0-2.25 M (variant ff_forcereg_quiet) the tracking
   # held but the residual came down slowly (22.9 N at 5.0 M); with the noise kept at 100 N
   # (ff_forcereg_ramp) the global error rose to 258-381 mm; without either (the eleventh session's
-  # default, preset ff) 34.5 / 140 mm with 80.5 N at 2.0 M.
+  # default, preset ff) 34.5 / 140 mm with 80.5 N at 2.0 M. The backflip under this recipe flies
+  # on 4-7 N and falls at the landing in every evaluation to 3.0 M (fourteenth session): its
+  # recipe is preset after_completion, below.
   callback:
     - rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty: {weight: 0.3, start: 500000, ramp_end: 1500000, torque_weight: 0.033}
     - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 0.1, end_std: 0.03, anneal_start: 500000, anneal_end: 1500000}
     - rfc_gym.sb3.callbacks.RFCTensorboardCallback
     - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
+
+# The backflip's recipe (fifteenth session, BENCHMARKS.md): the residual is free until the run's
+# first evaluation that completes the clip from frame 0 (after: completes; rfc-gym train hands the
+# schedules the run's evaluation, under RL Zoo they find the entry's ImitationEvalCallback, listed
+# first so it evaluates before they read it). Then each PPO update also penalises the LENGTH of
+# the policy's mean residual, w (|F| + 0.1 |T|) per step in the paper's units at w 0.4, ramped in
+# over 0.1 M samples (ResidualMeanPenalty form magnitude: the landing's few frames of ~250 N cost
+# what the same mean spread over the clip costs, where the squared form makes them ~20 times
+# dearer), and the residual's noise falls from 100 N to 30 N per axis over 0.25 M. The backflip's
+# landing (a 4 g stop the joints' torque limits cannot make) is found only while the mean
+# residual may grow to ~100 N; the default's penalty from a fixed 0.5 M samples holds it down
+# until the budget runs out. Seed 0: completes at 4.0 M samples and meets target 2 by 4.75 M
+# (root-relative 29.8 mm, 7.3 N). On the cartwheel the first completion comes at 0.25 M, 576 mm off
+# the reference's path, and the penalty from then on holds the global error at 322-640 mm to
+# 2.25 M samples (target 1: 223 mm), so it is not the default:
+#   rfc-gym train --env RFCHumanoid-Implicit-v0 --clip backflip --preset after_completion --timesteps 5000000
+RFCHumanoid-Implicit-v0-after_completion:
+  <<: *rfc_ppo
+  callback:
+    - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
+    - rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty: {weight: 0.4, start: 0, ramp_end: 100000, torque_weight: 0.1, form: magnitude, after: completes}
+    - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 0.1, end_std: 0.03, anneal_start: 0, anneal_end: 250000, after: completes}
+    - rfc_gym.sb3.callbacks.RFCTensorboardCallback
 
 # The eleventh session's default: feedforward, kd = 0.1 kp, 100 N of residual noise throughout and
 # no penalty on the mean residual; models/backflip-implicit was trained with it:

@@ -50,6 +50,7 @@ import math
 import os
 import pickle
 import time
+import weakref
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -236,6 +237,22 @@ class RunClock:
         return self.offset_s + (time.monotonic() - self._start)
 
 
+#: The ImitationEvalCallback that trains with each model (weak keys: a finished run's model is not
+#: kept alive), for callbacks in the same run that nobody handed it: RL Zoo builds each callback
+#: of a YAML entry on its own (:func:`evaluation_of`).
+_EVALUATIONS: weakref.WeakKeyDictionary[Any, ImitationEvalCallback] = weakref.WeakKeyDictionary()
+
+
+def evaluation_of(model: Any) -> ImitationEvalCallback | None:
+    """The :class:`ImitationEvalCallback` in ``model``'s current training run (None: none).
+
+    It registers itself when SB3 initialises the run's callbacks, which happens for every
+    callback of the run before any callback's training start, so a schedule anchored on an
+    imitation target (:mod:`rfc_gym.sb3.progress`) finds it at its training start whatever the
+    callbacks' order."""
+    return _EVALUATIONS.get(model)
+
+
 class ImitationEvalCallback(BaseCallback):
     """Evaluate the current policy every ``every`` iterations (see the module docstring).
 
@@ -292,6 +309,9 @@ class ImitationEvalCallback(BaseCallback):
         self._last_samples: int | None = None
 
     # ------------------------------------------------------------------ SB3 hooks
+    def _init_callback(self) -> None:
+        _EVALUATIONS[self.model] = self
+
     def _on_training_start(self) -> None:
         if self.env_id is None or self.env_kwargs is None:
             spec = self.training_env.get_attr("spec", indices=[0])[0]

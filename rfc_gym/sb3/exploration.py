@@ -92,7 +92,7 @@ class ResidualStdSchedule(BaseCallback):
         self.clock.attach(evaluation)
 
     def _on_training_start(self) -> None:
-        self.clock.check()
+        self.clock.check(self.model)
         mode, num_joint, num_bodies = require_residual(self.training_env, "ResidualStdSchedule")
         log_std = getattr(self.model.policy, "log_std", None)
         if not isinstance(log_std, th.Tensor) or log_std.requires_grad:

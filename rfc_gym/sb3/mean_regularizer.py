@@ -126,7 +126,7 @@ class ResidualMeanPenalty(BaseCallback):
         self.clock.attach(evaluation)
 
     def _on_training_start(self) -> None:
-        self.clock.check()
+        self.clock.check(self.model)
         mode, num_joint, num_bodies = require_residual(self.training_env, "ResidualMeanPenalty")
         policy = self.model.policy
         if not hasattr(policy, "set_mean_penalty"):

@@ -11,15 +11,17 @@ residual is free to grow (BENCHMARKS.md, "Fourteenth session"); a penalty that s
 long completed by then.
 
 The evaluation is the run's :class:`~rfc_gym.sb3.eval_callback.ImitationEvalCallback`, which
-``rfc-gym train`` hands to every callback with a ``follow_evaluation`` method; on ``--resume`` it
-reloads the run's earlier evaluations, so the anchor survives a restart.
+``rfc-gym train`` hands to every callback with a ``follow_evaluation`` method; a schedule that
+was not handed one (RL Zoo builds each callback of the YAML entry on its own) finds the one
+training the same model (:func:`~rfc_gym.sb3.eval_callback.evaluation_of`). On ``--resume`` the
+evaluation reloads the run's earlier records, so the anchor survives a restart.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-from rfc_gym.sb3.eval_callback import TARGET_KEYS, first_crossings
+from rfc_gym.sb3.eval_callback import TARGET_KEYS, evaluation_of, first_crossings
 
 __all__ = ["TargetClock"]
 
@@ -44,13 +46,20 @@ class TargetClock:
         """The run's ImitationEvalCallback (anything with ``records``: its evaluations so far)."""
         self._evaluation = evaluation
 
-    def check(self) -> None:
-        """At training start: an anchored schedule needs the run's evaluation."""
-        if self.after is not None and self._evaluation is None:
+    def check(self, model: Any = None) -> None:
+        """At training start: an anchored schedule needs the run's evaluation (if none was
+        attached, the one training ``model``)."""
+        if self.after is None:
+            return
+        if self._evaluation is None and model is not None:
+            self._evaluation = evaluation_of(model)
+        if self._evaluation is None:
             raise ValueError(
                 f"{self.owner}(after={self.after!r}) counts its samples from the run's first evaluation that met "
-                f"{self.after!r}, and this run has none: train with rfc-gym train and periodic evaluation on "
-                "(--eval-every >= 1; RL Zoo cannot hand the evaluation to the schedule), or drop after=."
+                f"{self.after!r}, and this run has none: train with periodic evaluation on (rfc-gym train "
+                "--eval-every >= 1; under RL Zoo, rfc_gym.sb3.eval_callback.ImitationEvalCallback among the "
+                "entry's callbacks), or a recipe without after= (e.g. rfc-gym train's default instead of "
+                "--preset after_completion)."
             )
 
     def anchor(self) -> int | None:
