@@ -99,3 +99,9 @@ variants:
         - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 0.1, end_std: 0.03, anneal_start: 0, anneal_end: 250000, after: succeeds}
         - rfc_gym.sb3.callbacks.RFCTensorboardCallback
         - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
+  # Preset after_completion (ftm_w04's callbacks), trained from scratch with `rfc-gym train --env
+  # RFCHumanoid-Implicit-v0 --clip backflip --preset after_completion` (fifteenth session; its
+  # 5.0 M checkpoint is models/backflip-implicit).
+  - name: after_completion
+    env: RFCHumanoid-Implicit-v0
+    preset: after_completion

@@ -13,7 +13,7 @@
 # Eleventh session (2026-12-22): feedforward 2 M, ff_meanreg_ramp 3 M. Twelfth session
 # (2026-12-22): ff_forcereg_ramp 3 M, ff_forcereg_quiet 5 M, ff_forcereg_quiet_early3 3.25 M (the
 # default recipe since then: it met every threshold of target 1 at 2.25 M samples). Thirteenth
-# session: explicit5_forcereg.
+# session: explicit5_forcereg. Fifteenth session: after_completion, after_success (as rfc-gym train runs).
 # The Implicit entry of zoo_configs/ppo.yml has changed under these variants (feedforward from the
 # eleventh session, the mean-residual penalty and noise schedule from the twelfth), so each
 # variant measured before names the recipe it was measured with: preset ff (the eleventh
@@ -223,3 +223,21 @@ variants:
         - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 0.01, end_std: 0.01, anneal_start: 0, anneal_end: 0, bodies: [lfoot, rfoot, lwrist, rwrist]}
         - rfc_gym.sb3.callbacks.RFCTensorboardCallback
         - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
+  # The backflip's recipe (preset after_completion, fifteenth session): no penalty until the first
+  # completion from frame 0, then the magnitude penalty at w 0.4 and the noise 100 -> 30 N. Run as
+  # `rfc-gym train` with these callbacks as the Implicit entry (benchmarks/results/cartwheel/
+  # after_completes-s0, stopped at 2.25 M): the global error stayed at 322-640 mm.
+  - name: after_completion
+    env: RFCHumanoid-Implicit-v0
+    preset: after_completion
+  # The same anchored on the first success (completes, every body within 0.5 m), as run
+  # (benchmarks/results/cartwheel/after_success-s0, stopped at 2.0 M): success at 1.0 M, then
+  # 0.5 N and 346-514 mm.
+  - name: after_success
+    env: RFCHumanoid-Implicit-v0
+    recipe:
+      callback:
+        - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
+        - rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty: {weight: 0.4, start: 0, ramp_end: 100000, torque_weight: 0.1, form: magnitude, after: succeeds}
+        - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 0.1, end_std: 0.03, anneal_start: 0, anneal_end: 250000, after: succeeds}
+        - rfc_gym.sb3.callbacks.RFCTensorboardCallback

@@ -118,8 +118,9 @@ RFCHumanoid-Implicit-v0: &rfc_ppo
 # dearer), and the residual's noise falls from 100 N to 30 N per axis over 0.25 M. The backflip's
 # landing (a 4 g stop the joints' torque limits cannot make) is found only while the mean
 # residual may grow to ~100 N; the default's penalty from a fixed 0.5 M samples holds it down
-# until the budget runs out. Seed 0: completes at 4.0 M samples and meets target 2 by 4.75 M
-# (root-relative 29.8 mm, 7.3 N). On the cartwheel the first completion comes at 0.25 M, 576 mm off
+# until the budget runs out. Seed 0 (models/backflip-implicit): completes at 4.0 M samples (32 min),
+# meets target 2 first at 4.75 M (38 min; root-relative 33.2 mm, 10.8 N), at 5.0 M 28.5 mm with
+# 3.3 N (the original: 71 mm, 15.4 N). On the cartwheel the first completion comes at 0.25 M, 576 mm off
 # the reference's path, and the penalty from then on holds the global error at 322-640 mm to
 # 2.25 M samples (target 1: 223 mm), so it is not the default:
 #   rfc-gym train --env RFCHumanoid-Implicit-v0 --clip backflip --preset after_completion --timesteps 5000000
