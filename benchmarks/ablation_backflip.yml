@@ -5,8 +5,10 @@
 # 5 M samples; the no-residual baseline beside it. Logs: benchmarks/results/backflip/NAME-s0.
 # Fourteenth session (2026-12-23): squared (the default recipe; run as `rfc-gym train --env
 # RFCHumanoid-Implicit-v0 --clip backflip`) to 3.0 M, magnitude and magnitude_loud to 2.0 M
-# (stopped: the residual near 0 and the same fall at the landing), noresidual to 3.0 M (lost with its machine; numbers in BENCHMARKS.md). Fifteenth session:
-# ff_then_magnitude to 5 M, and ftm_w04, ftm_w08, ftm_w04_succeeds as branches of its run at its
+# (stopped: the residual near 0 and the same fall at the landing), noresidual to 3.0 M (lost with
+# its machine; numbers in BENCHMARKS.md). Fifteenth session:
+# ff_then_magnitude to 5 M, noresidual to 3.0 M (stopped), after_completion (the preset) to 5 M, and
+# ftm_w04, ftm_w08, ftm_w04_succeeds as branches of the ff_then_magnitude run at its
 # 4.0 M milestone (below); ftm_w04's callbacks are preset after_completion of zoo_configs/ppo.yml.
 # ff-s0 is the eleventh session's run of the ff recipe (then the default), models/backflip-implicit
 # until the fifteenth session.
