@@ -109,9 +109,9 @@ RFCHumanoid-Implicit-v0: &rfc_ppo
     - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
 
 # The backflip's recipe (fifteenth session, BENCHMARKS.md): the residual is free until the run's
-# first evaluation that completes the clip from frame 0 (after: completes; rfc-gym train hands the
-# schedules the run's evaluation, under RL Zoo they find the entry's ImitationEvalCallback, listed
-# first so it evaluates before they read it). Then each PPO update also penalises the LENGTH of
+# first evaluation that completes the clip from frame 0 (after: completes; the schedules find the
+# run's ImitationEvalCallback, in rfc-gym train and under RL Zoo, where it is listed first so it
+# evaluates before they read it). Then each PPO update also penalises the LENGTH of
 # the policy's mean residual, w (|F| + 0.1 |T|) per step in the paper's units at w 0.4, ramped in
 # over 0.1 M samples (ResidualMeanPenalty form magnitude: the landing's few frames of ~250 N cost
 # what the same mean spread over the clip costs, where the squared form makes them ~20 times

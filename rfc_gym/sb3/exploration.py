@@ -88,7 +88,7 @@ class ResidualStdSchedule(BaseCallback):
         return geometric_ramp(samples, self.anneal_start, self.anneal_end, self.start_std, self.end_std)
 
     def follow_evaluation(self, evaluation: object) -> None:
-        """The run's ImitationEvalCallback, for ``after`` (rfc-gym train calls this)."""
+        """Use this ImitationEvalCallback for ``after`` (default: the one training the model)."""
         self.clock.attach(evaluation)
 
     def _on_training_start(self) -> None:

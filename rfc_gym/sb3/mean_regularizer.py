@@ -122,7 +122,7 @@ class ResidualMeanPenalty(BaseCallback):
         return linear_ramp(samples, self.start, self.ramp_end, 0.0, self.weight) if self.ramp_end > self.start else self.weight
 
     def follow_evaluation(self, evaluation: object) -> None:
-        """The run's ImitationEvalCallback, for ``after`` (rfc-gym train calls this)."""
+        """Use this ImitationEvalCallback for ``after`` (default: the one training the model)."""
         self.clock.attach(evaluation)
 
     def _on_training_start(self) -> None:

@@ -10,11 +10,11 @@ residual is free to grow (BENCHMARKS.md, "Fourteenth session"); a penalty that s
 0.5 M samples holds it down before the policy has found the landing, where the cartwheel had
 long completed by then.
 
-The evaluation is the run's :class:`~rfc_gym.sb3.eval_callback.ImitationEvalCallback`, which
-``rfc-gym train`` hands to every callback with a ``follow_evaluation`` method; a schedule that
-was not handed one (RL Zoo builds each callback of the YAML entry on its own) finds the one
-training the same model (:func:`~rfc_gym.sb3.eval_callback.evaluation_of`). On ``--resume`` the
-evaluation reloads the run's earlier records, so the anchor survives a restart.
+The evaluation is the run's :class:`~rfc_gym.sb3.eval_callback.ImitationEvalCallback`: a schedule
+finds the one training the same model (:func:`~rfc_gym.sb3.eval_callback.evaluation_of`), in
+``rfc-gym train`` and under RL Zoo alike (which builds each callback of a YAML entry on its own),
+unless one was handed to it (``follow_evaluation``). On ``--resume`` the evaluation reloads the
+run's earlier records, so the anchor survives a restart.
 """
 
 from __future__ import annotations

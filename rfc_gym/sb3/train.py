@@ -856,9 +856,6 @@ def _train_locked(cfg: TrainConfig, clock: RunClock) -> TrainResult:
     # The evaluation runs before the checkpoint at the same rollout start, so the manifest holds it.
     unstable = UnstableStepsWarning(hint=f"env kwargs {_json_safe(env_kwargs)}")
     recipe = [_import(name)(**kwargs) for name, kwargs in hp.recipe_callbacks]
-    for cb in recipe + list(cfg.extra_callbacks):
-        if hasattr(cb, "follow_evaluation"):  # schedules anchored on an imitation target (after=)
-            cb.follow_evaluation(evaluation)
     # At each rollout start the evaluation and the checkpoint come before the recipe's schedules,
     # so they see the env as the last update trained for (a ResidualScaleSchedule's unit); the
     # TensorBoard callback comes after them, to log the coming rollout in its unit.
