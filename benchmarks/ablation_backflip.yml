@@ -10,6 +10,9 @@
 # ff_then_magnitude to 5 M, noresidual to 3.0 M (stopped), after_completion (the preset) to 5 M, and
 # ftm_w04, ftm_w08, ftm_w04_succeeds as branches of the ff_then_magnitude run at its
 # 4.0 M milestone (below); ftm_w04's callbacks are preset after_completion of zoo_configs/ppo.yml.
+# Sixteenth session: noresidual resumed to 5 M; anchored_default, anchored_fast and
+# anchored_compressed (one recipe for both clips, squared penalty) as branches of the
+# after_completion run at its 4.0 M milestone (its first completion).
 # ff-s0 is the eleventh session's run of the ff recipe (then the default), models/backflip-implicit
 # until the fifteenth session.
 clip: backflip
@@ -107,3 +110,43 @@ variants:
   - name: after_completion
     env: RFCHumanoid-Implicit-v0
     preset: after_completion
+  # One recipe for both clips (sixteenth session): the default's callbacks (the squared penalty on
+  # the mean residual at weight 0.3, torque at 0.033, and the noise 100 -> 30 N over a 1 M-sample
+  # window that opens 0.25 M samples in) with the window counted from the run's first completion
+  # (after: completes) instead of from the run's start. The cartwheel's seed-0 run first completes
+  # at 0.25 M samples, so there the window is the default's 0.5-1.5 M exactly; the backflip's is
+  # 4.25-5.25 M. Measured as a branch of the after_completion run at its 4.0 M milestone (the
+  # first completion; every after-completes recipe trains the same policy until then). Measured:
+  # completes at every evaluation, but the residual only 104 -> 31.8 N by 5.0 M (target: 15.4 N).
+  - name: anchored_default
+    env: RFCHumanoid-Implicit-v0
+    recipe:
+      callback:
+        - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
+        - rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty: {weight: 0.3, start: 250000, ramp_end: 1250000, torque_weight: 0.033, after: completes}
+        - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 0.1, end_std: 0.03, anneal_start: 250000, anneal_end: 1250000, after: completes}
+        - rfc_gym.sb3.callbacks.RFCTensorboardCallback
+  # anchored_default with its window shortened to the first 0.5 M samples after the first
+  # completion, so that the backflip's penalty is in full by 4.5 M of the 5 M budget. Measured:
+  # completes at every evaluation, 22.4 N at 5.0 M.
+  - name: anchored_fast
+    env: RFCHumanoid-Implicit-v0
+    recipe:
+      callback:
+        - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
+        - rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty: {weight: 0.3, start: 0, ramp_end: 500000, torque_weight: 0.033, after: completes}
+        - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 0.1, end_std: 0.03, anneal_start: 0, anneal_end: 500000, after: completes}
+        - rfc_gym.sb3.callbacks.RFCTensorboardCallback
+  # anchored_default with its window brought forward to fit into half the samples the 5 M budget
+  # leaves after the 4.0 M completion (2.5 times faster: 4.1-4.5 M) and the weight raised by the
+  # same factor (0.3 x 2.5 = 0.75), so the penalty's pull summed over the ramp is the default's.
+  # Measured as a branch at 4.0 M like anchored_default: falls at the landing at 4.25 and 4.75 M,
+  # completes at 4.5 M (14.0 N) and 5.0 M (32.1 / 90.8 mm, 6.5 N).
+  - name: anchored_compressed
+    env: RFCHumanoid-Implicit-v0
+    recipe:
+      callback:
+        - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
+        - rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty: {weight: 0.75, start: 100000, ramp_end: 500000, torque_weight: 0.033, after: completes}
+        - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 0.1, end_std: 0.03, anneal_start: 100000, anneal_end: 500000, after: completes}
+        - rfc_gym.sb3.callbacks.RFCTensorboardCallback

@@ -20,7 +20,14 @@ from stable_baselines3.common.callbacks import BaseCallback  # noqa: E402
 
 from rfc_gym.sb3.checkpoint import CheckpointError, read_checkpoint  # noqa: E402
 from rfc_gym.sb3.evaluate import load_policy  # noqa: E402
-from rfc_gym.sb3.train import TrainConfig, find_config, load_hyperparams, presets_of, train  # noqa: E402
+from rfc_gym.sb3.train import (  # noqa: E402
+    TrainConfig,
+    default_preset,
+    find_config,
+    load_hyperparams,
+    presets_of,
+    train,
+)
 
 ENV_ID = "RFCHumanoid-Implicit-v0"
 CLIP = "cartwheel"
@@ -68,8 +75,9 @@ class SeeEnv(BaseCallback):
 
 
 def test_load_hyperparams_picks_the_preset_entry(config: Path):
-    # The project's own presets (after_completion, anneal, ff, scale1000) and the test's.
-    assert presets_of(ENV_ID, yaml.safe_load(config.read_text())) == ["after_completion", "anneal", "fast", "ff", "scale1000"]
+    # The project's own presets (after_completion, anneal, backflip, ff, scale1000) and the test's.
+    assert presets_of(ENV_ID, yaml.safe_load(config.read_text())) == [
+        "after_completion", "anneal", "backflip", "fast", "ff", "scale1000"]
     hp = load_hyperparams(ENV_ID, config, preset="fast")
     assert hp.entry == f"{ENV_ID}-fast" and hp.preset == "fast"
     assert hp.ppo_kwargs["learning_rate"] == FAST_LR and hp.ppo_kwargs["n_epochs"] == 2
@@ -77,7 +85,7 @@ def test_load_hyperparams_picks_the_preset_entry(config: Path):
     paper = load_hyperparams(ENV_ID, config)
     assert paper.entry == ENV_ID and paper.ppo_kwargs["learning_rate"] == 5e-5
     assert paper.env_kwargs == {"residual_scale": 1000, "residual_bound": 1, "kd_ratio": 0.1, "feedforward": True}
-    with pytest.raises(ValueError, match="presets of RFCHumanoid-Implicit-v0: after_completion, anneal, fast, ff, scale1000"):
+    with pytest.raises(ValueError, match="presets of RFCHumanoid-Implicit-v0: after_completion, anneal, backflip, fast, ff, scale1000"):
         load_hyperparams(ENV_ID, config, preset="turbo")
     with pytest.raises(ValueError, match="presets of RFCHumanoid-Explicit-v0: none"):
         load_hyperparams("RFCHumanoid-Explicit-v0", config, preset="fast")
@@ -132,3 +140,48 @@ def test_cli_preset_flag(tmp_path: Path, config: Path, cmu_env, capsys):
     m = read_checkpoint(out).manifest
     assert m["preset"] == "fast" and m["env_kwargs"]["residual_scale"] == FAST_SCALE
     assert m["evaluation"]["targets"]["root_relative_mm"] == 71.0 and m["evaluation"]["evaluations"] == 2
+
+
+def test_the_backflip_trains_with_its_own_entry_by_default():
+    """The project's YAML: the backflip's own entry is preset after_completion's recipe, and a
+    new run of the Implicit env on the backflip picks it without --preset; other clips, the other
+    residual modes and --preset none get the env's entry."""
+    assert default_preset(ENV_ID, "backflip", None) == "backflip"
+    assert default_preset(ENV_ID, "backflip", "none") is None
+    assert default_preset(ENV_ID, "backflip", "ff") == "ff"
+    assert default_preset(ENV_ID, "cartwheel", None) is None
+    assert default_preset("RFCHumanoid-NoResidual-v0", "backflip", None) is None
+    own, named = load_hyperparams(ENV_ID, preset="backflip"), load_hyperparams(ENV_ID, preset="after_completion")
+    assert own.recipe_callbacks == named.recipe_callbacks and own.ppo_kwargs == named.ppo_kwargs
+    assert [name.rsplit(".", 1)[1] for name, _ in own.recipe_callbacks] == ["ResidualMeanPenalty", "ResidualStdSchedule"]
+    assert all(kwargs["after"] == "completes" for _, kwargs in own.recipe_callbacks)
+
+
+@pytest.fixture()
+def clip_config(config: Path) -> Path:
+    """config plus an entry of the cartwheel's own, with a residual range no other entry has."""
+    table = yaml.safe_load(config.read_text())
+    table[f"{ENV_ID}-{CLIP}"] = {**table[ENV_ID], "env_kwargs": {"residual_scale": 2 * FAST_SCALE}}
+    config.write_text(yaml.safe_dump(table))
+    return config
+
+
+def test_a_clip_with_an_entry_of_its_own_trains_with_it_unless_told_none(tmp_path: Path, clip_config: Path, cmu_env):
+    seen = SeeEnv()
+    own = tmp_path / "own"
+    train(tiny(own, clip_config, timesteps=PER_ITER, vec_env="dummy", extra_callbacks=[seen]))
+    m = read_checkpoint(own).manifest
+    assert seen.residual_scale == 2 * FAST_SCALE
+    assert (m["preset"], m["hyperparams_entry"]) == (CLIP, f"{ENV_ID}-{CLIP}")
+    # --resume keeps it without --preset, and refuses to switch to the env's entry.
+    assert train(tiny(own, clip_config, resume=True, timesteps=2 * PER_ITER, vec_env="dummy")).checkpoint.manifest["preset"] == CLIP
+    with pytest.raises(CheckpointError, match="preset 'cartwheel'; --resume cannot switch it to 'none'"):
+        train(tiny(own, clip_config, preset="none", resume=True, timesteps=3 * PER_ITER, vec_env="dummy"))
+    seen = SeeEnv()
+    plain = tmp_path / "plain"
+    train(tiny(plain, clip_config, preset="none", timesteps=PER_ITER, vec_env="dummy", extra_callbacks=[seen]))
+    m = read_checkpoint(plain).manifest
+    assert seen.residual_scale == 1000.0 and (m["preset"], m["hyperparams_entry"]) == (None, ENV_ID)
+    # A resumed plain run accepts --preset none as what it is.
+    assert train(tiny(plain, clip_config, preset="none", resume=True, timesteps=2 * PER_ITER,
+                      vec_env="dummy")).checkpoint.num_timesteps == 2 * PER_ITER

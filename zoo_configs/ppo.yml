@@ -30,10 +30,12 @@
 # recipe for that env, in the same RL Zoo format (env_kwargs, policy_kwargs, n_envs, n_steps,
 # batch_size, learning_rate, n_epochs, normalize, ...; `<<: *rfc_ppo` then the keys it changes).
 # `rfc-gym train --preset fast` trains with it; without --preset the paper's <ENV_ID> entry is
-# used. The entry's env_kwargs reach the env (the CLI's --clip / --env-kwarg on top) and are stored
+# used (or the clip's own, see below). The entry's env_kwargs reach the env (the CLI's --clip / --env-kwarg on top) and are stored
 # in the run's manifest, from which `rfc-gym eval RUN` rebuilds the same env. RL Zoo reads only the
 # entry named exactly like --env: to train a preset there, copy it into a file of its own under
-# the env id (-conf that file). Presets defined here: after_completion (the backflip's), ff (the
+# the env id (-conf that file). A preset named like a clip is that clip's own recipe: rfc-gym train
+# uses it for the clip when no --preset is given (--preset none: <ENV_ID> all the same).
+# Presets defined here: after_completion (= backflip, the backflip's own), ff (the
 # eleventh session's default), scale1000 (the seventh's) and anneal (the fifth's), each measured in
 # BENCHMARKS.md.
 # Periodic evaluation (frame 0, completion, MPJPE, residual; OUT/evaluations.jsonl): rfc-gym
@@ -101,7 +103,7 @@ RFCHumanoid-Implicit-v0: &rfc_ppo
   # (ff_forcereg_ramp) the global error rose to 258-381 mm; without either (the eleventh session's
   # default, preset ff) 34.5 / 140 mm with 80.5 N at 2.0 M. The backflip under this recipe flies
   # on 4-7 N and falls at the landing in every evaluation to 3.0 M (fourteenth session): its
-  # recipe is preset after_completion, below.
+  # recipe is preset after_completion, the backflip's own entry (below).
   callback:
     - rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty: {weight: 0.3, start: 500000, ramp_end: 1500000, torque_weight: 0.033}
     - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 0.1, end_std: 0.03, anneal_start: 500000, anneal_end: 1500000}
@@ -122,15 +124,25 @@ RFCHumanoid-Implicit-v0: &rfc_ppo
 # meets target 2 first at 4.75 M (38 min; root-relative 33.2 mm, 10.8 N), at 5.0 M 28.5 mm with
 # 3.3 N (the original: 71 mm, 15.4 N). On the cartwheel the first completion comes at 0.25 M, 576 mm off
 # the reference's path, and the penalty from then on holds the global error at 322-640 mm to
-# 2.25 M samples (target 1: 223 mm), so it is not the default:
+# 2.25 M samples (target 1: 223 mm), so it is not the env's default; nor did the default's squared
+# penalty, anchored on the first completion, bring the backflip's residual under 15.4 N within the
+# 1 M samples left (sixteenth session: 31.8 N over 4.25-5.25 M, 22.4 N over 4.0-4.5 M; at weight
+# 0.75 over 4.1-4.5 M it fell at the landing in two of four evaluations):
 #   rfc-gym train --env RFCHumanoid-Implicit-v0 --clip backflip --preset after_completion --timesteps 5000000
-RFCHumanoid-Implicit-v0-after_completion:
+RFCHumanoid-Implicit-v0-after_completion: &after_completion
   <<: *rfc_ppo
   callback:
     - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
     - rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty: {weight: 0.4, start: 0, ramp_end: 100000, torque_weight: 0.1, form: magnitude, after: completes}
     - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 0.1, end_std: 0.03, anneal_start: 0, anneal_end: 250000, after: completes}
     - rfc_gym.sb3.callbacks.RFCTensorboardCallback
+
+# The backflip's own recipe: an entry <ENV_ID>-<CLIP> is the recipe rfc-gym train uses for that clip
+# when no --preset is given (as the original RFC kept a config per motion; --preset none trains the
+# env's entry above instead), so `rfc-gym train --env RFCHumanoid-Implicit-v0 --clip backflip` trains
+# with after_completion. RL Zoo reads only the entry named like --env: copy this one to train it there.
+RFCHumanoid-Implicit-v0-backflip:
+  <<: *after_completion
 
 # The eleventh session's default: feedforward, kd = 0.1 kp, 100 N of residual noise throughout and
 # no penalty on the mean residual; models/backflip-implicit was trained with it:

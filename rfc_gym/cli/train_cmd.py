@@ -6,7 +6,8 @@
   [--eval-targets CLIP|KEY=VALUE,…]``
 
 ``--preset NAME`` trains with the YAML entry ``<ENV_ID>-<NAME>`` (e.g. ``RFCHumanoid-Implicit-v0-fast``)
-instead of the paper's ``<ENV_ID>``. ``--eval-every K`` evaluates the policy from frame 0 every K
+instead of the paper's ``<ENV_ID>``; without it a clip with an entry of its own
+(``RFCHumanoid-Implicit-v0-backflip``) trains with that, ``--preset none`` with ``<ENV_ID>`` all the same. ``--eval-every K`` evaluates the policy from frame 0 every K
 iterations (default 5; 0: never) into ``OUT/evaluations.jsonl``, ``OUT/imitation.json`` and
 TensorBoard ``eval/*``, with the first samples / wall-clock at which each imitation target was met.
 
@@ -132,7 +133,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    "zoo_configs/ppo.yml, else the installed <prefix>/share/rfc_gym/ppo.yml)")
     p.add_argument("--preset", default=None, metavar="NAME",
                    help="use the YAML entry <ENV_ID>-<NAME> (e.g. RFCHumanoid-Implicit-v0-fast) instead of the paper's "
-                   "<ENV_ID>; on --resume default: the run's own")
+                   "<ENV_ID>; default: the clip's own entry <ENV_ID>-<CLIP> where the YAML has one (none: <ENV_ID> "
+                   "all the same); on --resume default: the run's own")
     p.add_argument("--eval-every", type=_non_negative, default=None, metavar="K",
                    help="evaluate from frame 0 every K iterations (default: the YAML callback's, else 5; 0: never) "
                    "into OUT/evaluations.jsonl, OUT/imitation.json and TensorBoard eval/*")

@@ -22,7 +22,10 @@ On resume, temporary files of a killed write are removed and the TensorBoard cur
 to the checkpoint's step (no step appears twice).
 
 Presets: the YAML entry ``<ENV_ID>-<PRESET>`` (e.g. ``RFCHumanoid-Implicit-v0-fast``) is a second
-recipe for the same env, selected with ``preset="fast"`` (``rfc-gym train --preset fast``).
+recipe for the same env, selected with ``preset="fast"`` (``rfc-gym train --preset fast``). A
+preset named like a clip (``RFCHumanoid-Implicit-v0-backflip``) is that clip's own recipe: a new
+run of that env and clip without a preset trains with it, as the original RFC kept a config per
+motion (``preset="none"``: the env's entry all the same; :func:`default_preset`).
 """
 
 from __future__ import annotations
@@ -87,6 +90,8 @@ __all__ = [
     "synthesis_env_id",
     "base_env_id",
     "load_hyperparams",
+    "default_preset",
+    "NO_PRESET",
     "make_train_env",
     "wrap_train_env",
     "train",
@@ -128,6 +133,8 @@ RECIPE_CALLBACKS = (
 )
 #: A preset name: the suffix of a YAML entry ``<ENV_ID>-<PRESET>``.
 _PRESET_RE = re.compile(r"^[A-Za-z0-9_]+$")
+#: The preset that asks for the env's own entry even where the clip has one (``--preset none``).
+NO_PRESET = "none"
 #: Default number of iterations between periodic evaluations (``--eval-every``).
 DEFAULT_EVAL_EVERY = 5
 #: PPO constructor keys a YAML entry may set.
@@ -256,6 +263,28 @@ def presets_of(env_id: str, entries: Any) -> list[str]:
     return sorted(k[len(prefix):] for k in entries if isinstance(k, str) and k.startswith(prefix) and _PRESET_RE.match(k[len(prefix):]))
 
 
+def default_preset(env_id: str, clip: str | None, preset: str | None, config: str | os.PathLike | None = None) -> str | None:
+    """The preset a new run trains with: ``preset`` as asked (:data:`NO_PRESET`: None, the env's
+    own entry); without one, the clip's own recipe, preset ``clip``, where the YAML has the entry
+    ``<ENV_ID>-<CLIP>`` for ``env_id`` itself; else None."""
+    if preset == NO_PRESET:
+        return None
+    if preset is not None or not clip or not _PRESET_RE.match(str(clip)):
+        return preset
+    _, table = _read_table(config)
+    return clip if isinstance(table, dict) and preset_entry(env_id, clip) in table else None
+
+
+def _read_table(config: str | os.PathLike | None) -> tuple[Path, Any]:
+    """The hyper-parameter YAML's path (:func:`find_config`) and its parsed content."""
+    path = find_config(config)
+    try:
+        with open(path, encoding="utf-8") as fh:
+            return path, yaml.safe_load(fh)
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        raise ValueError(f"cannot read the hyper-parameter YAML {path} ({exc}); pass --config zoo_configs/ppo.yml or fix it.") from exc
+
+
 def hyperparams_entry(env_id: str, entries: Any, preset: str | None = None) -> str | None:
     """The YAML entry that configures ``env_id`` (with ``preset``: ``<ENV_ID>-<PRESET>``): its
     own, else, for a synthesis id, the entry of the RFC id with the same residual mode (the
@@ -356,12 +385,7 @@ def load_hyperparams(
     :raises ValueError: unknown env id or preset, an override of a non-size key, or a key we do
         not support.
     """
-    path = find_config(config)
-    try:
-        with open(path, encoding="utf-8") as fh:
-            table = yaml.safe_load(fh)
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
-        raise ValueError(f"cannot read the hyper-parameter YAML {path} ({exc}); pass --config zoo_configs/ppo.yml or fix it.") from exc
+    path, table = _read_table(config)
     entry = hyperparams_entry(env_id, table, preset)
     if entry is None and preset is not None:
         known = presets_of(env_id, table) or (presets_of(base_env_id(env_id), table) if env_id in SYNTHESIS_ENV_IDS else [])
@@ -714,6 +738,8 @@ def _train_locked(cfg: TrainConfig, clock: RunClock) -> TrainResult:
         if cvae is None and CVAE_KWARG not in cfg.env_kwargs:
             cvae = ckpt.manifest.get("cvae")  # the run's own CVAE (an absolute path)
         stored_preset = ckpt.manifest.get("preset")
+        if preset == NO_PRESET and stored_preset is None:
+            preset = None
         if preset is not None and preset != stored_preset:
             raise CheckpointError(
                 f"{run_dir} was trained with preset {stored_preset!r}; --resume cannot switch it to {preset!r}. "
@@ -739,7 +765,11 @@ def _train_locked(cfg: TrainConfig, clock: RunClock) -> TrainResult:
         sizes = {"n_envs": cfg.n_envs, "n_steps": cfg.n_steps, "batch_size": cfg.batch_size}
         target = None if cfg.timesteps is None else int(cfg.timesteps)
         seed = int(cfg.seed)
+        preset = default_preset(env_id, cfg.clip, preset, cfg.config)
     hp = load_hyperparams(env_id, cfg.config, {**sizes, "n_timesteps": target}, preset=preset)
+    if cfg.verbose >= 1:
+        own = " (the clip's own recipe; --preset none for the env's entry)" if preset is not None and preset == cfg.clip else ""
+        print(f"recipe: {hp.entry} of {find_config(cfg.config)}{own}", file=sys.stderr)
     if env_id.endswith("NoResidual-v0") and any(n == REGULARIZER_WRAPPER for n, _ in hp.wrappers):
         raise ValueError(
             f"the YAML entry {hp.entry} applies {REGULARIZER_WRAPPER} to {env_id}, which has no residual; "
