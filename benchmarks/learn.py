@@ -258,6 +258,8 @@ def plot_curves(
 
     fig, axes = plt.subplots(2, len(_PANELS), figsize=(5.0 * len(_PANELS), 7.5), squeeze=False)
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    if len(curves) > len(colours):  # more variants than the default cycle: no two share a colour
+        colours = [plt.get_cmap("tab20")(i) for i in range(20)]
     for v, (name, runs) in enumerate(curves.items()):
         colour = colours[v % len(colours)]
         for s, records in enumerate(runs):

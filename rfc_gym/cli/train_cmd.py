@@ -7,9 +7,10 @@
 
 ``--preset NAME`` trains with the YAML entry ``<ENV_ID>-<NAME>`` (e.g. ``RFCHumanoid-Implicit-v0-fast``)
 instead of the paper's ``<ENV_ID>``; without it a clip with an entry of its own
-(``RFCHumanoid-Implicit-v0-backflip``) trains with that, ``--preset none`` with ``<ENV_ID>`` all the same. ``--eval-every K`` evaluates the policy from frame 0 every K
-iterations (default 5; 0: never) into ``OUT/evaluations.jsonl``, ``OUT/imitation.json`` and
-TensorBoard ``eval/*``, with the first samples / wall-clock at which each imitation target was met.
+(``RFCHumanoid-Implicit-v0-backflip``) trains with that, ``--preset none`` with ``<ENV_ID>`` all
+the same. ``--eval-every K`` evaluates the policy from frame 0 every K iterations (default 5;
+0: never) into ``OUT/evaluations.jsonl``, ``OUT/imitation.json`` and TensorBoard ``eval/*``,
+with the first samples / wall-clock at which each imitation target was met.
 
 ``--cvae DIR`` trains the extended motion synthesis: ``--env RFCHumanoid-Implicit-v0 --cvae DIR``
 trains ``RFCHumanoidSynthesis-Implicit-v0`` with ``cvae_model=<DIR, absolute>`` (likewise

@@ -584,7 +584,8 @@ class TrainConfig:
         extended motion synthesis, i.e. ``env_id``'s synthesis id (:func:`synthesis_env_id`)
         with ``cvae_model`` = this path, resolved. On ``resume`` None means the run's own CVAE.
     :ivar preset: train with the YAML entry ``<ENV_ID>-<PRESET>`` instead of ``<ENV_ID>``
-        (None: the paper's entry; on ``resume`` the run's own, and another one is refused).
+        (None: the clip's own entry ``<ENV_ID>-<CLIP>`` where the YAML has one, else the paper's;
+        :data:`NO_PRESET`: the paper's; on ``resume`` the run's own, and another one is refused).
     :ivar eval_every: evaluate the policy from frame 0 every K iterations
         (:class:`~rfc_gym.sb3.eval_callback.ImitationEvalCallback`; also before the first and after
         the last iteration); None: the YAML entry's ``callback`` ``every``, else
