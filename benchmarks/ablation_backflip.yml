@@ -12,7 +12,8 @@
 # 4.0 M milestone (below); ftm_w04's callbacks are preset after_completion of zoo_configs/ppo.yml.
 # Sixteenth session: noresidual resumed to 5 M; anchored_default, anchored_fast and
 # anchored_compressed (one recipe for both clips, squared penalty) as branches of the
-# after_completion run at its 4.0 M milestone (its first completion).
+# after_completion run at its 4.0 M milestone (its first completion); after_completion with seed 1
+# (as `rfc-gym train ... --preset after_completion --seed 1`, logs after_completion-s1).
 # ff-s0 is the eleventh session's run of the ff recipe (then the default), models/backflip-implicit
 # until the fifteenth session.
 clip: backflip

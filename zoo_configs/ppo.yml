@@ -122,7 +122,9 @@ RFCHumanoid-Implicit-v0: &rfc_ppo
 # residual may grow to ~100 N; the default's penalty from a fixed 0.5 M samples holds it down
 # until the budget runs out. Seed 0 (models/backflip-implicit): completes at 4.0 M samples (32 min),
 # meets target 2 first at 4.75 M (38 min; root-relative 33.2 mm, 10.8 N), at 5.0 M 28.5 mm with
-# 3.3 N (the original: 71 mm, 15.4 N). On the cartwheel the first completion comes at 0.25 M, 576 mm off
+# 3.3 N (the original: 71 mm, 15.4 N); seed 1 (sixteenth session) completes first at 4.25 M and
+# has 16.8 N left at 5.0 M (34.0 mm, success): the 1 M samples after a first completion at ~4 M
+# are this recipe's margin. On the cartwheel the first completion comes at 0.25 M, 576 mm off
 # the reference's path, and the penalty from then on holds the global error at 322-640 mm to
 # 2.25 M samples (target 1: 223 mm), so it is not the env's default; nor did the default's squared
 # penalty, anchored on the first completion, bring the backflip's residual under 15.4 N within the
