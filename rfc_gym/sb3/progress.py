@@ -58,8 +58,8 @@ class TargetClock:
                 f"{self.owner}(after={self.after!r}) counts its samples from the run's first evaluation that met "
                 f"{self.after!r}, and this run has none: train with periodic evaluation on (rfc-gym train "
                 "--eval-every >= 1; under RL Zoo, rfc_gym.sb3.eval_callback.ImitationEvalCallback among the "
-                "entry's callbacks), or a recipe without after= (e.g. rfc-gym train's default instead of "
-                "--preset after_completion)."
+                "entry's callbacks), or a recipe without after= (e.g. rfc-gym train --preset none: the env's "
+                "entry instead of the backflip's own or preset after_completion)."
             )
 
     def anchor(self) -> int | None:
