@@ -13,7 +13,8 @@
 # Sixteenth session: noresidual resumed to 5 M; anchored_default, anchored_fast and
 # anchored_compressed (one recipe for both clips, squared penalty) as branches of the
 # after_completion run at its 4.0 M milestone (its first completion); after_completion with seed 1
-# (as `rfc-gym train ... --preset after_completion --seed 1`, logs after_completion-s1).
+# (as `rfc-gym train ... --preset after_completion --seed 1`, logs after_completion-s1), and ftm_w08
+# with seed 1 as a branch of that run at its 4.25 M milestone (its first completion; ftm_w08-s1).
 # ff-s0 is the eleventh session's run of the ff recipe (then the default), models/backflip-implicit
 # until the fifteenth session.
 clip: backflip
