@@ -143,18 +143,22 @@ def test_cli_preset_flag(tmp_path: Path, config: Path, cmu_env, capsys):
 
 
 def test_the_backflip_trains_with_its_own_entry_by_default():
-    """The project's YAML: the backflip's own entry is preset after_completion's recipe, and a
-    new run of the Implicit env on the backflip picks it without --preset; other clips, the other
-    residual modes and --preset none get the env's entry."""
+    """The project's YAML: the backflip's own entry is preset after_completion's recipe at twice
+    the penalty's weight (0.8), and a new run of the Implicit env on the backflip picks it without
+    --preset; other clips, the other residual modes and --preset none get the env's entry."""
     assert default_preset(ENV_ID, "backflip", None) == "backflip"
     assert default_preset(ENV_ID, "backflip", "none") is None
     assert default_preset(ENV_ID, "backflip", "ff") == "ff"
     assert default_preset(ENV_ID, "cartwheel", None) is None
     assert default_preset("RFCHumanoid-NoResidual-v0", "backflip", None) is None
     own, named = load_hyperparams(ENV_ID, preset="backflip"), load_hyperparams(ENV_ID, preset="after_completion")
-    assert own.recipe_callbacks == named.recipe_callbacks and own.ppo_kwargs == named.ppo_kwargs
+    assert own.ppo_kwargs == named.ppo_kwargs and own.env_kwargs == named.env_kwargs
     assert [name.rsplit(".", 1)[1] for name, _ in own.recipe_callbacks] == ["ResidualMeanPenalty", "ResidualStdSchedule"]
     assert all(kwargs["after"] == "completes" for _, kwargs in own.recipe_callbacks)
+    (penalty, own_penalty), (schedule, own_schedule) = own.recipe_callbacks
+    (_, named_penalty), named_schedule = named.recipe_callbacks
+    assert own_penalty == {**named_penalty, "weight": 0.8} and named_penalty["weight"] == 0.4
+    assert (schedule, own_schedule) == named_schedule
 
 
 @pytest.fixture()

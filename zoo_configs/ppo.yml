@@ -35,7 +35,7 @@
 # entry named exactly like --env: to train a preset there, copy it into a file of its own under
 # the env id (-conf that file). A preset named like a clip is that clip's own recipe: rfc-gym train
 # uses it for the clip when no --preset is given (--preset none: <ENV_ID> all the same).
-# Presets defined here: after_completion (= backflip, the backflip's own), ff (the
+# Presets defined here: backflip (the backflip's own: after_completion at w 0.8), after_completion, ff (the
 # eleventh session's default), scale1000 (the seventh's) and anneal (the fifth's), each measured in
 # BENCHMARKS.md.
 # Periodic evaluation (frame 0, completion, MPJPE, residual; OUT/evaluations.jsonl): rfc-gym
@@ -103,7 +103,7 @@ RFCHumanoid-Implicit-v0: &rfc_ppo
   # (ff_forcereg_ramp) the global error rose to 258-381 mm; without either (the eleventh session's
   # default, preset ff) 34.5 / 140 mm with 80.5 N at 2.0 M. The backflip under this recipe flies
   # on 4-7 N and falls at the landing in every evaluation to 3.0 M (fourteenth session): its
-  # recipe is preset after_completion, the backflip's own entry (below).
+  # recipe is its own entry (below: after_completion at twice the weight).
   callback:
     - rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty: {weight: 0.3, start: 500000, ramp_end: 1500000, torque_weight: 0.033}
     - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 0.1, end_std: 0.03, anneal_start: 500000, anneal_end: 1500000}
@@ -142,9 +142,19 @@ RFCHumanoid-Implicit-v0-after_completion: &after_completion
 # The backflip's own recipe: an entry <ENV_ID>-<CLIP> is the recipe rfc-gym train uses for that clip
 # when no --preset is given (as the original RFC kept a config per motion; --preset none trains the
 # env's entry above instead), so `rfc-gym train --env RFCHumanoid-Implicit-v0 --clip backflip` trains
-# with after_completion. RL Zoo reads only the entry named like --env: copy this one to train it there.
+# with it. RL Zoo reads only the entry named like --env: copy this one to train it there.
+# It is after_completion at twice the penalty's weight (w 0.8; seventeenth session, BENCHMARKS.md):
+# at w 0.4 seed 1 still had 16.8 N at 5 M samples; at w 0.8 the residual drops to ~0.4 N within
+# 0.25 M samples of the first completion and the landing is relearnt on the legs and the root
+# torque. Fresh runs, frame 0 at 5.0 M: seed 0 31.6 mm, 0.3 N (met from 4.75 M; falls at the
+# landing at 4.25 and 4.5 M); seed 1 41.3 mm, 0.3 N (met from 4.5 M).
 RFCHumanoid-Implicit-v0-backflip:
-  <<: *after_completion
+  <<: *rfc_ppo
+  callback:
+    - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
+    - rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty: {weight: 0.8, start: 0, ramp_end: 100000, torque_weight: 0.1, form: magnitude, after: completes}
+    - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 0.1, end_std: 0.03, anneal_start: 0, anneal_end: 250000, after: completes}
+    - rfc_gym.sb3.callbacks.RFCTensorboardCallback
 
 # The eleventh session's default: feedforward, kd = 0.1 kp, 100 N of residual noise throughout and
 # no penalty on the mean residual; models/backflip-implicit was trained with it:
