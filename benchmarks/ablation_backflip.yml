@@ -15,8 +15,11 @@
 # after_completion run at its 4.0 M milestone (its first completion); after_completion with seed 1
 # (as `rfc-gym train ... --preset after_completion --seed 1`, logs after_completion-s1), and ftm_w08
 # with seed 1 as a branch of that run at its 4.25 M milestone (its first completion; ftm_w08-s1).
+# Seventeenth session: ftm_w08 from scratch with seeds 0 and 1 (`--only ftm_w08 --seeds N`; logs
+# backflip-s0 and backflip-s1, as variant backflip below, whose callbacks they are), and the backflip
+# entry itself as `rfc-gym train --env RFCHumanoid-Implicit-v0 --clip backflip --seed 2` (backflip-s2).
 # ff-s0 is the eleventh session's run of the ff recipe (then the default), models/backflip-implicit
-# until the fifteenth session.
+# until the fifteenth session; after_completion-s0 from the fifteenth to the seventeenth.
 clip: backflip
 timesteps: 5000000
 seeds: [0]
@@ -108,10 +111,18 @@ variants:
         - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
   # Preset after_completion (ftm_w04's callbacks), trained from scratch with `rfc-gym train --env
   # RFCHumanoid-Implicit-v0 --clip backflip --preset after_completion` (fifteenth session; its
-  # 5.0 M checkpoint is models/backflip-implicit).
+  # 5.0 M checkpoint was models/backflip-implicit until the seventeenth session).
   - name: after_completion
     env: RFCHumanoid-Implicit-v0
     preset: after_completion
+  # The backflip's own entry since the seventeenth session (ftm_w08's callbacks with the eval callback
+  # listed first, as under RL Zoo; the order changes nothing here: the penalty reads the evaluation
+  # at the rollout's end, after it ran, and the noise schedule, which may read it one rollout late,
+  # is at its start value, 100 N, at the anchor either way). Seed 0's 5.0 M checkpoint is
+  # models/backflip-implicit.
+  - name: backflip
+    env: RFCHumanoid-Implicit-v0
+    preset: backflip
   # One recipe for both clips (sixteenth session): the default's callbacks (the squared penalty on
   # the mean residual at weight 0.3, torque at 0.033, and the noise 100 -> 30 N over a 1 M-sample
   # window that opens 0.25 M samples in) with the window counted from the run's first completion
