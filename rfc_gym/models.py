@@ -2,7 +2,7 @@
 
 A shipped model is a folder ``models/NAME/`` of the source tree (or of ``$RFC_GYM_MODELS_DIR``)::
 
-    models/NAME/model.zip          the SB3 PPO model (PPO.save)
+    models/NAME/model.zip          the SB3 PPO model (PPO.save), without the optimizer's state
     models/NAME/vecnormalize.pkl   its observation statistics (VecNormalize.save), same moment
     models/NAME/manifest.json      env id, clip, env kwargs, samples trained, SHA-256 of both files
 
@@ -29,7 +29,7 @@ import shutil
 from pathlib import Path
 from typing import Any
 
-__all__ = ["MODELS_ENV", "models_dir", "available", "resolve", "load", "make_env", "package"]
+__all__ = ["MODELS_ENV", "models_dir", "available", "resolve", "load", "make_env", "package", "strip_optimizer_state"]
 
 #: Environment variable naming another folder of shipped models.
 MODELS_ENV = "RFC_GYM_MODELS_DIR"
@@ -126,8 +126,8 @@ def package(
     or from one of its milestone snapshots (``RUN/milestones/itNNNNNN``: the policy that first met
     a target).
 
-    Copies the verified model and statistics (each written atomically) and writes manifest.json
-    last (atomically). The manifest carries the env id, clip, env kwargs, recipe (hyperparams),
+    Copies the verified model (without the optimizer's state, :func:`strip_optimizer_state`) and
+    statistics, each written atomically, and writes manifest.json last (atomically). The manifest carries the env id, clip, env kwargs, recipe (hyperparams),
     seed, samples, the run's wall-clock (``train_wall_s``) and its periodic evaluation summary
     (first crossings of the targets), the commit it was trained from and, if given, an
     ``rfc-gym eval --json`` report of the checkpoint (``eval``: what the shipped-model test
@@ -150,7 +150,10 @@ def package(
         if src is None:
             continue
         with atomic_path(out / name) as tmp:
-            shutil.copyfile(src, tmp)
+            if key == "model":
+                strip_optimizer_state(src, tmp)
+            else:
+                shutil.copyfile(src, tmp)
         files[key] = {"path": name, "sha256": sha256_file(out / name)}
     manifest = {
         "format": 1,
@@ -170,6 +173,44 @@ def package(
     path = out / "manifest.json"
     atomic_write_text(path, json.dumps(manifest, indent=2, sort_keys=True) + "\n")
     return path
+
+
+#: The entry of an SB3 model zip that holds the policy's optimizer (``PPO.save``).
+_OPTIMIZER_ENTRY = "policy.optimizer.pth"
+
+
+def strip_optimizer_state(src: str | os.PathLike, dst: str | os.PathLike) -> None:
+    """Copy the SB3 model zip ``src`` to ``dst`` without its optimizer's state.
+
+    Adam's moment estimates are two thirds of an RFC policy's zip (3.2 of 4.9 MB) and are needed
+    only to continue the same training run, which resumes from the run folder, not from a shipped
+    model. ``PPO.load`` requires the optimizer entry, so it is kept with its hyper-parameters
+    (``param_groups``: learning rates, the actor's gradient-norm limit) and an empty ``state``;
+    training a loaded model starts Adam afresh. Every other entry is copied byte for byte.
+    """
+    import io
+    import zipfile
+
+    import torch
+
+    try:
+        zin = zipfile.ZipFile(src)
+    except zipfile.BadZipFile as exc:
+        raise ValueError(f"{src} is not an SB3 model zip (PPO.save): {exc}") from exc
+    with zin:
+        names = zin.namelist()
+        if _OPTIMIZER_ENTRY not in names:
+            raise ValueError(f"{src} is not an SB3 model zip with an optimizer (no {_OPTIMIZER_ENTRY} among {names})")
+        with zipfile.ZipFile(dst, "w") as zout:
+            for info in zin.infolist():
+                data = zin.read(info)
+                if info.filename == _OPTIMIZER_ENTRY:
+                    state = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+                    state["state"] = {}
+                    buffer = io.BytesIO()
+                    torch.save(state, buffer)
+                    data = buffer.getvalue()
+                zout.writestr(info, data)
 
 
 def _snapshot(folder: Path) -> tuple[dict[str, Any], dict[str, Path | None]]:

@@ -204,6 +204,40 @@ def test_shipped_model_loads_in_one_line(run: Path, tmp_path: Path, monkeypatch,
         rfc_gym.models.load("no-such-model")
 
 
+def test_package_leaves_out_the_optimizer_state(run: Path, tmp_path: Path) -> None:
+    """A shipped model.zip is the run's without Adam's moments: the same policy weights, the same
+    optimizer hyper-parameters, every other entry byte for byte, and PPO.load takes it."""
+    import io
+    import zipfile
+
+    import torch
+    from stable_baselines3 import PPO
+
+    import rfc_gym.models as models
+
+    models.package(run, tmp_path / "shipped")
+    shipped = tmp_path / "shipped" / "model.zip"
+    with zipfile.ZipFile(run / "model.zip") as full, zipfile.ZipFile(shipped) as small:
+        assert full.namelist() == small.namelist()
+        for name in full.namelist():
+            if name != "policy.optimizer.pth":
+                assert full.read(name) == small.read(name), name
+        before, after = (torch.load(io.BytesIO(z.read("policy.optimizer.pth")), weights_only=True) for z in (full, small))
+    assert before["state"] and after["state"] == {}
+    assert after["param_groups"] == before["param_groups"]
+    assert shipped.stat().st_size < (run / "model.zip").stat().st_size
+    loaded, original = PPO.load(shipped, device="cpu"), PPO.load(run / "model.zip", device="cpu")
+    for (key, value), (_, expected) in zip(loaded.policy.state_dict().items(), original.policy.state_dict().items(), strict=True):
+        assert torch.equal(value, expected), key
+    with pytest.raises(ValueError, match="not an SB3 model zip"):
+        models.strip_optimizer_state(run / "vecnormalize.pkl", tmp_path / "x.zip")
+    with zipfile.ZipFile(tmp_path / "other.zip", "w") as other:
+        other.writestr("data", "{}")
+    with pytest.raises(ValueError, match="no policy.optimizer.pth"):
+        models.strip_optimizer_state(tmp_path / "other.zip", tmp_path / "x.zip")
+    assert not (tmp_path / "x.zip").exists()
+
+
 def test_view_of_a_run_logs_the_regulariser_reward(run: Path, tmp_path: Path) -> None:
     from test_rerun import by_step, read_rrd
 

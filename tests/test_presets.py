@@ -155,7 +155,7 @@ def test_the_backflip_trains_with_its_own_entry_by_default():
     assert own.ppo_kwargs == named.ppo_kwargs and own.env_kwargs == named.env_kwargs
     assert [name.rsplit(".", 1)[1] for name, _ in own.recipe_callbacks] == ["ResidualMeanPenalty", "ResidualStdSchedule"]
     assert all(kwargs["after"] == "completes" for _, kwargs in own.recipe_callbacks)
-    (penalty, own_penalty), (schedule, own_schedule) = own.recipe_callbacks
+    (_, own_penalty), (schedule, own_schedule) = own.recipe_callbacks
     (_, named_penalty), named_schedule = named.recipe_callbacks
     assert own_penalty == {**named_penalty, "weight": 0.8} and named_penalty["weight"] == 0.4
     assert (schedule, own_schedule) == named_schedule

@@ -121,3 +121,21 @@ def test_shipped_model_completes_its_clip_from_frame_0(folder: Path, cmu_env):
             continue
         limit = float(expected[key]) + max(MPJPE_TOLERANCE_MM, MPJPE_TOLERANCE_REL * float(expected[key]))
         assert got[key] <= limit, f"{folder.name}: {key} {got[key]:.1f} > recorded {expected[key]:.1f} (+ tolerance)"
+
+
+@pytest.mark.skipif(not FOLDERS, reason="no shipped models yet")
+@pytest.mark.parametrize("folder", FOLDERS, ids=[f.name for f in FOLDERS])
+def test_shipped_model_holds_no_optimizer_state(folder: Path):
+    """Shipped models are a few MB: rfc_gym.models.package leaves Adam's moments out (two thirds of
+    the zip); a model.zip copied from a run folder by hand would carry them."""
+    import io
+    import zipfile
+
+    import torch
+
+    model = folder / "model.zip"
+    if not model.is_file():
+        pytest.skip(f"{folder.name} ships a run folder")
+    with zipfile.ZipFile(model) as z:
+        state = torch.load(io.BytesIO(z.read("policy.optimizer.pth")), map_location="cpu", weights_only=True)
+    assert state["state"] == {}, f"{folder.name}/model.zip holds optimizer state; ship it with rfc_gym.models.package"

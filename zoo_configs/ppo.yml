@@ -120,7 +120,7 @@ RFCHumanoid-Implicit-v0: &rfc_ppo
 # dearer), and the residual's noise falls from 100 N to 30 N per axis over 0.25 M. The backflip's
 # landing (a 4 g stop the joints' torque limits cannot make) is found only while the mean
 # residual may grow to ~100 N; the default's penalty from a fixed 0.5 M samples holds it down
-# until the budget runs out. Seed 0 (models/backflip-implicit): completes at 4.0 M samples (32 min),
+# until the budget runs out. Seed 0 (models/backflip-implicit until the seventeenth session): completes at 4.0 M samples (32 min),
 # meets target 2 first at 4.75 M (38 min; root-relative 33.2 mm, 10.8 N), at 5.0 M 28.5 mm with
 # 3.3 N (the original: 71 mm, 15.4 N); seed 1 (sixteenth session) completes first at 4.25 M and
 # has 16.8 N left at 5.0 M (34.0 mm, success): the 1 M samples after a first completion at ~4 M
@@ -157,7 +157,7 @@ RFCHumanoid-Implicit-v0-backflip:
     - rfc_gym.sb3.callbacks.RFCTensorboardCallback
 
 # The eleventh session's default: feedforward, kd = 0.1 kp, 100 N of residual noise throughout and
-# no penalty on the mean residual; models/backflip-implicit was trained with it:
+# no penalty on the mean residual; models/backflip-implicit until the fifteenth session was trained with it:
 #   rfc-gym train --env RFCHumanoid-Implicit-v0 --clip backflip --preset ff --timesteps 5000000
 RFCHumanoid-Implicit-v0-ff:
   <<: *rfc_ppo
