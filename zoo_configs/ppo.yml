@@ -147,7 +147,8 @@ RFCHumanoid-Implicit-v0-after_completion: &after_completion
 # at w 0.4 seed 1 still had 16.8 N at 5 M samples; at w 0.8 the residual drops to ~0.4 N within
 # 0.25 M samples of the first completion and the landing is relearnt on the legs and the root
 # torque. Fresh runs, frame 0 at 5.0 M: seed 0 31.6 mm, 0.3 N (met from 4.75 M; falls at the
-# landing at 4.25 and 4.5 M); seed 1 41.3 mm, 0.3 N (met from 4.5 M).
+# landing at 4.25 and 4.5 M; models/backflip-implicit); seed 1 41.3 mm, 0.3 N (met from 4.5 M);
+# seed 2 37.6 mm, 0.3 N (met from 4.5 M).
 RFCHumanoid-Implicit-v0-backflip:
   <<: *rfc_ppo
   callback:
