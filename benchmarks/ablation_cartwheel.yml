@@ -13,7 +13,8 @@
 # Eleventh session (2026-12-22): feedforward 2 M, ff_meanreg_ramp 3 M. Twelfth session
 # (2026-12-22): ff_forcereg_ramp 3 M, ff_forcereg_quiet 5 M, ff_forcereg_quiet_early3 3.25 M (the
 # default recipe since then: it met every threshold of target 1 at 2.25 M samples). Thirteenth
-# session: explicit5_forcereg. Fifteenth session: after_completion, after_success (as rfc-gym train runs).
+# session: explicit5_forcereg (defined; run in the seventeenth to 3.0 M, stopped for time). Fifteenth
+# session: after_completion, after_success (as rfc-gym train runs).
 # The Implicit entry of zoo_configs/ppo.yml has changed under these variants (feedforward from the
 # eleventh session, the mean-residual penalty and noise schedule from the twelfth), so each
 # variant measured before names the recipe it was measured with: preset ff (the eleventh
