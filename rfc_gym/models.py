@@ -127,11 +127,12 @@ def package(
     a target).
 
     Copies the verified model (without the optimizer's state, :func:`strip_optimizer_state`) and
-    statistics, each written atomically, and writes manifest.json last (atomically). The manifest carries the env id, clip, env kwargs, recipe (hyperparams),
-    seed, samples, the run's wall-clock (``train_wall_s``) and its periodic evaluation summary
-    (first crossings of the targets), the commit it was trained from and, if given, an
-    ``rfc-gym eval --json`` report of the checkpoint (``eval``: what the shipped-model test
-    compares against). Returns the manifest path.
+    statistics, each written atomically, and writes manifest.json last (atomically). The manifest
+    carries the env id, clip, env kwargs, recipe (hyperparams), seed, samples, the run's
+    wall-clock (``train_wall_s``) and its periodic evaluation summary (first crossings of the
+    targets), the commit it was trained from and, if given, an ``rfc-gym eval --json`` report of
+    the checkpoint (``eval``: what the shipped-model test compares against). Returns the manifest
+    path.
     """
     from rfc_gym._atomic import atomic_path, atomic_write_text
     from rfc_gym.mocap.data import sha256_file
