@@ -35,9 +35,9 @@
 # entry named exactly like --env: to train a preset there, copy it into a file of its own under
 # the env id (-conf that file). A preset named like a clip is that clip's own recipe: rfc-gym train
 # uses it for the clip when no --preset is given (--preset none: <ENV_ID> all the same).
-# Presets defined here: backflip (the backflip's own: after_completion at w 0.8), after_completion, ff (the
-# eleventh session's default), scale1000 (the seventh's) and anneal (the fifth's), each measured in
-# BENCHMARKS.md.
+# Presets defined here: backflip (the backflip's own: after_completion at w 0.8),
+# after_completion, ff (the eleventh session's default), scale1000 (the seventh's) and anneal
+# (the fifth's), each measured in BENCHMARKS.md.
 # Periodic evaluation (frame 0, completion, MPJPE, residual; OUT/evaluations.jsonl): rfc-gym
 # train runs it every 5 iterations (--eval-every); RL Zoo runs it from the entry's callback list
 # below (it reads the env id and clip from the training env; evaluations.jsonl goes to the
@@ -120,7 +120,8 @@ RFCHumanoid-Implicit-v0: &rfc_ppo
 # dearer), and the residual's noise falls from 100 N to 30 N per axis over 0.25 M. The backflip's
 # landing (a 4 g stop the joints' torque limits cannot make) is found only while the mean
 # residual may grow to ~100 N; the default's penalty from a fixed 0.5 M samples holds it down
-# until the budget runs out. Seed 0 (models/backflip-implicit until the seventeenth session): completes at 4.0 M samples (32 min),
+# until the budget runs out. Seed 0 (models/backflip-implicit until the seventeenth session):
+# completes at 4.0 M samples (32 min),
 # meets target 2 first at 4.75 M (38 min; root-relative 33.2 mm, 10.8 N), at 5.0 M 28.5 mm with
 # 3.3 N (the original: 71 mm, 15.4 N); seed 1 (sixteenth session) completes first at 4.25 M and
 # has 16.8 N left at 5.0 M (34.0 mm, success): the 1 M samples after a first completion at ~4 M
@@ -134,9 +135,9 @@ RFCHumanoid-Implicit-v0: &rfc_ppo
 RFCHumanoid-Implicit-v0-after_completion: &after_completion
   <<: *rfc_ppo
   callback:
-    - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
+    - &landing_eval {rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}}
     - rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty: {weight: 0.4, start: 0, ramp_end: 100000, torque_weight: 0.1, form: magnitude, after: completes}
-    - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 0.1, end_std: 0.03, anneal_start: 0, anneal_end: 250000, after: completes}
+    - &landing_noise {rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 0.1, end_std: 0.03, anneal_start: 0, anneal_end: 250000, after: completes}}
     - rfc_gym.sb3.callbacks.RFCTensorboardCallback
 
 # The backflip's own recipe: an entry <ENV_ID>-<CLIP> is the recipe rfc-gym train uses for that clip
@@ -151,14 +152,15 @@ RFCHumanoid-Implicit-v0-after_completion: &after_completion
 # seed 2 37.6 mm, 0.3 N (met from 4.5 M).
 RFCHumanoid-Implicit-v0-backflip:
   <<: *rfc_ppo
-  callback:
-    - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
+  callback:  # after_completion's, the penalty's weight doubled
+    - *landing_eval
     - rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty: {weight: 0.8, start: 0, ramp_end: 100000, torque_weight: 0.1, form: magnitude, after: completes}
-    - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 0.1, end_std: 0.03, anneal_start: 0, anneal_end: 250000, after: completes}
+    - *landing_noise
     - rfc_gym.sb3.callbacks.RFCTensorboardCallback
 
 # The eleventh session's default: feedforward, kd = 0.1 kp, 100 N of residual noise throughout and
-# no penalty on the mean residual; models/backflip-implicit until the fifteenth session was trained with it:
+# no penalty on the mean residual; models/backflip-implicit until the fifteenth session was
+# trained with it:
 #   rfc-gym train --env RFCHumanoid-Implicit-v0 --clip backflip --preset ff --timesteps 5000000
 RFCHumanoid-Implicit-v0-ff:
   <<: *rfc_ppo
