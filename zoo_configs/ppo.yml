@@ -105,10 +105,10 @@ RFCHumanoid-Implicit-v0: &rfc_ppo
   # on 4-7 N and falls at the landing in every evaluation to 3.0 M (fourteenth session): its
   # recipe is its own entry (below: after_completion at twice the weight).
   callback:
-    - rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty: {weight: 0.3, start: 500000, ramp_end: 1500000, torque_weight: 0.033}
-    - rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 0.1, end_std: 0.03, anneal_start: 500000, anneal_end: 1500000}
+    - rfc_gym.sb3.eval_callback.ImitationEvalCallback:
+        every: 1
+        callback_after_eval: {rfc_gym.sb3.residual_budget.ResidualBudget: {force_n: 10, torque_nm: 45}}
     - rfc_gym.sb3.callbacks.RFCTensorboardCallback
-    - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
 
 # The backflip's recipe (fifteenth session, BENCHMARKS.md): the residual is free until the run's
 # first evaluation that completes the clip from frame 0 (after: completes; the schedules find the
@@ -138,24 +138,6 @@ RFCHumanoid-Implicit-v0-after_completion: &after_completion
     - &landing_eval {rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}}
     - rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty: {weight: 0.4, start: 0, ramp_end: 100000, torque_weight: 0.1, form: magnitude, after: completes}
     - &landing_noise {rfc_gym.sb3.exploration.ResidualStdSchedule: {start_std: 0.1, end_std: 0.03, anneal_start: 0, anneal_end: 250000, after: completes}}
-    - rfc_gym.sb3.callbacks.RFCTensorboardCallback
-
-# The backflip's own recipe: an entry <ENV_ID>-<CLIP> is the recipe rfc-gym train uses for that clip
-# when no --preset is given (as the original RFC kept a config per motion; --preset none trains the
-# env's entry above instead), so `rfc-gym train --env RFCHumanoid-Implicit-v0 --clip backflip` trains
-# with it. RL Zoo reads only the entry named like --env: copy this one to train it there.
-# It is after_completion at twice the penalty's weight (w 0.8; seventeenth session, BENCHMARKS.md):
-# at w 0.4 seed 1 still had 16.8 N at 5 M samples; at w 0.8 the residual drops to ~0.4 N within
-# 0.25 M samples of the first completion and the landing is relearnt on the legs and the root
-# torque. Fresh runs, frame 0 at 5.0 M: seed 0 31.6 mm, 0.3 N (met from 4.75 M; falls at the
-# landing at 4.25 and 4.5 M; models/backflip-implicit); seed 1 41.3 mm, 0.3 N (met from 4.5 M);
-# seed 2 37.6 mm, 0.3 N (met from 4.5 M).
-RFCHumanoid-Implicit-v0-backflip:
-  <<: *rfc_ppo
-  callback:  # after_completion's, the penalty's weight doubled
-    - *landing_eval
-    - rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty: {weight: 0.8, start: 0, ramp_end: 100000, torque_weight: 0.1, form: magnitude, after: completes}
-    - *landing_noise
     - rfc_gym.sb3.callbacks.RFCTensorboardCallback
 
 # The eleventh session's default: feedforward, kd = 0.1 kp, 100 N of residual noise throughout and

@@ -52,13 +52,16 @@ import pickle
 import time
 import weakref
 from collections.abc import Callable, Mapping
+import dataclasses
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from stable_baselines3.common.callbacks import BaseCallback
+import importlib
+
+from stable_baselines3.common.callbacks import BaseCallback, EventCallback
 from stable_baselines3.common.logger import TensorBoardOutputFormat
 
 from rfc_gym._atomic import atomic_write_text
@@ -71,7 +74,9 @@ __all__ = [
     "SUMMARY_NAME",
     "TARGET_KEYS",
     "CLIP_TARGETS",
+    "GENERIC_TARGETS",
     "ImitationTargets",
+    "build_callback",
     "RunClock",
     "targets_for_clip",
     "parse_targets",
@@ -86,7 +91,7 @@ EVALUATIONS_NAME = "evaluations.jsonl"
 #: Targets, first crossings and the latest evaluation.
 SUMMARY_NAME = "imitation.json"
 #: Names of the targets, in the order they are usually met.
-TARGET_KEYS: tuple[str, ...] = ("completes", "succeeds", "root_relative", "global", "residual", "local", "all")
+TARGET_KEYS: tuple[str, ...] = ("completes", "succeeds", "root_relative", "global", "residual", "local", "must", "all")
 #: The frame-0 metrics logged to TensorBoard (``eval/<name>``) and what they are read from.
 _TB_METRICS: tuple[tuple[str, str], ...] = (
     ("completion", "completion"),
@@ -111,12 +116,15 @@ class ImitationTargets:
     :ivar global_mm: global MPJPE limit, mm (None: not a target).
     :ivar residual_force_n: mean residual-force limit, N (None: not a target).
     :ivar name: where the numbers come from (a clip name, or "custom").
+    :ivar needs_success: whether ``must`` also asks for success (every body within 0.5 m of the
+        reference throughout): the clips scored with the world-frame reward.
     """
 
     root_relative_mm: float
     global_mm: float | None
     residual_force_n: float | None
     name: str = "custom"
+    needs_success: bool = False
 
     def __post_init__(self) -> None:
         for key in ("root_relative_mm", "global_mm", "residual_force_n"):
@@ -125,33 +133,47 @@ class ImitationTargets:
                 raise ValueError(f"imitation target {key} must be a positive number (or None), got {value!r}.")
 
 
-#: Issue 12's targets: the original RFC checkpoints (~50 M samples) on these segments.
+#: The original RFC's checkpoints (~50 M samples each) on the paper's segments, from frame 0
+#: with the mean action: root-relative and global MPJPE (mm) and mean residual force (N). The
+#: world-reward clips must also succeed.
 CLIP_TARGETS: dict[str, ImitationTargets] = {
-    "cartwheel": ImitationTargets(60.0, 223.0, 20.6, "cartwheel"),
-    "backflip": ImitationTargets(71.0, 101.0, 15.4, "backflip"),
+    name: ImitationTargets(rr, g, f, name, needs_success=world)
+    for name, rr, g, f, world in (
+        ("ballet1", 174.0, 1052.0, 15.4, False),
+        ("ballet2", 120.0, 675.0, 15.6, False),
+        ("ballet3", 55.0, 307.0, 18.2, False),
+        ("backflip", 71.0, 101.0, 15.4, True),
+        ("cartwheel", 60.0, 223.0, 20.6, True),
+        ("jump_kick", 41.0, 164.0, 21.3, True),
+        ("side_flip", 70.0, 108.0, 16.6, True),
+        ("handspring", 50.0, 90.0, 23.2, True),
+    )
 }
-#: Clips without targets of their own use the cartwheel's.
-DEFAULT_TARGETS = CLIP_TARGETS["cartwheel"]
+#: Clips without original numbers: completion and a root-relative error that any tracked clip
+#: reaches (the originals' range is 41-174 mm), no global or residual threshold.
+GENERIC_TARGETS = ImitationTargets(100.0, None, None, "generic")
 
 
-def targets_for_clip(clip: str | os.PathLike | None) -> ImitationTargets:
-    """The targets of ``clip`` (by name, or a file / CMU id whose stem is a name), else the
-    cartwheel's (:data:`DEFAULT_TARGETS`)."""
+def targets_for_clip(clip: str | os.PathLike | None, reward_kind: str | None = None) -> ImitationTargets:
+    """The original's numbers for ``clip`` (by name, or a file / CMU id whose stem is a name), else
+    :data:`GENERIC_TARGETS`, which ask for success where ``reward_kind`` is ``"world"``."""
     name = Path(str(clip)).stem if clip is not None else ""
-    return CLIP_TARGETS.get(name, DEFAULT_TARGETS)
+    if name in CLIP_TARGETS:
+        return CLIP_TARGETS[name]
+    return dataclasses.replace(GENERIC_TARGETS, needs_success=reward_kind == "world")
 
 
 def parse_targets(text: str) -> ImitationTargets:
     """``"backflip"`` (a name in :data:`CLIP_TARGETS`) or
-    ``"root_relative_mm=60,global_mm=223,residual_force_n=20.6"`` (missing keys: the cartwheel's;
-    ``none`` drops a target)."""
+    ``"root_relative_mm=60,global_mm=223,residual_force_n=20.6"`` (missing keys: those of
+    :data:`GENERIC_TARGETS`; ``none`` drops a target)."""
     text = text.strip()
     if text in CLIP_TARGETS:
         return CLIP_TARGETS[text]
     values: dict[str, float | None] = {
-        "root_relative_mm": DEFAULT_TARGETS.root_relative_mm,
-        "global_mm": DEFAULT_TARGETS.global_mm,
-        "residual_force_n": DEFAULT_TARGETS.residual_force_n,
+        "root_relative_mm": GENERIC_TARGETS.root_relative_mm,
+        "global_mm": GENERIC_TARGETS.global_mm,
+        "residual_force_n": GENERIC_TARGETS.residual_force_n,
     }
     for part in filter(None, (p.strip() for p in text.split(","))):
         key, sep, value = part.partition("=")
@@ -190,8 +212,9 @@ def targets_met(frame0: Mapping[str, Any], targets: ImitationTargets) -> dict[st
                            targets.residual_force_n),
     }
     met["local"] = met["completes"] and met["root_relative"] and met["residual"]
-    met["all"] = met["local"] and met["global"]
     met["succeeds"] = completes and bool(frame0.get("success"))
+    met["must"] = met["local"] and (met["succeeds"] or not targets.needs_success)
+    met["all"] = met["must"] and met["global"]
     return {key: met[key] for key in TARGET_KEYS}
 
 
@@ -253,8 +276,34 @@ def evaluation_of(model: Any) -> ImitationEvalCallback | None:
     return _EVALUATIONS.get(model)
 
 
-class ImitationEvalCallback(BaseCallback):
+def build_callback(spec: BaseCallback | Mapping[str, Any] | str | None) -> BaseCallback | None:
+    """A callback, or one built from RL Zoo's YAML form ``{"pkg.mod.Class": {kwargs}}`` or
+    ``"pkg.mod.Class"`` (so a child callback can be written inside its parent's kwargs)."""
+    if spec is None or isinstance(spec, BaseCallback):
+        return spec
+    if isinstance(spec, str):
+        spec = {spec: {}}
+    if not (isinstance(spec, Mapping) and len(spec) == 1):
+        raise ValueError(f"a callback is a class path or {{class path: {{kwargs}}}}, got {spec!r}; fix the YAML.")
+    path, kwargs = next(iter(spec.items()))
+    module, _, name = str(path).rpartition(".")
+    try:
+        cls = getattr(importlib.import_module(module), name)
+    except (ImportError, AttributeError, ValueError) as exc:
+        raise ValueError(f"cannot import callback {path!r} ({exc}); fix the dotted path.") from exc
+    if not (isinstance(cls, type) and issubclass(cls, BaseCallback)):
+        raise ValueError(f"{path!r} is not an SB3 callback class (stable_baselines3.common.callbacks.BaseCallback).")
+    return cls(**dict(kwargs or {}))
+
+
+class ImitationEvalCallback(EventCallback):
     """Evaluate the current policy every ``every`` iterations (see the module docstring).
+
+    Like SB3's ``EvalCallback`` it takes a ``callback_after_eval``, which runs after each
+    evaluation with this callback as its ``parent`` (the new record is ``parent.records[-1]``,
+    and what the child adds to it is written with it); the rollout and training events reach the
+    child too, so it can act on the training between evaluations
+    (:class:`~rfc_gym.sb3.residual_budget.ResidualBudget`).
 
     :param every: K, evaluate after every K-th iteration's update (global iteration count
         ``num_timesteps // (n_envs · n_steps)``, so it continues over ``--resume``).
@@ -273,6 +322,8 @@ class ImitationEvalCallback(BaseCallback):
     :param on_first_crossing: called as ``on_first_crossing(model, keys, record)`` after an
         evaluation that met targets ``keys`` for the first time in the run (``rfc-gym train``
         keeps that policy; a run's periodic checkpoints are pruned).
+    :param callback_after_eval: a callback, or its YAML form ``{class path: {kwargs}}``
+        (:func:`build_callback`).
     """
 
     def __init__(
@@ -287,9 +338,10 @@ class ImitationEvalCallback(BaseCallback):
         clock: Callable[[], float] | None = None,
         evaluate_at_start: bool = True,
         on_first_crossing: Callable[[Any, list[str], dict[str, Any]], None] | None = None,
+        callback_after_eval: BaseCallback | Mapping[str, Any] | str | None = None,
         verbose: int = 0,
     ) -> None:
-        super().__init__(verbose)
+        super().__init__(build_callback(callback_after_eval), verbose)
         if int(every) < 1:
             raise ValueError(f"evaluate every must be >= 1 iteration, got {every!r}.")
         if int(random_starts) < 0:
@@ -323,12 +375,13 @@ class ImitationEvalCallback(BaseCallback):
             self.env_id = self.env_id or spec.id
             self.env_kwargs = dict(spec.kwargs) if self.env_kwargs is None else self.env_kwargs
         if self.targets is None:
-            self.targets = targets_for_clip((self.env_kwargs or {}).get("clip"))
+            self.targets = targets_for_clip((self.env_kwargs or {}).get("clip"), self.reward_kind())
         if self.log_dir is None:
             self.log_dir = Path(self.logger.get_dir() or ".")
         start = self.model.num_timesteps
         self.records = [r for r in read_evaluations(self.log_dir) if int(r["samples"]) <= start]
         self._last_samples = int(self.records[-1]["samples"]) if self.records else None
+        super()._on_training_start()  # the child, with the records loaded
         if start == 0 and self.evaluate_at_start and self._last_samples != 0:
             self.evaluate()
         elif self.records:
@@ -337,10 +390,14 @@ class ImitationEvalCallback(BaseCallback):
     def _on_rollout_start(self) -> None:
         samples = self.model.num_timesteps
         per_iteration = self.model.n_envs * int(getattr(self.model, "n_steps", 1))
-        if samples == self._last_samples or samples == 0:
-            return
-        if (samples // per_iteration) % self.every == 0:
+        if samples != self._last_samples and samples != 0 and (samples // per_iteration) % self.every == 0:
             self.evaluate()
+        if self.callback is not None:
+            self.callback.on_rollout_start()
+
+    def _on_rollout_end(self) -> None:
+        if self.callback is not None:
+            self.callback.on_rollout_end()
 
     def _on_step(self) -> bool:
         return True
@@ -349,6 +406,8 @@ class ImitationEvalCallback(BaseCallback):
         try:
             if self.model.num_timesteps != self._last_samples:
                 self.evaluate()
+            if self.callback is not None:
+                self.callback.on_training_end()
         finally:
             if self._env is not None:
                 self._env.close()
@@ -381,6 +440,10 @@ class ImitationEvalCallback(BaseCallback):
         if scale is not None and scale != base.residual_scale:
             base.set_residual_scale(scale)
         return float(base.residual_scale)
+
+    def reward_kind(self) -> str:
+        """The evaluated env's reward kind (``"world"`` or ``"local"``)."""
+        return str(self._eval_env().unwrapped.reward_kind)
 
     def _frozen_policy(self) -> LoadedPolicy:
         vec_normalize = self.model.get_vec_normalize_env()
@@ -425,6 +488,7 @@ class ImitationEvalCallback(BaseCallback):
         crossed_before = {key for key, first in first_crossings(self.records).items() if first is not None}
         self.records.append(record)
         self._last_samples = samples
+        self._on_event()  # the child sees the new record (and may add to it) before it is written
         self._write()
         self._log(record)
         new = [key for key, met in record["targets_met"].items() if met and key not in crossed_before]
