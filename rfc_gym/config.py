@@ -111,9 +111,8 @@ class HumanoidConfig:
     :ivar joints: actuated bones and their joint spec; every other bone is welded (no joint).
     :ivar passive_radius: capsule radius (m) for welded bones, ``None`` = no geom.
     :ivar density: kg/m³ of every geom (water: a human body is close to it).
-    :ivar kd_ratio: kd = kd_ratio · kp. The paper's 0.2; the original code used 0.1, which tracks
-        the cartwheel 37 % closer with the root carried but holds 3 fewer of 29 still frames
-        (``benchmarks/damping.py``, BENCHMARKS.md "Clips and humanoid").
+    :ivar kd_ratio: kd = kd_ratio · kp (s). The original code's 0.1 (the paper says 0.2): with it
+        the learnt policies complete the clips far sooner (docs/design.md).
     :ivar armature: rotor inertia added to every hinge, kg·m².
     :ivar timestep: physics step, seconds (450 Hz; 15 substeps per 30 Hz policy step).
     :ivar extra_hinge_range: range (rad) of hinges the ASF gives no dof for (the paper uses three
@@ -139,7 +138,7 @@ class HumanoidConfig:
     joints: dict[str, JointSpec] = field(default_factory=_default_joints)
     passive_radius: dict[str, float | None] = field(default_factory=_default_passive)
     density: float = 1000.0
-    kd_ratio: float = 0.2
+    kd_ratio: float = 0.1
     armature: float = 0.01
     timestep: float = 1.0 / 450.0
     extra_hinge_range: float = math.radians(60.0)

@@ -26,17 +26,19 @@ anchor_root               False            move the reference's root path horizo
 reward                    None             "world" (DeepMimic) or "local" (EgoPose); None: the
                                            clip's registry default
 residual                  (set by the id)  "implicit", "explicit" or "none"
-residual_scale            100.0            wrench = action × scale (N, N·m), the paper's unit
-residual_bound            10.0             Box bound of the wrench components (action units):
+residual_scale            1000.0           wrench = action × scale (N, N·m); the paper's unit is
+                                           100.0 (with the fixed std 0.1: 10 N of exploration)
+residual_bound            1.0              Box bound of the wrench components (action units):
                                            ±1000 N holds 1.7× the body's weight (578 N), as the
                                            paper's never-clipped output could; joint targets and
                                            contact points stay in [-1, 1]
-residual_bodies           None             Explicit: body names (default: every body)
+residual_bodies           None             Explicit: body names; None: root, feet and hands
+                                           (rfc_gym.envs.residual.EXPLICIT_BODIES)
 contact_scale             1.0              Explicit: contact point = action × scale (m, body frame)
 frame_skip                15               physics steps (1/450 s) per env step (30 Hz)
 gain_multiplier           1.0              scales every kp and kd
 kd_ratio                  None             kd = kd_ratio · kp (s); None: ``config.kd_ratio``
-                                           (the paper's 0.2; the original code used 0.1)
+                                           (0.1, the original code's; the paper says 0.2)
 termination_margin        0.1              terminate when root z < min reference root z − margin (m)
 termination_distance      None             also terminate when a body is farther than this from its
                                            reference position (m, world); None: never (the paper)
@@ -55,10 +57,11 @@ target_mode               "reference"      joint action → target: "reference" 
                                            joint's range: absolute targets) or "neutral" (the
                                            paper's: rest pose + action × reference_target_scale)
 reference_target_scale    0.5              rad per unit action ("reference", "neutral")
-feedforward               False            "reference" mode: the zero action's targets make the
+feedforward               None             "reference" mode: the zero action's targets make the
                                            servos give the reference's inverse-dynamics joint
                                            torques instead of dragging behind it
-                                           (rfc_gym.envs.control.feedforward_targets)
+                                           (rfc_gym.envs.control.feedforward_targets); None: on
+                                           in "reference" mode, off otherwise
 config                    DEFAULT_HUMANOID the humanoid's physical table (rfc_gym.config)
 render_mode               None             "rgb_array" (frames with the reference ghost, residual
                                            and contact arrows, caption) or "human" (MuJoCo's
@@ -101,7 +104,7 @@ from gymnasium.error import ResetNeeded
 from rfc_gym.config import DEFAULT_HUMANOID, REWARDS, HumanoidConfig, RewardSpec
 from rfc_gym.envs.control import feedforward_targets
 from rfc_gym.envs.observations import OBS_FRAMES, observation_structure, write_observation
-from rfc_gym.envs.residual import RESIDUAL_BOUND, action_bounds
+from rfc_gym.envs.residual import EXPLICIT_BODIES, RESIDUAL_BOUND, RESIDUAL_SCALE, action_bounds
 from rfc_gym.envs.rewards import ImitationReward
 from rfc_gym.envs.simulation import MAX_QPOS_NORM, MAX_QVEL_NORM, HumanoidSim, SimOptions
 from rfc_gym.mocap.inverse_dynamics import reference_inverse_dynamics
@@ -213,7 +216,7 @@ class RFCHumanoidEnv(gym.Env):
         capture_fps: float | None = None,
         reward: str | None = None,
         residual: str = "implicit",
-        residual_scale: float = 100.0,
+        residual_scale: float = RESIDUAL_SCALE,
         residual_bound: float = RESIDUAL_BOUND,
         residual_bodies: list[str] | tuple[str, ...] | None = None,
         contact_scale: float = 1.0,
@@ -236,14 +239,16 @@ class RFCHumanoidEnv(gym.Env):
         camera_name: str | None = "track",
         reference: ReferenceMotion | None = None,
         anchor_root: bool = False,
-        feedforward: bool = False,
+        feedforward: bool | None = None,
     ):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         if not isinstance(anchor_root, (bool, np.bool_)):
             raise ValueError(f"anchor_root must be True or False, got {anchor_root!r}")
+        if feedforward is None:
+            feedforward = target_mode == "reference"
         if not isinstance(feedforward, (bool, np.bool_)):
-            raise ValueError(f"feedforward must be True or False, got {feedforward!r}")
+            raise ValueError(f"feedforward must be True, False or None, got {feedforward!r}")
         if feedforward and target_mode != "reference":
             raise ValueError(
                 f"feedforward=True needs target_mode='reference' (it replaces the next reference angle as the "
@@ -299,6 +304,8 @@ class RFCHumanoidEnv(gym.Env):
             raise ValueError(f"obs_include_phase must be True or False, got {obs_include_phase!r}")
         if residual_bodies is not None and (isinstance(residual_bodies, str) or not all(isinstance(b, str) for b in residual_bodies)):
             raise ValueError(f"residual_bodies must be a list of body names or None, got {residual_bodies!r}")
+        if residual_bodies is None and residual == "explicit":
+            residual_bodies = EXPLICIT_BODIES
         self.sim = HumanoidSim(
             ref,
             config,

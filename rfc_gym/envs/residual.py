@@ -35,7 +35,14 @@ IMPLICIT_SIZE = 6  # force (3), torque (3)
 
 
 #: Default bound of the wrench components of the action (action units; ×residual_scale N).
-RESIDUAL_BOUND = 10.0
+RESIDUAL_BOUND = 1.0
+#: Default residual_scale: N (force) or N·m (torque) per action unit. With RFCPolicy's fixed std
+#: 0.1 the wrench explores ±100 N per axis (the paper's ×100 unit explores 10 N, too little for
+#: the policy to find the help it needs; docs/design.md).
+RESIDUAL_SCALE = 1000.0
+#: RFC-Explicit's default residual bodies: the root, the feet and the hands (97 action dimensions
+#: instead of 241 for every body), where the acrobatics take their support.
+EXPLICIT_BODIES: tuple[str, ...] = ("root", "lfoot", "rfoot", "lwrist", "rwrist")
 
 
 def action_bounds(num_joints: int, mode: str, num_bodies: int, residual_bound: float) -> tuple[np.ndarray, np.ndarray]:
