@@ -7,20 +7,27 @@ table and learning curves.
     python benchmarks/learn.py --ablation ablation.yml --only kd01             # train one variant
 
 A variant is an env id + env kwargs + recipe overrides (any key of a ``zoo_configs/ppo.yml``
-entry, e.g. ``learning_rate``, ``n_steps``, ``policy_kwargs``) on top of the project's entry for
-that env (or its ``preset``). The ablation file (YAML)::
+entry, e.g. ``learning_rate``, ``n_steps``, ``policy_kwargs``, ``callback``) on top of the
+project's entry for that env id. A variant may name a ``base``: one of the file's ``recipes``, a
+partial entry merged over the env id's entry before the variant's own ``recipe`` and
+``env_kwargs`` (so variants measured under one recipe share it, pinned in the file). Top-level
+keys replace the entry's; ``env_kwargs`` merge key by key. The ablation file (YAML)::
 
     clip: cartwheel
     timesteps: 2000000          # per run (--timesteps overrides)
     seeds: [0, 1]
+    recipes:
+      paper-unit:
+        env_kwargs: {residual_scale: 100, residual_bound: 10}
     variants:
-      - name: paper
+      - name: default
         env: RFCHumanoid-Implicit-v0
-      - name: residual-1000
+      - name: paper-unit
         env: RFCHumanoid-Implicit-v0
-        env_kwargs: {residual_scale: 1000}
-      - name: lr-1e-4
+        base: paper-unit
+      - name: paper-unit-lr-1e-4
         env: RFCHumanoid-Implicit-v0
+        base: paper-unit
         recipe: {learning_rate: 1.0e-4}
 
 Each (seed, variant) run, one after another (all variants at the first seed, then the next seed),
@@ -43,6 +50,7 @@ the frame-0 episode completed). Needs the ``bench`` extra (matplotlib).
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import math
 import re
@@ -69,16 +77,18 @@ DEFAULT_FIGURE = Path(__file__).resolve().parent / "learn_curve.png"
 
 @dataclass
 class Variant:
-    """One row of the ablation: ``env`` + ``env_kwargs`` + ``recipe`` overrides (+ ``preset``)."""
+    """One row of the ablation: ``env`` + ``base_recipe`` (the file's recipe ``base``) +
+    ``recipe`` overrides + ``env_kwargs``."""
 
     name: str
     env: str
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     recipe: dict[str, Any] = field(default_factory=dict)
-    preset: str | None = None
+    base: str | None = None
+    base_recipe: dict[str, Any] = field(default_factory=dict)
 
     def describe(self) -> str:
-        parts = [f"preset {self.preset}"] if self.preset else []
+        parts = [f"base {self.base}"] if self.base else []
         parts += [f"{k}={v}" for k, v in self.env_kwargs.items()]
         parts += [f"{k}: {v}" for k, v in self.recipe.items()]
         return ", ".join(parts) or "–"
@@ -92,30 +102,51 @@ class Spec:
     variants: list[Variant]
 
 
+def _mapping(value: Any, what: str) -> dict[str, Any]:
+    """``value`` (None: empty) as a dict; ``what`` names it in the error."""
+    if value is None:
+        return {}
+    if not isinstance(value, dict):
+        raise ValueError(f"{what} must be a mapping, got {value!r}.")
+    return dict(value)
+
+
+def _check_recipe(recipe: Any, what: str) -> dict[str, Any]:
+    """``recipe`` (a partial zoo_configs/ppo.yml entry) as a dict; ``what`` names it in the error."""
+    recipe = _mapping(recipe, what)
+    _mapping(recipe.get("env_kwargs"), f"{what}: env_kwargs")
+    return recipe
+
+
 def parse_spec(data: Any, source: str) -> Spec:
     """An ablation spec from the YAML's mapping (see the module docstring)."""
     if not isinstance(data, dict) or not isinstance(data.get("variants"), list) or not data["variants"]:
         raise ValueError(f"{source}: expected a mapping with a non-empty 'variants' list (see benchmarks/learn.py).")
-    unknown = set(data) - {"clip", "timesteps", "seeds", "variants"}
+    unknown = set(data) - {"clip", "timesteps", "seeds", "recipes", "variants"}
     if unknown:
-        raise ValueError(f"{source}: unknown keys {sorted(unknown)}; allowed: clip, timesteps, seeds, variants.")
+        raise ValueError(f"{source}: unknown keys {sorted(unknown)}; allowed: clip, timesteps, seeds, recipes, variants.")
+    recipes = {str(k): _check_recipe(v, f"{source}: recipe {k!r}")
+               for k, v in _mapping(data.get("recipes"), f"{source}: recipes (name -> partial entry)").items()}
     variants = []
     for i, item in enumerate(data["variants"]):
         if not isinstance(item, dict) or "name" not in item or "env" not in item:
             raise ValueError(f"{source}: variant {i} needs 'name' and 'env' (got {item!r}).")
-        extra = set(item) - {"name", "env", "env_kwargs", "recipe", "preset"}
+        extra = set(item) - {"name", "env", "env_kwargs", "recipe", "base"}
         if extra:
             raise ValueError(f"{source}: variant {item['name']!r} has unknown keys {sorted(extra)}; "
-                             "allowed: name, env, env_kwargs, recipe, preset.")
+                             "allowed: name, env, env_kwargs, recipe, base.")
         if not _NAME_RE.match(str(item["name"])):
             raise ValueError(f"{source}: variant name {item['name']!r} must be a folder name (letters, digits, . _ + -).")
         if item["env"] not in _ENV_IDS:
             raise ValueError(f"{source}: variant {item['name']!r}: env {item['env']!r} is not one of {', '.join(_ENV_IDS)}.")
-        for key in ("env_kwargs", "recipe"):
-            if not isinstance(item.get(key) or {}, dict):
-                raise ValueError(f"{source}: variant {item['name']!r}: {key} must be a mapping.")
-        variants.append(Variant(str(item["name"]), item["env"], dict(item.get("env_kwargs") or {}),
-                                dict(item.get("recipe") or {}), item.get("preset")))
+        env_kwargs = _mapping(item.get("env_kwargs"), f"{source}: variant {item['name']!r}: env_kwargs")
+        recipe = _check_recipe(item.get("recipe"), f"{source}: variant {item['name']!r}: recipe")
+        base = item.get("base")
+        if base is not None and base not in recipes:
+            raise ValueError(f"{source}: variant {item['name']!r}: base {base!r} is not one of the file's recipes "
+                             f"({', '.join(recipes) or 'none'}).")
+        variants.append(Variant(str(item["name"]), item["env"], env_kwargs, recipe, base,
+                                recipes[base] if base is not None else {}))
     names = [v.name for v in variants]
     if len(set(names)) != len(names):
         raise ValueError(f"{source}: variant names repeat: {names}.")
@@ -126,20 +157,22 @@ def parse_spec(data: Any, source: str) -> Spec:
 
 
 def variant_entry(variant: Variant, config: Path | None = None) -> dict[str, Any]:
-    """The YAML entry a variant trains with: the project's entry for ``variant.env`` (or its
-    preset), the recipe overrides on top, the variant's env kwargs merged into ``env_kwargs``."""
-    from rfc_gym.sb3.train import find_config, hyperparams_entry
+    """The YAML entry a variant trains with: the project's entry for ``variant.env``, its base
+    recipe and then its recipe overrides on top (each key replaced), the env kwargs of all three
+    and the variant's own merged key by key into ``env_kwargs``."""
+    from rfc_gym.sb3.recipe import find_config, hyperparams_entry
 
     path = find_config(config)
     table = yaml.safe_load(path.read_text())
-    name = hyperparams_entry(variant.env, table, variant.preset)
+    name = hyperparams_entry(variant.env, table)
     if name is None:
-        raise ValueError(f"variant {variant.name!r}: {path} has no entry for {variant.env}"
-                         + (f" preset {variant.preset!r}" if variant.preset else "") + ".")
-    entry = {**table[name], **variant.recipe}
-    env_kwargs = {**(table[name].get("env_kwargs") or {}), **(variant.recipe.get("env_kwargs") or {}), **variant.env_kwargs}
+        raise ValueError(f"variant {variant.name!r}: {path} has no entry for {variant.env}.")
+    layers = (table[name], variant.base_recipe, variant.recipe)
+    entry = copy.deepcopy({**layers[0], **layers[1], **layers[2]})
+    env_kwargs = {**(layers[0].get("env_kwargs") or {}), **(layers[1].get("env_kwargs") or {}),
+                  **(layers[2].get("env_kwargs") or {}), **variant.env_kwargs}
     if env_kwargs:
-        entry["env_kwargs"] = env_kwargs
+        entry["env_kwargs"] = copy.deepcopy(env_kwargs)
     return entry
 
 

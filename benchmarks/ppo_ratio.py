@@ -51,12 +51,13 @@ def main(argv: list[str] | None = None) -> int:
     from stable_baselines3 import PPO
 
     from rfc_gym.sb3.checkpoint import read_checkpoint
-    from rfc_gym.sb3.train import load_hyperparams, make_train_env, wrap_train_env
+    from rfc_gym.sb3.recipe import load_hyperparams
+    from rfc_gym.sb3.train_env import make_train_env, wrap_train_env
     from rfc_gym.sb3.vec_regularizer import residual_layout
 
     ckpt = read_checkpoint(args.run)
     m = ckpt.manifest
-    hp = load_hyperparams(m["env_id"], preset=m.get("preset"))
+    hp = load_hyperparams(m["env_id"])
     base = make_train_env(m["env_id"], hp.n_envs, args.seed, m["env_kwargs"])
     venv = wrap_train_env(base, hp, ckpt.vec_normalize_path)
     model = PPO.load(ckpt.model_path, env=venv, device="cpu", verbose=0)

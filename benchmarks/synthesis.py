@@ -111,7 +111,7 @@ def run_synthesis(args: argparse.Namespace) -> None:
     from stable_baselines3.common.vec_env import VecNormalize
 
     from rfc_gym.mocap.reference import load_reference
-    from rfc_gym.sb3.train import load_hyperparams
+    from rfc_gym.sb3.recipe import load_hyperparams
 
     clip = load_reference(args.clip)
     horizon_s = args.horizon / FPS

@@ -53,7 +53,8 @@ from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
 from rfc_gym.config import DEFAULT_HUMANOID
 from rfc_gym.sb3.callbacks import usable_cores
-from rfc_gym.sb3.train import DEFAULT_ROLLOUT_THREADS, TrainConfig, load_hyperparams, train
+from rfc_gym.sb3.train import DEFAULT_ROLLOUT_THREADS, TrainConfig, train
+from rfc_gym.sb3.recipe import load_hyperparams
 
 ENV_ID = "RFCHumanoid-Implicit-v0"
 CLIP = "cartwheel"

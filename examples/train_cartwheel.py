@@ -32,7 +32,8 @@ from rfc_gym.sb3.callbacks import IterationTimer, RFCTensorboardCallback, TorchT
 from rfc_gym.sb3.checkpoint import save_checkpoint
 from rfc_gym.sb3.evaluate import evaluate
 from rfc_gym.sb3.policy import RFCPolicy
-from rfc_gym.sb3.train import find_config, make_train_env
+from rfc_gym.sb3.recipe import find_config
+from rfc_gym.sb3.train_env import make_train_env
 from rfc_gym.sb3.vec_regularizer import VecResidualRegularizer
 
 ENV_ID = "RFCHumanoid-Implicit-v0"

@@ -306,10 +306,29 @@ def zoo_run(cmu_env, tmp_path_factory):
 # ------------------------------------------------------------------------ tiny training runs
 
 
+def plain_config(folder) -> "Path":
+    """The project's YAML with every entry's callbacks dropped (the same PPO, env kwargs and
+    wrappers): for runs without periodic evaluation, which the Implicit recipe's residual budget
+    needs."""
+    import yaml
+
+    from rfc_gym.sb3.recipe import find_config
+
+    table = yaml.safe_load(find_config().read_text())
+    path = Path(folder) / "plain_ppo.yml"
+    path.write_text(yaml.safe_dump({k: {**v, "callback": None} for k, v in table.items()}))
+    return path
+
+
 def tiny_train_config(out, **kw):
     """A ``TrainConfig`` of the smallest real run: 2 envs × 16 steps per iteration (32 samples),
-    mini-batch 32, a checkpoint every iteration, no TensorBoard, single-threaded, DummyVecEnv."""
+    mini-batch 32, a checkpoint every iteration, no TensorBoard, single-threaded, DummyVecEnv.
+    Without evaluation (``eval_every=0``) and a config of its own it trains the project's
+    recipe without its callbacks (:func:`plain_config`)."""
     from rfc_gym.sb3.train import TrainConfig
+
+    if kw.get("eval_every") == 0 and kw.get("config") is None:
+        kw["config"] = plain_config(Path(out).parent)
 
     base = dict(
         env_id="RFCHumanoid-Implicit-v0", clip="cartwheel", out_dir=out, n_envs=2, n_steps=16, batch_size=32,

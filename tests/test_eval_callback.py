@@ -262,7 +262,7 @@ def test_rl_zoo_yaml_callback_entry(tmp_path: Path, cmu_env):
 
     import yaml
 
-    from rfc_gym.sb3.train import find_config, load_hyperparams
+    from rfc_gym.sb3.recipe import find_config, load_hyperparams
 
     table = yaml.safe_load(find_config().read_text())
     entry = dict(table[ENV_ID], n_timesteps=32, n_envs=1, n_steps=16, batch_size=16,

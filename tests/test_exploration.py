@@ -1,4 +1,4 @@
-"""The residual wrench's exploration std schedule (rfc_gym.sb3.exploration)."""
+"""The residual wrench's exploration std schedule (rfc_gym.sb3.schedules)."""
 
 from __future__ import annotations
 
@@ -9,11 +9,11 @@ import pytest
 import torch as th
 
 from rfc_gym.envs.residual import residual_wrench_indices
-from rfc_gym.sb3.exploration import ResidualStdSchedule
+from rfc_gym.sb3.schedules import ResidualStdSchedule
 
 
 def test_std_schedule_is_flat_then_geometric_then_flat():
-    s = ResidualStdSchedule(start_std=1.0, end_std=0.1, anneal_start=1e6, anneal_end=3e6)
+    s = ResidualStdSchedule(start_std=1.0, end_std=0.1, start=1e6, end=3e6)
     assert s.std_at(0) == 1.0 and s.std_at(1e6) == 1.0
     # Halfway in samples is halfway in log-std: the geometric mean sqrt(1.0 · 0.1).
     assert s.std_at(2e6) == pytest.approx(math.sqrt(0.1), rel=1e-12)
@@ -21,7 +21,7 @@ def test_std_schedule_is_flat_then_geometric_then_flat():
     assert s.std_at(3e6) == pytest.approx(0.1) and s.std_at(5e6) == pytest.approx(0.1)
 
 
-@pytest.mark.parametrize("kwargs", [{"start_std": 0.0}, {"end_std": float("nan")}, {"anneal_start": 2.0, "anneal_end": 1.0}])
+@pytest.mark.parametrize("kwargs", [{"start_std": 0.0}, {"end_std": float("nan")}, {"start": 2.0, "end": 1.0}])
 def test_std_schedule_refuses_bad_settings(kwargs):
     with pytest.raises(ValueError, match="ResidualStdSchedule"):
         ResidualStdSchedule(**kwargs)
@@ -49,7 +49,8 @@ def test_train_builds_the_schedule_from_the_yaml_and_samples_with_it(tmp_path):
     import yaml
     from stable_baselines3.common.callbacks import BaseCallback
 
-    from rfc_gym.sb3.train import find_config, train
+    from rfc_gym.sb3.train import train
+    from rfc_gym.sb3.recipe import find_config
     from tests.conftest import tiny_train_config
 
     class Capture(BaseCallback):
@@ -63,7 +64,7 @@ def test_train_builds_the_schedule_from_the_yaml_and_samples_with_it(tmp_path):
     table = yaml.safe_load(find_config().read_text())
     entry = table["RFCHumanoid-Implicit-v0"]
     entry["callback"] = [
-        {"rfc_gym.sb3.exploration.ResidualStdSchedule": {"start_std": 2.0, "end_std": 0.05, "anneal_start": 0, "anneal_end": 2496}}
+        {"rfc_gym.sb3.schedules.ResidualStdSchedule": {"start_std": 2.0, "end_std": 0.05, "start": 0, "end": 2496}}
     ]
     config = tmp_path / "ppo.yml"
     config.write_text(yaml.safe_dump(table))
@@ -105,7 +106,7 @@ def test_the_schedule_can_name_the_bodies_it_sets(tmp_path):
 
     venv = DummyVecEnv([lambda: gym.make("RFCHumanoid-Explicit-v0", clip="cartwheel", residual_bodies=["root", "lwrist"])])
     model = PPO(RFCPolicy, venv, n_steps=16, batch_size=16, n_epochs=1, device="cpu", seed=0)
-    model.learn(16, callback=ResidualStdSchedule(start_std=0.01, end_std=0.01, anneal_start=0, anneal_end=0,
+    model.learn(16, callback=ResidualStdSchedule(start_std=0.01, end_std=0.01, start=0, end=0,
                                                  bodies=["lwrist"]))
     std = model.policy.log_std.exp().detach().numpy()
     wrist = np.arange(52 + 9 + 3, 52 + 9 + 9)

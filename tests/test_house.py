@@ -78,7 +78,7 @@ def readme_first_train_command() -> list[str]:
 
 
 def test_quick_start_has_a_small_consistent_budget() -> None:
-    from rfc_gym.sb3.train import load_hyperparams
+    from rfc_gym.sb3.recipe import load_hyperparams
 
     args = build_parser().parse_args(readme_first_train_command())
     assert args.timesteps is not None and args.timesteps <= 300_000  # minutes on 2 cores, not 17 h
@@ -94,7 +94,7 @@ def test_quick_start_has_a_small_consistent_budget() -> None:
 
 
 def test_size_flags_rescale_or_refuse_batch_size() -> None:
-    from rfc_gym.sb3.train import load_hyperparams
+    from rfc_gym.sb3.recipe import load_hyperparams
 
     hp = load_hyperparams("RFCHumanoid-Implicit-v0", overrides={"n_envs": 50, "n_steps": 100})
     assert hp.ppo_kwargs["batch_size"] == 200  # the divisor of 5000 nearest 2048 × 5000 / 50 000 = 204.8

@@ -1,6 +1,7 @@
 """``benchmarks/learn.py``: the learning-curve figure from a synthetic evaluations log (no training),
-the table's aggregation by hand, the spec's errors, and one tiny end-to-end ablation (two
-variants × 32 samples)."""
+the table's aggregation by hand, the spec's errors, a variant's entry from its layers (env id's
+entry, base recipe, recipe, env kwargs), every variant of the shipped ablation files built into
+its callbacks, and one tiny end-to-end ablation (two variants × 32 samples)."""
 
 from __future__ import annotations
 
@@ -114,11 +115,47 @@ def test_table_row_by_hand(learn):
         ({"variants": [{"name": "a", "env": "RFCHumanoid-Implicit-v0", "lr": 1}]}, "unknown keys"),
         ({"variants": [{"name": "a", "env": "RFCHumanoid-Implicit-v0"}] * 2}, "repeat"),
         ({"variants": [{"name": "a", "env": "RFCHumanoid-Implicit-v0"}], "seeds": 3}, "list of integers"),
+        ({"variants": [{"name": "a", "env": "RFCHumanoid-Implicit-v0", "preset": "ff"}]}, "unknown keys"),
+        ({"variants": [{"name": "a", "env": "RFCHumanoid-Implicit-v0", "base": "ff"}]},
+         r"base 'ff' is not one of the file's recipes \(none\)"),
+        ({"recipes": {"ff": {}, "anneal": {}}, "variants": [{"name": "a", "env": "RFCHumanoid-Implicit-v0", "base": "fff"}]},
+         r"base 'fff' is not one of the file's recipes \(ff, anneal\)"),
+        ({"recipes": [], "variants": [{"name": "a", "env": "RFCHumanoid-Implicit-v0"}]}, r"recipes \(name -> partial entry\) must be a mapping"),
+        ({"recipes": {"ff": 3}, "variants": [{"name": "a", "env": "RFCHumanoid-Implicit-v0"}]}, "recipe 'ff' must be a mapping"),
+        ({"recipes": {"ff": {"env_kwargs": [1]}}, "variants": [{"name": "a", "env": "RFCHumanoid-Implicit-v0"}]},
+         "recipe 'ff': env_kwargs must be a mapping"),
+        ({"variants": [{"name": "a", "env": "RFCHumanoid-Implicit-v0", "recipe": {"env_kwargs": 1}}]},
+         "recipe: env_kwargs must be a mapping"),
     ],
 )
 def test_bad_specs_are_refused(learn, data, match):
     with pytest.raises(ValueError, match=match):
         learn.parse_spec(data, "spec.yml")
+
+
+def test_variant_entry_layers_base_recipe_and_env_kwargs(learn, tmp_path: Path):
+    """The env id's entry, then the base recipe, then the variant's recipe (each key replaced);
+    env kwargs merge key by key, the variant's own last."""
+    config = tmp_path / "ppo.yml"
+    config.write_text(yaml.safe_dump({"RFCHumanoid-Implicit-v0": {
+        "n_steps": 1000, "learning_rate": 5e-5, "gamma": 0.95, "env_kwargs": {"residual_scale": 1000, "kd_ratio": 0.1},
+        "callback": ["rfc_gym.sb3.callbacks.RFCTensorboardCallback"],
+    }}))
+    spec = learn.parse_spec({
+        "recipes": {"paper": {"learning_rate": 1e-4, "gamma": 0.9, "env_kwargs": {"residual_scale": 100, "residual_bound": 10},
+                              "callback": []}},
+        "variants": [{"name": "v", "env": "RFCHumanoid-Implicit-v0", "base": "paper", "env_kwargs": {"residual_bound": 5},
+                      "recipe": {"gamma": 0.99, "env_kwargs": {"kd_ratio": 0.2, "residual_bound": 7}}},
+                     {"name": "plain", "env": "RFCHumanoid-Implicit-v0"}],
+    }, "spec.yml")
+    variant, plain = spec.variants
+    assert variant.base == "paper" and variant.describe().startswith("base paper, residual_bound=5, gamma: 0.99")
+    entry = learn.variant_entry(variant, config)
+    assert entry == {"n_steps": 1000, "learning_rate": 1e-4, "gamma": 0.99, "callback": [],
+                     "env_kwargs": {"residual_scale": 100, "kd_ratio": 0.2, "residual_bound": 5}}
+    entry["env_kwargs"]["residual_scale"] = 1  # the entry is a copy: the spec's recipes stay as read
+    assert variant.base_recipe["env_kwargs"]["residual_scale"] == 100
+    assert learn.variant_entry(plain, config)["env_kwargs"] == {"residual_scale": 1000, "kd_ratio": 0.1}
 
 
 def test_tiny_ablation_end_to_end(learn, tmp_path: Path, cmu_env, capsys):
@@ -146,8 +183,7 @@ def test_tiny_ablation_end_to_end(learn, tmp_path: Path, cmu_env, capsys):
     assert m["num_timesteps"] == 32
     assert read_checkpoint(out / "paper-s0").manifest["hyperparams"]["learning_rate"] == 5e-5
     recipe = yaml.safe_load((out / "scale432-s0" / "ppo.yml").read_text())
-    assert recipe["RFCHumanoid-Implicit-v0"]["env_kwargs"] == {"residual_scale": 432.0, "residual_bound": 1, "kd_ratio": 0.1,
-                                                                "feedforward": True}
+    assert recipe["RFCHumanoid-Implicit-v0"]["env_kwargs"] == {"residual_scale": 432.0}
     # Run again: nothing is retrained (the manifests are untouched).
     saved = (out / "paper-s0" / "checkpoint.json").read_text()
     assert learn.main(argv) == 0
@@ -180,18 +216,50 @@ def test_only_trains_the_named_variants(learn, tmp_path: Path, cmu_env):
     assert "| kd01 |" in table and "| paper |" not in table
 
 
-@pytest.mark.parametrize("path", sorted((REPO / "benchmarks").glob("ablation_*.yml")), ids=lambda p: p.name)
+#: Env kwargs whose defaults have changed under measured variants: every shipped variant pins them.
+_PINNED = {
+    "RFCHumanoid-Implicit-v0": ("residual_scale", "residual_bound", "kd_ratio", "feedforward"),
+    "RFCHumanoid-Explicit-v0": ("residual_scale", "residual_bound", "kd_ratio", "feedforward", "residual_bodies"),
+    "RFCHumanoid-NoResidual-v0": ("kd_ratio", "feedforward"),
+}
+
+
+def _build_callbacks(callbacks: list[tuple[str, dict]]) -> list:
+    """Instantiate ``(class path, kwargs)`` callbacks as rfc-gym train does; the evaluation's
+    ``callback_after_eval`` children are built by ImitationEvalCallback itself."""
+    from rfc_gym.sb3.eval_callback import ImitationEvalCallback
+    from rfc_gym.sb3.recipe import import_class
+
+    built = []
+    for name, kwargs in callbacks:
+        cls = import_class(name, "callback")
+        built.append(ImitationEvalCallback(**kwargs) if cls is ImitationEvalCallback else cls(**kwargs))
+    return built
+
+
+@pytest.mark.parametrize("path", [REPO / "benchmarks" / "ablation_cartwheel.yml", REPO / "benchmarks" / "ablation_backflip.yml"],
+                         ids=lambda p: p.name)
 def test_every_shipped_ablation_variant_builds(learn, path: Path, tmp_path: Path):
-    """Each variant of the ablation files in benchmarks/ resolves to an entry rfc-gym train
-    accepts, and its recipe callbacks construct with their YAML kwargs (a misspelt kwarg or value
-    fails here, not an hour into a run)."""
-    from rfc_gym.sb3.train import _import, load_hyperparams
+    """Each variant of the shipped ablation files resolves to an entry rfc-gym train accepts, its
+    callbacks (and the evaluation's callback_after_eval children) construct with their YAML kwargs
+    (a stale key, path or value fails here, not an hour into a run), and it pins the env kwargs
+    whose defaults have changed (so it still names what was measured)."""
+    from stable_baselines3.common.callbacks import CallbackList
+
+    from rfc_gym.sb3.eval_callback import ImitationEvalCallback
+    from rfc_gym.sb3.recipe import load_hyperparams
 
     spec = learn.parse_spec(yaml.safe_load(path.read_text()), str(path))
     assert spec.variants
     for variant in spec.variants:
         recipe = tmp_path / f"{variant.name}.yml"
         recipe.write_text(yaml.safe_dump({variant.env: learn.variant_entry(variant)}))
-        hp = load_hyperparams(variant.env, recipe)
-        for name, kwargs in hp.recipe_callbacks:
-            _import(name)(**kwargs)
+        hp = load_hyperparams(variant.env, config=recipe)
+        missing = [k for k in _PINNED[variant.env] if k not in hp.env_kwargs]
+        assert not missing, f"{path.name}: variant {variant.name} does not pin {missing}"
+        built = _build_callbacks(hp.callbacks)
+        (evaluation,) = [cb for cb in built if isinstance(cb, ImitationEvalCallback)]
+        children = evaluation.callback.callbacks if isinstance(evaluation.callback, CallbackList) else [evaluation.callback]
+        for child in children:
+            if child is not None:
+                assert child.parent is evaluation

@@ -12,7 +12,7 @@ from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback
 
 import rfc_gym  # noqa: F401
-from rfc_gym.sb3.mean_regularizer import ResidualMeanPenalty
+from rfc_gym.sb3.schedules import ResidualMeanPenalty
 from rfc_gym.sb3.policy import RFCPolicy
 
 
@@ -120,7 +120,7 @@ def test_set_mean_penalty_refuses_bad_coefficients(coef):
 
 
 def test_the_weight_is_off_then_ramps_linearly_then_holds():
-    ramp = ResidualMeanPenalty(weight=0.1, start=1e6, ramp_end=3e6)
+    ramp = ResidualMeanPenalty(weight=0.1, start=1e6, end=3e6)
     assert ramp.weight_at(0) == 0 and ramp.weight_at(1e6) == 0
     assert ramp.weight_at(1.5e6) == pytest.approx(0.025) and ramp.weight_at(2e6) == pytest.approx(0.05)
     assert ramp.weight_at(3e6) == 0.1 and ramp.weight_at(9e6) == 0.1
@@ -129,7 +129,7 @@ def test_the_weight_is_off_then_ramps_linearly_then_holds():
 
 
 @pytest.mark.parametrize("kwargs", [{"weight": -0.1}, {"weight": float("nan")}, {"start": -1.0},
-                                    {"start": 2e6, "ramp_end": 1e6}, {"torque_weight": -1.0},
+                                    {"start": 2e6, "end": 1e6}, {"torque_weight": -1.0},
                                     {"torque_weight": float("inf")}, {"form": "cubic"}])
 def test_the_callback_refuses_bad_settings(kwargs):
     with pytest.raises(ValueError, match="ResidualMeanPenalty"):

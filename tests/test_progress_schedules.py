@@ -1,18 +1,19 @@
-"""Schedules anchored on the policy's progress (``after=``): rfc_gym.sb3.progress.TargetClock,
-and ResidualMeanPenalty / ResidualStdSchedule counting their windows from the run's first
-evaluation that met an imitation target."""
+"""Schedules anchored on the policy's progress (``after=``): ResidualMeanPenalty / ResidualStdSchedule
+counting their windows from their parent ImitationEvalCallback's first evaluation that met an
+imitation target (SB3's ``callback_after_eval`` composition), checked on hand-made records and in
+a real tiny run."""
 
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import pytest
 from stable_baselines3.common.callbacks import BaseCallback
 
 import rfc_gym  # noqa: F401
-from rfc_gym.sb3.exploration import ResidualStdSchedule
-from rfc_gym.sb3.mean_regularizer import ResidualMeanPenalty
-from rfc_gym.sb3.progress import TargetClock
+from rfc_gym.sb3.eval_callback import ImitationEvalCallback
+from rfc_gym.sb3.schedules import Ramp, ResidualMeanPenalty, ResidualStdSchedule
 
 
 class _Evaluation:
@@ -26,38 +27,49 @@ class _Evaluation:
                              "targets_met": {"completes": completes, "root_relative": False}})
 
 
+def _at(schedule, evaluation, samples):
+    """The schedule's clock with ``evaluation`` as parent and the model at ``samples``."""
+    schedule.parent = evaluation
+    schedule.model = SimpleNamespace(num_timesteps=samples)
+    return schedule.clock()
+
+
 def test_the_clock_counts_from_the_first_evaluation_that_met_the_target():
-    evaluation = _Evaluation()
-    clock = TargetClock("X", "completes")
-    clock.attach(evaluation)
+    evaluation, noise = _Evaluation(), ResidualStdSchedule(after="completes")
     evaluation.add(0, False)
     evaluation.add(250_000, False)
-    assert clock.anchor() is None and clock.samples(300_000) is None
+    assert _at(noise, evaluation, 300_000) is None
     evaluation.add(500_000, True)
     evaluation.add(750_000, False)  # a later miss does not move the anchor
     evaluation.add(1_000_000, True)
-    assert clock.anchor() == 500_000
-    assert clock.samples(1_300_000) == 800_000
-    plain = TargetClock("X", None)
-    assert plain.anchor() == 0 and plain.samples(123) == 123.0
+    assert _at(noise, evaluation, 1_300_000) == 800_000
+    assert _at(ResidualStdSchedule(), None, 123) == 123.0
 
 
 def test_anchored_schedules_hold_then_run_their_window_from_the_crossing():
     """Penalty 0 and std at start_std until the target is met at 2.0 M samples; then the same
     ramps as unanchored schedules over samples − 2.0 M."""
     evaluation = _Evaluation()
-    penalty = ResidualMeanPenalty(weight=0.3, start=0, ramp_end=1_000_000, after="completes")
-    noise = ResidualStdSchedule(start_std=0.1, end_std=0.03, anneal_start=0, anneal_end=1_000_000, after="completes")
-    for cb in (penalty, noise):
-        cb.follow_evaluation(evaluation)
+    penalty = ResidualMeanPenalty(weight=0.3, start=0, end=1_000_000, after="completes")
+    noise = ResidualStdSchedule(start_std=0.1, end_std=0.03, start=0, end=1_000_000, after="completes")
     evaluation.add(1_000_000, False)
-    assert penalty.clock.samples(1_500_000) is None  # not met: the callbacks use weight 0, start_std
+    assert _at(penalty, evaluation, 1_500_000) is None
     evaluation.add(2_000_000, True)
-    at = penalty.clock.samples(2_500_000)
-    assert at == 500_000
-    assert penalty.weight_at(at) == pytest.approx(0.15)  # half way up the 1 M ramp
-    assert noise.std_at(noise.clock.samples(2_500_000)) == pytest.approx(math.sqrt(0.1 * 0.03))
-    assert penalty.weight_at(penalty.clock.samples(3_000_000)) == 0.3
+    assert _at(penalty, evaluation, 2_500_000) == 500_000
+    assert penalty.weight_at(500_000) == pytest.approx(0.15)  # half way up the 1 M ramp
+    assert noise.std_at(_at(noise, evaluation, 2_500_000)) == pytest.approx(math.sqrt(0.1 * 0.03))
+    assert penalty.weight_at(_at(penalty, evaluation, 3_000_000)) == 0.3
+
+
+def test_one_ramp_linear_or_geometric():
+    linear, geometric = Ramp(1.0, 3.0, 10, 20), Ramp(1.0, 4.0, 10, 20, "geometric")
+    assert [linear.at(x) for x in (0, 10, 15, 20, 99)] == [1.0, 1.0, 2.0, 3.0, 3.0]
+    assert geometric.at(15) == pytest.approx(2.0)  # halfway in samples is halfway in log
+    for bad in (dict(start=5, end=1), dict(start=-1), dict(shape="cubic")):
+        with pytest.raises(ValueError, match="Ramp"):
+            Ramp(1.0, 2.0, **{"start": 0, "end": 0, **bad})
+    with pytest.raises(ValueError, match="a, b > 0"):
+        Ramp(0.0, 1.0, shape="geometric")
 
 
 def test_an_unknown_target_is_refused():
@@ -65,16 +77,6 @@ def test_an_unknown_target_is_refused():
         ResidualMeanPenalty(after="lands")
     with pytest.raises(ValueError, match="ResidualStdSchedule: after must be"):
         ResidualStdSchedule(after="")
-
-
-def _tiny(tmp_path, callbacks, eval_every):
-    """A real tiny run of preset ff (no schedules of its own) with ``callbacks``."""
-    from rfc_gym.sb3.train import train
-    from tests.conftest import tiny_train_config
-
-    cfg = tiny_train_config(tmp_path / "run", timesteps=96, eval_every=eval_every, preset="ff",
-                            env_kwargs={"residual_scale": 1000, "residual_bound": 1}, extra_callbacks=callbacks)
-    return train(cfg)
 
 
 class _PenaltySet(BaseCallback):
@@ -91,48 +93,42 @@ class _PenaltySet(BaseCallback):
         return True
 
 
+def _plain_recipe(tmp_path, after_eval=None):
+    """The Implicit entry with a plain evaluation every iteration (``after_eval`` its child)."""
+    import yaml
+
+    from rfc_gym.sb3.recipe import find_config
+
+    table = yaml.safe_load(find_config().read_text())
+    entry = dict(table["RFCHumanoid-Implicit-v0"])
+    evaluation = {"every": 1} if after_eval is None else {"every": 1, "callback_after_eval": after_eval}
+    entry["callback"] = [{"rfc_gym.sb3.eval_callback.ImitationEvalCallback": evaluation}]
+    path = tmp_path / "ppo.yml"
+    path.write_text(yaml.safe_dump({"RFCHumanoid-Implicit-v0": entry}))
+    return path
+
+
 @pytest.mark.parametrize("after", [None, "completes"])
-def test_rfc_gym_train_hands_the_run_s_evaluation_to_the_schedule(tmp_path, after):
+def test_an_anchored_penalty_reads_its_parent_s_evaluations_in_a_real_run(tmp_path, cmu_env, after):
     """In a real tiny run (3 updates, an evaluation every iteration) the penalty anchored on
-    "completes", which a 96-sample policy never meets, stays off at every update, and it has
-    the run's evaluations; its plain twin is on at every update."""
-    penalty, seen = ResidualMeanPenalty(weight=0.1, after=after), _PenaltySet()
-    _tiny(tmp_path, [penalty, seen], eval_every=1)
+    "completes", which a 96-sample policy never meets, stays off at every update; its plain
+    twin is on at every update."""
+    from rfc_gym.sb3.train import train
+    from tests.conftest import tiny_train_config
+
+    spec = {"rfc_gym.sb3.schedules.ResidualMeanPenalty": {"weight": 0.1, **({"after": after} if after else {})}}
+    seen = _PenaltySet()
+    result = train(tiny_train_config(tmp_path / "run", timesteps=96, config=_plain_recipe(tmp_path, spec),
+                                     extra_callbacks=[seen]))
     assert len(seen.set) == 3
-    if after is None:
-        assert all(seen.set)
-    else:
-        assert not any(seen.set)
-        records = penalty.clock._evaluation.records
-        assert len(records) >= 3 and not any(r["targets_met"]["completes"] for r in records)
+    assert all(seen.set) if after is None else not any(seen.set)
+    assert result.checkpoint.manifest["evaluation"]["evaluations"] == 4  # 0, 32, 64, 96 samples
 
 
-def test_without_evaluation_an_anchored_schedule_says_what_it_needs(tmp_path):
-    with pytest.raises(ValueError, match=r"ResidualStdSchedule\(after='completes'\) .*--eval-every >= 1"):
-        _tiny(tmp_path, [ResidualStdSchedule(after="completes")], eval_every=0)
-
-
-def test_a_schedule_nobody_handed_the_evaluation_finds_the_one_training_its_model(cmu_env):
-    """RL Zoo builds each callback of a YAML entry on its own: the anchored schedule, listed
-    before the evaluation, finds it once SB3 has initialised the run's callbacks, and only its
-    own model's."""
-    import gymnasium as gym
-    from stable_baselines3 import PPO
-    from stable_baselines3.common.callbacks import CallbackList
-
-    from rfc_gym.sb3.eval_callback import ImitationEvalCallback, evaluation_of
-
-    def model():
-        return PPO("MlpPolicy", gym.make("RFCHumanoid-Implicit-v0", clip="cartwheel"), n_steps=8, batch_size=8,
-                   device="cpu")
-
-    ours, other = model(), model()
-    noise, evaluation = ResidualStdSchedule(after="completes"), ImitationEvalCallback(every=1)
-    assert evaluation_of(ours) is None
-    CallbackList([noise, evaluation]).init_callback(ours)
-    assert evaluation_of(ours) is evaluation and evaluation_of(other) is None
-    noise.clock.check(ours)  # found: no refusal
-    assert noise.clock._evaluation is evaluation
-    lone = TargetClock("ResidualMeanPenalty", "completes")
-    with pytest.raises(ValueError, match="ImitationEvalCallback among the entry's callbacks"):
-        lone.check(other)
+def test_an_anchored_schedule_outside_an_evaluation_says_where_it_belongs():
+    with pytest.raises(ValueError, match=r"ResidualStdSchedule\(after='completes'\).*callback_after_eval"):
+        ResidualStdSchedule(after="completes").init_callback(model=None)
+    children = ImitationEvalCallback(callback_after_eval=[
+        {"rfc_gym.sb3.schedules.ResidualStdSchedule": {"after": "completes"}},
+        {"rfc_gym.sb3.schedules.ResidualMeanPenalty": {"after": "completes"}}])
+    assert [c.parent for c in children.callback.callbacks] == [children, children]

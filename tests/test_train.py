@@ -25,7 +25,8 @@ from stable_baselines3.common.callbacks import BaseCallback  # noqa: E402
 from stable_baselines3.common.vec_env import DummyVecEnv  # noqa: E402
 
 from rfc_gym.sb3.checkpoint import MANIFEST_NAME, CheckpointError, check_model_zip, read_checkpoint  # noqa: E402
-from rfc_gym.sb3.train import TrainConfig, find_config, train  # noqa: E402
+from rfc_gym.sb3.train import TrainConfig, train  # noqa: E402
+from rfc_gym.sb3.recipe import find_config  # noqa: E402
 from conftest import copy_run, tiny_train_config as tiny  # noqa: E402
 
 ENV_ID = "RFCHumanoid-Implicit-v0"
@@ -265,7 +266,7 @@ def test_residual_norms_from_actions_match_the_env_info(env_id: str, cmu_env):
     norms of the world-frame wrenches the single env reports in its info."""
     import gymnasium as gym
 
-    from rfc_gym.sb3.train import make_train_env, residual_action_layout
+    from rfc_gym.sb3.train_env import make_train_env, residual_action_layout
 
     venv = make_train_env(env_id, 1, seed=0, env_kwargs={"clip": CLIP}, kind="dummy")
     layout = residual_action_layout(venv)
@@ -384,7 +385,7 @@ def test_cli_cvae_trains_the_synthesis_id_and_resumes(tmp_path: Path, cvae_dir: 
 
 
 def test_synthesis_ids_need_a_cvae_and_no_fast_env(tmp_path: Path):
-    from rfc_gym.sb3.train import make_train_env
+    from rfc_gym.sb3.train_env import make_train_env
 
     with pytest.raises(ValueError, match="--cvae"):
         train(tiny(tmp_path / "run", env_id=SYNTH_ID, timesteps=PER_ITER))
@@ -394,7 +395,7 @@ def test_synthesis_ids_need_a_cvae_and_no_fast_env(tmp_path: Path):
 
 def test_subproc_residual_layout_without_pickling_the_simulation(cmu_env):
     """SubprocVecEnv cannot send MuJoCo objects back; the layout's scale comes from the kwargs."""
-    from rfc_gym.sb3.train import make_train_env, residual_action_layout
+    from rfc_gym.sb3.train_env import make_train_env, residual_action_layout
 
     venv = make_train_env(ENV_ID, 1, seed=0, env_kwargs={"clip": CLIP, "residual_scale": 50.0}, kind="subproc")
     try:
@@ -407,7 +408,7 @@ def test_subproc_residual_layout_without_pickling_the_simulation(cmu_env):
 
 
 def test_resolve_env_routes_every_residual_mode(tmp_path: Path, monkeypatch):
-    from rfc_gym.sb3.train import resolve_env
+    from rfc_gym.sb3.train_env import resolve_env
 
     monkeypatch.chdir(tmp_path)
     absolute = str(tmp_path / "cvae")

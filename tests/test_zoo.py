@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from rfc_gym.sb3.train import find_config, load_hyperparams
+from rfc_gym.sb3.recipe import find_config, load_hyperparams
 
 ENV_IDS = ("RFCHumanoid-Implicit-v0", "RFCHumanoid-Explicit-v0", "RFCHumanoid-NoResidual-v0")
 REGULARIZER = "rfc_gym.wrappers.residual_regularizer.ResidualRegularizer"
@@ -29,7 +29,7 @@ def test_yaml_has_the_paper_hyperparameters(env_id: str):
     assert entry["gamma"] == 0.95 and entry["gae_lambda"] == 0.95
     assert entry["n_envs"] * entry["n_steps"] == 50_000  # samples per iteration
     assert entry["batch_size"] == 2048 and entry["n_epochs"] == 10 and entry["clip_range"] == 0.2
-    assert float(entry["n_timesteps"]) == 2000 * 50_000  # 2000 iterations
+    assert float(entry["n_timesteps"]) == 100 * 50_000  # 100 iterations: the 5 M samples a clip gets
     assert isinstance(entry["learning_rate"], float) and entry["learning_rate"] == 5e-5
     assert entry["policy"] == "rfc_gym.sb3.policy.RFCPolicy"
     # critic lr 3e-4 / actor lr 5e-5; the original clipped only the actor's gradient norm, at 40
@@ -48,49 +48,20 @@ def test_rfc_gym_train_reads_the_same_file():
     assert hp.ppo_kwargs["max_grad_norm"] == 1e10
     assert hp.normalize_kwargs == {"norm_obs": True, "norm_reward": False, "gamma": 0.95}
     assert hp.wrappers == [(REGULARIZER, {})]
-    # Explicit: five residual bodies at x1000, 100 N of noise at the root and 10 N on the hands
-    # and feet (100 N on them fells the body); every entry damps the joints with kd = 0.1 kp and
-    # gives them the reference's inverse-dynamics torques (feedforward).
-    assert hp.env_kwargs == {"residual_scale": 1000, "residual_bound": 1, "kd_ratio": 0.1, "feedforward": True,
-                             "residual_bodies": ["root", "lfoot", "rfoot", "lwrist", "rwrist"]}
-    assert hp.recipe_callbacks == [("rfc_gym.sb3.exploration.ResidualStdSchedule", {
-        "start_std": 0.01, "end_std": 0.01, "anneal_start": 0, "anneal_end": 0,
-        "bodies": ["lfoot", "rfoot", "lwrist", "rwrist"]})]
-    # Implicit: x1000 in a +-1 Box under the fixed std 0.1 (100 N of residual noise) until 0.5 M
-    # samples, then the mean-residual penalty (weight 0.3, torque at 0.033 of it) and the noise
-    # down to 30 N by 1.5 M; kd = 0.1 kp, feedforward. Preset ff is the eleventh session's (no penalty, no
-    # schedule); scale1000 the seventh's: the paper's kd = 0.2 kp (the env default), no feedforward.
+    # The registered defaults are the recipe's settings, so no entry repeats env kwargs.
+    assert hp.env_kwargs == {}
+    # Explicit: 100 N of noise at the root and 10 N on the hands and feet (100 N on them fells the body).
+    assert hp.callback_kwargs("rfc_gym.sb3.schedules.ResidualStdSchedule") == {
+        "start_std": 0.01, "end_std": 0.01, "bodies": ["lfoot", "rfoot", "lwrist", "rwrist"]}
+    # Implicit: the residual budget acts on the evaluation of every iteration, as its child.
     implicit = load_hyperparams("RFCHumanoid-Implicit-v0")
-    assert implicit.env_kwargs == {"residual_scale": 1000, "residual_bound": 1, "kd_ratio": 0.1, "feedforward": True}
-    assert implicit.recipe_callbacks == [
-        ("rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty",
-         {"weight": 0.3, "start": 500_000, "ramp_end": 1_500_000, "torque_weight": 0.033}),
-        ("rfc_gym.sb3.exploration.ResidualStdSchedule",
-         {"start_std": 0.1, "end_std": 0.03, "anneal_start": 500_000, "anneal_end": 1_500_000}),
-    ]
-    # Preset after_completion (the backflip's): no penalty and 100 N of noise until the run's first
-    # evaluation that completes the clip, then the penalty on the mean residual's length (w 0.4,
-    # torque at 0.1 of it) ramped in over 0.1 M samples and the noise down to 30 N over 0.25 M.
-    landing = load_hyperparams("RFCHumanoid-Implicit-v0", preset="after_completion")
-    assert landing.env_kwargs == implicit.env_kwargs and landing.ppo_kwargs == implicit.ppo_kwargs
-    assert landing.recipe_callbacks == [
-        ("rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty",
-         {"weight": 0.4, "start": 0, "ramp_end": 100_000, "torque_weight": 0.1, "form": "magnitude", "after": "completes"}),
-        ("rfc_gym.sb3.exploration.ResidualStdSchedule",
-         {"start_std": 0.1, "end_std": 0.03, "anneal_start": 0, "anneal_end": 250_000, "after": "completes"}),
-    ]
-    ff = load_hyperparams("RFCHumanoid-Implicit-v0", preset="ff")
-    assert ff.env_kwargs == implicit.env_kwargs and ff.recipe_callbacks == []
-    assert ff.ppo_kwargs == implicit.ppo_kwargs and ff.wrappers == implicit.wrappers
-    scale1000 = load_hyperparams("RFCHumanoid-Implicit-v0", preset="scale1000")
-    assert scale1000.env_kwargs == {"residual_scale": 1000, "residual_bound": 1} and scale1000.recipe_callbacks == []
-    assert scale1000.ppo_kwargs == implicit.ppo_kwargs and scale1000.wrappers == implicit.wrappers
-    anneal = load_hyperparams("RFCHumanoid-Implicit-v0", preset="anneal")
-    assert anneal.env_kwargs == {} and anneal.recipe_callbacks == [
-        ("rfc_gym.sb3.exploration.ResidualStdSchedule", {"start_std": 1.0, "end_std": 0.1, "anneal_start": 1_000_000, "anneal_end": 3_000_000})
-    ]
+    assert implicit.env_kwargs == {}
+    assert implicit.callback_kwargs("rfc_gym.sb3.eval_callback.ImitationEvalCallback") == {
+        "every": 1, "callback_after_eval": {"rfc_gym.sb3.residual_budget.ResidualBudget": {"force_n": 10, "torque_nm": 45}}}
     no_residual = load_hyperparams("RFCHumanoid-NoResidual-v0")
-    assert no_residual.wrappers == [] and no_residual.recipe_callbacks == [] and no_residual.env_kwargs == {"kd_ratio": 0.1, "feedforward": True}
+    assert no_residual.wrappers == [] and no_residual.env_kwargs == {}
+    assert [name for name, _ in no_residual.callbacks] == [
+        "rfc_gym.sb3.callbacks.RFCTensorboardCallback", "rfc_gym.sb3.eval_callback.ImitationEvalCallback"]
     with pytest.raises(ValueError, match="only sizes"):
         load_hyperparams("RFCHumanoid-Explicit-v0", overrides={"gamma": 1})
     with pytest.raises(ValueError, match="no entry"):
@@ -115,10 +86,8 @@ def _zoo_train(tmp_path: Path, config: Path, env_kwargs: list[str]) -> Path:
 def test_rl_zoo_cli_trains_with_our_yaml(tmp_path: Path, cmu_env):
     pytest.importorskip("rl_zoo3")
     env_id = "RFCHumanoid-Implicit-v0"
-    # RL Zoo's --env-kwargs replaces the entry's env_kwargs, so the x1000 unit, kd and feedforward
-    # are given with the clip.
-    run = _zoo_train(tmp_path, CONFIG, ["clip:'cartwheel'", "residual_scale:1000", "residual_bound:1", "kd_ratio:0.1",
-                                        "feedforward:True"])
+    # The registered defaults are the recipe's, so the clip is all RL Zoo needs.
+    run = _zoo_train(tmp_path, CONFIG, ["clip:'cartwheel'"])
     model_path = run / f"{env_id}.zip"
     assert model_path.is_file()
 
@@ -128,7 +97,7 @@ def test_rl_zoo_cli_trains_with_our_yaml(tmp_path: Path, cmu_env):
     assert model.num_timesteps == 256  # 2 iterations of 128
     assert type(model.policy).__name__ == "RFCPolicy"
     assert model.policy.value_lr_ratio == pytest.approx(6.0)
-    assert model.policy.log_std.exp().detach().numpy() == pytest.approx(0.1)  # no schedule: 100 N at x1000
+    assert model.policy.log_std.exp().detach().numpy() == pytest.approx(0.1)  # 100 N at x1000 until a completion
     assert model.action_space.high[-6:] == pytest.approx(1.0)  # the +-1 Box of residual_bound 1
     assert (model.gamma, model.gae_lambda, model.n_epochs, model.batch_size) == (0.95, 0.95, 10, 64)
     assert model.lr_schedule(1.0) == pytest.approx(5e-5) and model.lr_schedule(0.5) == pytest.approx(5e-5)
@@ -137,69 +106,32 @@ def test_rl_zoo_cli_trains_with_our_yaml(tmp_path: Path, cmu_env):
     assert stats.norm_obs and not stats.norm_reward
     saved = yaml.load((run / env_id / "config.yml").read_text(), Loader=yaml.UnsafeLoader)
     assert dict(saved)["env_wrapper"] == REGULARIZER
-    assert dict(saved)["env_kwargs"] == {"clip": "cartwheel", "residual_scale": 1000, "residual_bound": 1, "kd_ratio": 0.1,
-                                         "feedforward": True}
+    assert dict(saved)["env_kwargs"] == {"clip": "cartwheel"}
+    # RL Zoo built the entry's evaluation with the budget as its child: one record per iteration,
+    # each with the budget's state (all zero: 256 samples never complete the clip).
+    records = [json.loads(line) for line in (tmp_path / "evaluations.jsonl").read_text().splitlines()]
+    assert [r["samples"] for r in records] == [0, 128, 256]
+    assert all(r["residual_budget"]["weight_force"] == 0 and not r["targets_met"]["completes"] for r in records)
 
 
-def test_rl_zoo_trains_a_preset_from_a_file_of_its_own(tmp_path: Path, cmu_env):
-    """The `anneal` preset copied under the env id (RL Zoo reads only that entry): RL Zoo builds
-    its ResidualStdSchedule, so the 6 wrench dims explore at 1.0 for the first 1 M samples and
-    the joints at the paper's 0.1."""
-    pytest.importorskip("rl_zoo3")
-    entry = yaml.safe_load(CONFIG.read_text())["RFCHumanoid-Implicit-v0-anneal"]
-    config = tmp_path / "anneal.yml"
-    config.write_text(yaml.safe_dump({"RFCHumanoid-Implicit-v0": entry}))
-    run = _zoo_train(tmp_path, config, ["clip:'cartwheel'"])
-
-    from stable_baselines3 import PPO
-
-    model = PPO.load(run / "RFCHumanoid-Implicit-v0.zip", device="cpu")
-    std = model.policy.log_std.exp().detach().numpy()
-    assert std[:-6] == pytest.approx(0.1) and std[-6:] == pytest.approx(1.0)
-    assert model.action_space.high[-6:] == pytest.approx(10.0)  # the env's x100 unit in its +-10 Box
-
-
-def test_rl_zoo_trains_the_after_completion_preset(tmp_path: Path, cmu_env):
-    """The backflip's preset under RL Zoo, which builds each callback of the entry on its own:
-    its schedules, anchored on the run's first completion, find the entry's
-    ImitationEvalCallback (without it they refuse to start, and RL Zoo exits non-zero), and
-    since 256 samples never complete the clip the residual keeps its 100 N of noise."""
-    pytest.importorskip("rl_zoo3")
-    entry = yaml.safe_load(CONFIG.read_text())["RFCHumanoid-Implicit-v0-after_completion"]
-    evaluation = "rfc_gym.sb3.eval_callback.ImitationEvalCallback"
-    assert list(entry["callback"][0]) == [evaluation]  # first, so it evaluates before they read it
-    entry["callback"][0] = {evaluation: {"every": 1, "log_dir": str(tmp_path / "evals")}}
-    config = tmp_path / "after_completion.yml"
-    config.write_text(yaml.safe_dump({"RFCHumanoid-Implicit-v0": entry}))
-    run = _zoo_train(tmp_path, config, ["clip:'backflip'", "residual_scale:1000", "residual_bound:1", "kd_ratio:0.1",
-                                        "feedforward:True"])
-
-    from stable_baselines3 import PPO
-
-    model = PPO.load(run / "RFCHumanoid-Implicit-v0.zip", device="cpu")
-    assert model.num_timesteps == 256
-    assert model.policy.log_std.exp().detach().numpy() == pytest.approx(0.1)
-    records = [json.loads(line) for line in (tmp_path / "evals" / "evaluations.jsonl").read_text().splitlines()]
-    assert [r["samples"] for r in records] == [0, 128, 256] and not any(r["targets_met"]["completes"] for r in records)
-
-
-def test_synthesis_ids_fall_back_to_the_entry_of_their_rfc_id():
-    # Implicit synthesis has its own entry (3000 iterations); Explicit / NoResidual synthesis use
-    # the RFC id with the same residual mode, so NoResidual keeps "no regulariser".
-    own = load_hyperparams("RFCHumanoidSynthesis-Implicit-v0")
-    assert own.entry == "RFCHumanoidSynthesis-Implicit-v0" and own.n_timesteps == 3000 * 50_000
-    explicit = load_hyperparams("RFCHumanoidSynthesis-Explicit-v0")
+def test_synthesis_ids_fall_back_to_the_entry_of_their_rfc_id(tmp_path: Path):
+    # Every registered id has its entry in the project's file; a file without the synthesis
+    # entries trains them with the RFC id of the same residual mode (the right regulariser or none).
+    table = yaml.safe_load(CONFIG.read_text())
+    assert load_hyperparams("RFCHumanoidSynthesis-Implicit-v0").n_timesteps == 400 * 50_000
+    config = tmp_path / "ppo.yml"
+    config.write_text(yaml.safe_dump({k: v for k, v in table.items() if not k.startswith("RFCHumanoidSynthesis")}))
+    explicit = load_hyperparams("RFCHumanoidSynthesis-Explicit-v0", config)
     assert explicit.entry == "RFCHumanoid-Explicit-v0" and explicit.wrappers == [(REGULARIZER, {})]
-    none = load_hyperparams("RFCHumanoidSynthesis-NoResidual-v0")
+    none = load_hyperparams("RFCHumanoidSynthesis-NoResidual-v0", config)
     assert none.entry == "RFCHumanoid-NoResidual-v0" and none.wrappers == []
-    assert none.n_timesteps == 2000 * 50_000 and none.ppo_kwargs["batch_size"] == 2048
 
 
 def test_find_config_falls_back_to_the_installed_copy(tmp_path: Path, monkeypatch):
-    import rfc_gym.sb3.train as train_mod
+    import rfc_gym.sb3.recipe as recipe_mod
 
-    monkeypatch.delenv(train_mod.CONFIG_ENV, raising=False)
-    monkeypatch.setattr(train_mod, "_REPO_CONFIG", tmp_path / "no_checkout" / "zoo_configs" / "ppo.yml")
+    monkeypatch.delenv(recipe_mod.CONFIG_ENV, raising=False)
+    monkeypatch.setattr(recipe_mod, "_REPO_CONFIG", tmp_path / "no_checkout" / "zoo_configs" / "ppo.yml")
     monkeypatch.setattr(sys, "prefix", str(tmp_path / "prefix"))
     with pytest.raises(FileNotFoundError, match="--config"):
         find_config()

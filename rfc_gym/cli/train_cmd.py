@@ -2,13 +2,10 @@
 
 * ``rfc-gym train --env ID --clip NAME [--cvae DIR] [--timesteps N] [--n-envs N] [--n-steps N]
   [--batch-size N] [--out DIR] [--resume] [--seed S] [--checkpoint-every K] [--threads T]
-  [--update-threads T] [--config YAML] [--preset NAME] [--eval-every K] [--eval-random-starts N]
+  [--update-threads T] [--config YAML] [--eval-every K] [--eval-random-starts N]
   [--eval-targets CLIP|KEY=VALUE,…]``
 
-``--preset NAME`` trains with the YAML entry ``<ENV_ID>-<NAME>`` (e.g. ``RFCHumanoid-Implicit-v0-fast``)
-instead of the paper's ``<ENV_ID>``; without it a clip with an entry of its own
-(``RFCHumanoid-Implicit-v0-backflip``) trains with that, ``--preset none`` with ``<ENV_ID>`` all
-the same. ``--eval-every K`` evaluates the policy from frame 0 every K iterations (default 5;
+``--eval-every K`` evaluates the policy from frame 0 every K iterations (default 5;
 0: never) into ``OUT/evaluations.jsonl``, ``OUT/imitation.json`` and TensorBoard ``eval/*``,
 with the first samples / wall-clock at which each imitation target was met.
 
@@ -25,6 +22,7 @@ import argparse
 import ast
 import json
 import math
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -69,6 +67,18 @@ def _positive(text: str) -> int:
     if not (math.isfinite(number) and number == int(number) and number >= 1):
         raise argparse.ArgumentTypeError(f"must be a whole number >= 1 (e.g. 5e6), got {text!r}")
     return int(number)
+
+
+#: Most torch threads a phase may use: more than the machine's cores only contend (a 1 024-sample
+#: run with 1 000 update threads takes minutes instead of seconds).
+MAX_THREADS = max(1, os.cpu_count() or 1)
+
+
+def _threads(text: str) -> int:
+    number = _positive(text)
+    if number > MAX_THREADS:
+        raise argparse.ArgumentTypeError(f"must be at most {MAX_THREADS} (this machine's cores), got {text!r}")
+    return number
 
 
 def _frame_list(text: str) -> tuple[int, ...]:
@@ -122,9 +132,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
     p.add_argument("--seed", type=int, default=0, help="random seed (on --resume: the run's own)")
     p.add_argument("--checkpoint-every", type=_positive, default=10, metavar="K", help="iterations between checkpoints")
-    p.add_argument("--threads", type=_positive, default=1,
+    p.add_argument("--threads", type=_threads, default=1,
                    help="torch CPU threads during the rollout (default 1: more contend with the physics threads)")
-    p.add_argument("--update-threads", type=_positive, default=None,
+    p.add_argument("--update-threads", type=_threads, default=None,
                    help="torch CPU threads during the PPO update (default: every usable core; 1 is faster "
                    "when other jobs keep the cores busy)")
     p.add_argument("--compute-dtype", choices=("float32", "bfloat16"), default=None,
@@ -132,10 +142,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    "the PPO update on CPUs with AMX/AVX512-BF16 and is slower elsewhere)")
     p.add_argument("--config", type=Path, default=None, help="hyper-parameter YAML (default: $RFC_GYM_PPO_CONFIG, else the source tree's "
                    "zoo_configs/ppo.yml, else the installed <prefix>/share/rfc_gym/ppo.yml)")
-    p.add_argument("--preset", default=None, metavar="NAME",
-                   help="use the YAML entry <ENV_ID>-<NAME> (e.g. RFCHumanoid-Implicit-v0-fast) instead of the paper's "
-                   "<ENV_ID>; default: the clip's own entry <ENV_ID>-<CLIP> where the YAML has one (none: <ENV_ID> "
-                   "all the same); on --resume default: the run's own")
     p.add_argument("--eval-every", type=_non_negative, default=None, metavar="K",
                    help="evaluate from frame 0 every K iterations (default: the YAML callback's, else 5; 0: never) "
                    "into OUT/evaluations.jsonl, OUT/imitation.json and TensorBoard eval/*")
@@ -178,7 +184,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from rfc_gym.sb3.train import TrainConfig, synthesis_env_id, train  # noqa: PLC0415 - torch/SB3 only when needed
+    from rfc_gym.sb3.train import TrainConfig, train  # noqa: PLC0415 - torch/SB3 only when needed
+    from rfc_gym.sb3.train_env import synthesis_env_id  # noqa: PLC0415
 
     env_name = synthesis_env_id(args.env) if args.cvae is not None else args.env
     env_kwargs = dict(args.env_kwarg)
@@ -193,7 +200,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         env_id=args.env, clip=args.clip, out_dir=out, timesteps=args.timesteps, n_envs=args.n_envs,
         n_steps=args.n_steps, batch_size=args.batch_size, seed=args.seed, checkpoint_every=args.checkpoint_every,
         resume=args.resume, threads=args.threads, update_threads=args.update_threads,
-        compute_dtype=args.compute_dtype, cvae=args.cvae, preset=args.preset, eval_every=args.eval_every,
+        compute_dtype=args.compute_dtype, cvae=args.cvae, eval_every=args.eval_every,
         eval_random_starts=args.eval_random_starts, eval_targets=_targets(args.eval_targets),
         config=args.config, env_kwargs=env_kwargs,
         vec_env=args.vec_env, progress_bar=not args.no_progress, verbose=0 if args.quiet else 1,

@@ -14,7 +14,7 @@ import time
 import warnings
 from collections import defaultdict
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -23,7 +23,6 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import Logger, TensorBoardOutputFormat
 
-from rfc_gym.sb3.vec_regularizer import residual_scale_of
 
 __all__ = [
     "ResidualActionLayout",
@@ -214,11 +213,6 @@ class RFCTensorboardCallback(BaseCallback):
         self._sums.clear()
         self._counts.clear()
         self._episode_lengths = []
-        if self.residual is not None:
-            # A curriculum may change the unit between rollouts (residual_scale_schedule).
-            scale = residual_scale_of(self.training_env)
-            if scale is not None and scale != self.residual.scale:
-                self.residual = replace(self.residual, scale=scale)
 
     def _add(self, key: str, value: float) -> None:
         self._sums[key] += value

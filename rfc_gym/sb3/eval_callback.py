@@ -21,24 +21,22 @@ Each evaluation is
   train`` entry, env construction included; on ``--resume`` it continues from the checkpoint's
   ``train_wall_s``, so time spent after the last checkpoint of a killed session is not counted);
   ``eval_s`` (this evaluation's own seconds, included in ``wall_s``); ``train_episode_length``; ``frame0`` metrics; ``random`` aggregate;
-  ``targets_met``; ``residual_scale``, the wrench unit evaluated with, for envs with a residual:
-  the training env's current one, which a curriculum may have moved), the whole file rewritten
-  atomically each time;
+  ``targets_met``; and what its ``callback_after_eval`` adds, e.g. ``residual_budget``), the
+  whole file rewritten atomically each time;
 * summarised in ``LOG_DIR/imitation.json`` (:meth:`ImitationEvalCallback.summary`): the targets,
   the first ``samples`` / ``wall_s`` / ``iteration`` at which each target was met, and the
   latest evaluation. ``rfc-gym train`` also copies it into the checkpoint manifest.
 
-**Targets** (:class:`ImitationTargets`; issue 12, the original RFC checkpoints evaluated from frame
-0): ``completes`` (the frame-0 episode completes: no fall termination), ``succeeds`` (it completes
-with every body within 0.5 m of the reference throughout, the metrics' ``success``: a body that
-crouches through a backflip completes but does not succeed), ``root_relative`` (completes and
-root-relative MPJPE ≤ ``root_relative_mm``), ``global`` (completes and global MPJPE ≤
-``global_mm``), ``residual`` (completes and mean residual force ≤ ``residual_force_n``, summed
-over the residual bodies: ``residual_force_total_n``, which for RFC-Implicit's one root force is
-its mean), ``local`` (completes, root_relative and residual, the global error aside: issue 12's
-target 2, for the backflip, whose reference flight no body with the original's residual budget
-follows in the world frame) and ``all`` (completes, root_relative, global and residual: issue 12's
-target 1). MPJPE and residual
+**Targets** (:class:`ImitationTargets`: the original RFC's checkpoints on the clip, evaluated from
+frame 0, :data:`CLIP_TARGETS`; other clips :data:`GENERIC_TARGETS`): ``completes`` (the frame-0
+episode completes: no fall termination), ``succeeds`` (it completes with every body within
+0.5 m of the reference throughout, the metrics' ``success``: a body that crouches through a
+backflip completes but does not succeed), ``root_relative`` (completes and root-relative MPJPE ≤
+``root_relative_mm``), ``global`` (completes and global MPJPE ≤ ``global_mm``), ``residual``
+(completes and mean residual force ≤ ``residual_force_n``, summed over the residual bodies:
+``residual_force_total_n``, which for RFC-Implicit's one root force is its mean), ``local``
+(completes, root_relative and residual), ``must`` (local, and succeeds where the targets ask for
+success: the clips scored in the world frame) and ``all`` (must and global). MPJPE and residual
 only count on a completed episode: a policy that falls after a few frames has a small error over
 those frames.
 """
@@ -50,7 +48,6 @@ import math
 import os
 import pickle
 import time
-import weakref
 from collections.abc import Callable, Mapping
 import dataclasses
 from dataclasses import asdict, dataclass
@@ -61,13 +58,12 @@ import gymnasium as gym
 import numpy as np
 import importlib
 
-from stable_baselines3.common.callbacks import BaseCallback, EventCallback
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, EventCallback
 from stable_baselines3.common.logger import TensorBoardOutputFormat
 
 from rfc_gym._atomic import atomic_write_text
 from rfc_gym.metrics import aggregate
 from rfc_gym.sb3.evaluate import LoadedPolicy, finite_or_none, record_metrics, rollout_episode
-from rfc_gym.sb3.vec_regularizer import residual_scale_of
 
 __all__ = [
     "EVALUATIONS_NAME",
@@ -260,27 +256,14 @@ class RunClock:
         return self.offset_s + (time.monotonic() - self._start)
 
 
-#: The ImitationEvalCallback that trains with each model (weak keys: a finished run's model is not
-#: kept alive), for callbacks in the same run that nobody handed it: RL Zoo builds each callback
-#: of a YAML entry on its own (:func:`evaluation_of`).
-_EVALUATIONS: weakref.WeakKeyDictionary[Any, ImitationEvalCallback] = weakref.WeakKeyDictionary()
-
-
-def evaluation_of(model: Any) -> ImitationEvalCallback | None:
-    """The :class:`ImitationEvalCallback` in ``model``'s current training run (None: none).
-
-    It registers itself when SB3 initialises the run's callbacks, which happens for every
-    callback of the run before any callback's training start, so a schedule anchored on an
-    imitation target (:mod:`rfc_gym.sb3.progress`) finds it at its training start whatever the
-    callbacks' order."""
-    return _EVALUATIONS.get(model)
-
-
-def build_callback(spec: BaseCallback | Mapping[str, Any] | str | None) -> BaseCallback | None:
+def build_callback(spec: BaseCallback | Mapping[str, Any] | str | list | None) -> BaseCallback | None:
     """A callback, or one built from RL Zoo's YAML form ``{"pkg.mod.Class": {kwargs}}`` or
-    ``"pkg.mod.Class"`` (so a child callback can be written inside its parent's kwargs)."""
+    ``"pkg.mod.Class"`` (so a child callback can be written inside its parent's kwargs); a list
+    of those is a ``CallbackList``."""
     if spec is None or isinstance(spec, BaseCallback):
         return spec
+    if isinstance(spec, list):
+        return CallbackList([build_callback(item) for item in spec])
     if isinstance(spec, str):
         spec = {spec: {}}
     if not (isinstance(spec, Mapping) and len(spec) == 1):
@@ -342,6 +325,9 @@ class ImitationEvalCallback(EventCallback):
         verbose: int = 0,
     ) -> None:
         super().__init__(build_callback(callback_after_eval), verbose)
+        if isinstance(self.callback, CallbackList):
+            for child in self.callback.callbacks:  # each child reads the evaluations itself
+                child.parent = self
         if int(every) < 1:
             raise ValueError(f"evaluate every must be >= 1 iteration, got {every!r}.")
         if int(random_starts) < 0:
@@ -361,9 +347,6 @@ class ImitationEvalCallback(EventCallback):
         self._last_samples: int | None = None
 
     # ------------------------------------------------------------------ SB3 hooks
-    def _init_callback(self) -> None:
-        _EVALUATIONS[self.model] = self
-
     def _on_training_start(self) -> None:
         if self.env_id is None or self.env_kwargs is None:
             spec = self.training_env.get_attr("spec", indices=[0])[0]
@@ -429,18 +412,6 @@ class ImitationEvalCallback(EventCallback):
             self._env = env
         return self._env
 
-    def _follow_residual_scale(self, env: gym.Env) -> float | None:
-        """Give the evaluation env the training env's residual unit (N or N·m per action unit),
-        which a curriculum may have moved (residual_scale_schedule); the unit, or None if the env
-        has no residual."""
-        base = env.unwrapped
-        if getattr(base, "residual_mode", "none") == "none":
-            return None
-        scale = residual_scale_of(self.training_env)
-        if scale is not None and scale != base.residual_scale:
-            base.set_residual_scale(scale)
-        return float(base.residual_scale)
-
     def reward_kind(self) -> str:
         """The evaluated env's reward kind (``"world"`` or ``"local"``)."""
         return str(self._eval_env().unwrapped.reward_kind)
@@ -460,7 +431,6 @@ class ImitationEvalCallback(EventCallback):
         """Evaluate now; log, store and return the record."""
         t0 = time.perf_counter()
         env = self._eval_env()
-        scale = self._follow_residual_scale(env)
         policy = self._frozen_policy()
         frame0 = record_metrics(rollout_episode(env, policy.act, 0, seed=self.seed))
         random = None
@@ -483,8 +453,6 @@ class ImitationEvalCallback(EventCallback):
             "random": random,
             "targets_met": targets_met(frame0, self.targets),
         })
-        if scale is not None:
-            record["residual_scale"] = scale
         crossed_before = {key for key, first in first_crossings(self.records).items() if first is not None}
         self.records.append(record)
         self._last_samples = samples

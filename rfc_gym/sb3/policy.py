@@ -460,7 +460,7 @@ class RFCPolicy(ActorCriticPolicy):
         gradient with respect to the mean of each of its B samples (``2 c_i μ_{b,i} / B`` in the
         squared form) to the gradient that reaches it, which is exactly what adding the term to
         the mini-batch's loss would do. The term is not part of the saved policy;
-        :class:`~rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty` sets it.
+        :mod:`rfc_gym.sb3.schedules` and :mod:`rfc_gym.sb3.residual_budget` set it.
 
         :param indices: action dimensions (1-D integer tensor).
         :param coefficients: one non-negative weight per index (loss units per action unit², or
@@ -530,7 +530,7 @@ class RFCPolicy(ActorCriticPolicy):
     @property
     def action_std(self) -> float:
         """The fixed action standard deviation, mean over action dimensions (normalised action
-        units; per dimension: ``log_std.exp()``, which :class:`~rfc_gym.sb3.exploration.ResidualStdSchedule`
+        units; per dimension: ``log_std.exp()``, which :class:`~rfc_gym.sb3.schedules.ResidualStdSchedule`
         sets on the residual's wrench)."""
         return float(th.exp(self.log_std.detach()).mean())
 

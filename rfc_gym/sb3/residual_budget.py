@@ -10,23 +10,27 @@ completion crushes a cartwheel's residual while its path is still far from the r
 ``|F| <= force_n`` and ``|T| <= torque_nm`` on the frame-0 evaluation (mean over the episode's
 steps, N and N·m, world frame), and gives each a multiplier ``w`` (reward units per step per
 paper unit, 100 N or 100 N·m) that every PPO update applies to the policy's *mean* residual:
-``w_F |F(μ)| + w_T |T(μ)|`` (the magnitude form of
-:meth:`~rfc_gym.sb3.policy.RFCPolicy.set_mean_penalty`, scaled by the rollout's advantage std like
-:class:`~rfc_gym.sb3.mean_regularizer.ResidualMeanPenalty`). After each evaluation of its parent
+``w_F |F(μ)| + w_T |T(μ)|`` (the magnitude form of :func:`~rfc_gym.sb3.schedules.apply_mean_penalty`).
+After each evaluation of its parent
 :class:`~rfc_gym.sb3.eval_callback.ImitationEvalCallback` (SB3's ``callback_after_eval``):
 
+* the *tracking level* of an evaluation is 0 when it falls, 1 when it completes and 2 when it
+  also succeeds (every body within 0.5 m of the reference throughout; world-reward clips only, as
+  the heading-frame reward does not ask for the world path). Tracking *holds* when the level is
+  the best reached so far in the run, and *slips* when it is below it;
 * until the clip is first completed from frame 0 the weights are 0: the residual is free, so the
   policy can find what the joints cannot do;
-* the *tracking level* of an evaluation is 1 when it completes and 2 when it also succeeds (every
-  body within 0.5 m of the reference throughout; world-reward clips only, as the heading-frame
-  reward does not ask for the world path). Tracking *holds* when the level is the best reached so
-  far in the run, and *slips* when it is below it;
+* from the first completion the budgets are ``loose`` times larger and tighten geometrically to
+  ``force_n`` / ``torque_nm`` over ``tighten`` samples, or at once when the clip first succeeds:
+  a clip whose path is still far from the reference keeps the help it tracks with (a cartwheel
+  held to 10 N from its first completion, 0.5 m off its path, stays 0.5 m off), and one that
+  tracks needs no more than the budget;
 * while tracking holds, a weight whose quantity is over its budget rises by ``rise`` (from
   ``weight_start``), one under its budget relaxes by ``relax``; when tracking slips both fall by
   ``fall``. Each clip's balance between help and size is thus found by the run, not set per clip;
-* the residual's exploration noise falls geometrically from ``start_std`` to ``end_std`` (action
-  units) over ``std_window`` samples from the first completion (100 N of noise scatters a body by
-  ~0.5 m/s over a clip once it tracks).
+* over the same window the residual's exploration noise falls geometrically from ``start_std``
+  to ``end_std`` (action units): 100 N of noise scatters a body by ~0.5 m/s over a clip once it
+  tracks, and it flattens the sampled regulariser ``r_reg`` so that only the mean penalty pulls.
 
 The state is a function of the parent's records, each of which carries it (``residual_budget``),
 so ``--resume`` continues from the last record. Logged: ``rfc/budget_weight_force``,
@@ -43,18 +47,13 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
 from rfc_gym.envs.residual import residual_wrench_indices, residual_wrench_is_torque
-from rfc_gym.sb3.ramps import geometric_ramp
-from rfc_gym.sb3.vec_regularizer import require_residual, residual_scale_of
-from rfc_gym.wrappers.residual_regularizer import PAPER_WRENCH_UNIT
+from rfc_gym.sb3.schedules import Ramp, apply_mean_penalty, check_policy, set_wrench_std
+from rfc_gym.sb3.vec_regularizer import require_residual
 
 __all__ = ["BudgetState", "ResidualBudget", "RECORD_KEY"]
 
 #: Key of the controller's state in each evaluation record.
 RECORD_KEY = "residual_budget"
-#: The magnitude penalty's smoothing of a vector's length near zero, in the paper's units (1 N).
-MAGNITUDE_EPS = 0.01
-#: Floor on the advantages' std (reward units), so near-constant advantages cannot blow the penalty up.
-_MIN_ADVANTAGE_STD = 1e-3
 
 
 class BudgetState(dict):
@@ -77,20 +76,24 @@ class ResidualBudget(BaseCallback):
     :param force_n: budget of the mean residual force over an evaluation episode, N (summed over
         RFC-Explicit's residual bodies).
     :param torque_nm: budget of the mean residual torque, N·m (per residual body).
+    :param loose: factor on both budgets at the first completion.
+    :param tighten: samples from the first completion over which the factor falls to 1 and the
+        exploration noise to ``end_std``.
     :param weight_start: the weights' first non-zero value (reward units per step per 100 N or
         100 N·m).
     :param weight_max: the weights' ceiling.
     :param rise, relax, fall: factors > 1 by which a weight grows (holds, over budget), shrinks
         (holds, under budget) and falls (tracking slips) after an evaluation.
     :param start_std, end_std: exploration std of the wrench dimensions (action units) before the
-        first completion and from ``std_window`` samples after it.
-    :param std_window: samples over which the std falls (geometrically).
+        first completion and from ``tighten`` samples after it.
     """
 
     def __init__(
         self,
         force_n: float = 10.0,
         torque_nm: float = 45.0,
+        loose: float = 3.0,
+        tighten: float = 500_000,
         weight_start: float = 0.1,
         weight_max: float = 5.0,
         rise: float = 1.5,
@@ -98,13 +101,17 @@ class ResidualBudget(BaseCallback):
         fall: float = 2.0,
         start_std: float = 0.1,
         end_std: float = 0.03,
-        std_window: float = 250_000,
         verbose: int = 0,
     ) -> None:
         super().__init__(verbose)
         owner = "ResidualBudget"
         self.force_n = _positive(owner, "force_n", force_n)
         self.torque_nm = _positive(owner, "torque_nm", torque_nm)
+        if not (math.isfinite(loose) and loose >= 1):
+            raise ValueError(f"{owner}: loose must be a factor >= 1 on the budgets, got {loose!r}.")
+        if not (math.isfinite(tighten) and tighten >= 0):
+            raise ValueError(f"{owner}: tighten must be a sample count >= 0, got {tighten!r}.")
+        self.looseness = Ramp(float(loose), 1.0, 0.0, float(tighten), "geometric", owner)
         self.weight_start = _positive(owner, "weight_start", weight_start)
         self.weight_max = _positive(owner, "weight_max", weight_max)
         if self.weight_max < self.weight_start:
@@ -112,11 +119,8 @@ class ResidualBudget(BaseCallback):
         self.rise = _positive(owner, "rise", rise, above_one=True)
         self.relax = _positive(owner, "relax", relax, above_one=True)
         self.fall = _positive(owner, "fall", fall, above_one=True)
-        self.start_std = _positive(owner, "start_std", start_std)
-        self.end_std = _positive(owner, "end_std", end_std)
-        self.std_window = float(std_window)
-        if not (math.isfinite(self.std_window) and self.std_window >= 0):
-            raise ValueError(f"{owner}: std_window must be a sample count >= 0, got {std_window!r}.")
+        self.noise = Ramp(_positive(owner, "start_std", start_std), _positive(owner, "end_std", end_std),
+                          0.0, float(tighten), "geometric", owner)
         self.state = BudgetState(weight_force=0.0, weight_torque=0.0, best_level=0, completed_at=None)
         self._indices: th.Tensor | None = None
         self._is_torque: np.ndarray | None = None
@@ -139,6 +143,12 @@ class ResidualBudget(BaseCallback):
         weight = min(weight, self.weight_max)
         return weight if weight >= 0.01 * self.weight_start else 0.0
 
+    def budget_factor(self, state: BudgetState, samples: int) -> float:
+        """The factor on both budgets for an evaluation at ``samples`` (module docstring)."""
+        if state["best_level"] >= 2 or state["completed_at"] is None:
+            return 1.0
+        return self.looseness.at(samples - state["completed_at"])
+
     def update(self, record: dict[str, Any]) -> BudgetState:
         """Apply one evaluation record to the state (the rule of the module docstring)."""
         frame0 = record.get("frame0") or {}
@@ -150,18 +160,17 @@ class ResidualBudget(BaseCallback):
             state["completed_at"] = int(record["samples"])
         holds = level >= state["best_level"]
         state["best_level"] = max(state["best_level"], level)
+        factor = self.budget_factor(state, int(record["samples"]))
         force = frame0.get("residual_force_total_n")
         torque = frame0.get("residual_torque_mean_nm")
-        state["weight_force"] = self._step_weight(state["weight_force"], holds, force, self.force_n)
-        state["weight_torque"] = self._step_weight(state["weight_torque"], holds, torque, self.torque_nm)
+        state["weight_force"] = self._step_weight(state["weight_force"], holds, force, factor * self.force_n)
+        state["weight_torque"] = self._step_weight(state["weight_torque"], holds, torque, factor * self.torque_nm)
         return state
 
     def std_at(self, samples: int) -> float:
         """Exploration std of the wrench (action units) for a rollout starting at ``samples``."""
         anchor = self.state["completed_at"]
-        if anchor is None:
-            return self.start_std
-        return geometric_ramp(samples - anchor, 0.0, self.std_window, self.start_std, self.end_std)
+        return self.noise.a if anchor is None else self.noise.at(samples - anchor)
 
     # ------------------------------------------------------------------ SB3 hooks
     def _init_callback(self) -> None:
@@ -173,13 +182,7 @@ class ResidualBudget(BaseCallback):
 
     def _on_training_start(self) -> None:
         mode, num_joint, num_bodies = require_residual(self.training_env, "ResidualBudget")
-        policy = self.model.policy
-        log_std = getattr(policy, "log_std", None)
-        if not hasattr(policy, "set_mean_penalty") or not isinstance(log_std, th.Tensor) or log_std.requires_grad:
-            raise ValueError(
-                "ResidualBudget needs rfc_gym.sb3.policy.RFCPolicy (a fixed std and set_mean_penalty); "
-                f"{type(policy).__name__} is not one."
-            )
+        check_policy(self.model, "ResidualBudget")
         self._indices = th.as_tensor(residual_wrench_indices(mode, num_joint, num_bodies))
         self._is_torque = residual_wrench_is_torque(mode, num_joint, num_bodies)
         self._world = self.parent.reward_kind() == "world"
@@ -201,25 +204,24 @@ class ResidualBudget(BaseCallback):
         stats = self.model.policy.pop_mean_penalty_stats()
         if stats:  # the update that just ran
             self.logger.record("rfc/mean_penalty", float(np.mean(stats)))
-        std = self.std_at(self.num_timesteps)
-        with th.no_grad():
-            self.model.policy.log_std[self._indices] = math.log(std)
+        std = self.std_at(self.model.num_timesteps)
+        set_wrench_std(self.model, self._indices, std)
         self.logger.record("rfc/residual_std", std)
 
     def _on_rollout_end(self) -> None:
         # After the rollout's advantages are computed, before the update that uses them.
+        self._apply_penalty()
+
+    def _apply_penalty(self) -> None:
+        """Hand the policy this update's penalty (none while both weights are 0)."""
         assert self._indices is not None and self._is_torque is not None
         w_force, w_torque = self.state["weight_force"], self.state["weight_torque"]
         self.logger.record("rfc/budget_weight_force", w_force)
         self.logger.record("rfc/budget_weight_torque", w_torque)
-        policy = self.model.policy
         if w_force == 0.0 and w_torque == 0.0:
-            policy.set_mean_penalty(None)
+            self.model.policy.set_mean_penalty(None)
             return
-        unit = (residual_scale_of(self.training_env) or PAPER_WRENCH_UNIT) / PAPER_WRENCH_UNIT
-        advantage_std = max(float(np.std(self.model.rollout_buffer.advantages)), _MIN_ADVANTAGE_STD)
-        weights = np.where(self._is_torque, w_torque, w_force) * unit / advantage_std
-        policy.set_mean_penalty(self._indices, th.as_tensor(weights, dtype=th.float32), magnitude_eps=MAGNITUDE_EPS / unit)
+        apply_mean_penalty(self.model, self._indices, np.where(self._is_torque, w_torque, w_force), "magnitude")
 
     def _on_training_end(self) -> None:
         self.model.policy.set_mean_penalty(None)
