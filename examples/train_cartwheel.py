@@ -1,7 +1,8 @@
 """Train RFC-Implicit to imitate the CMU cartwheel (90_02) with PPO, top to bottom in one file.
 
-This is what ``rfc-gym train --env RFCHumanoid-Implicit-v0 --clip cartwheel`` does, minus the
-periodic checkpoints and resume, written out so every piece is visible:
+This is the recipe ``rfc-gym train --env RFCHumanoid-Implicit-v0 --clip cartwheel`` trains (the
+YAML entry's PPO, its evaluation every iteration and the residual budget acting on it), minus the
+periodic checkpoints, milestones and resume, written out so every piece is visible:
 
     python examples/train_cartwheel.py                 # small budget (~minutes on a laptop)
     python examples/train_cartwheel.py --paper         # the paper's 1e8 samples (days)
@@ -30,9 +31,10 @@ from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
 from rfc_gym.sb3.callbacks import IterationTimer, RFCTensorboardCallback, TorchThreadsPerPhase
 from rfc_gym.sb3.checkpoint import save_checkpoint
+from rfc_gym.sb3.eval_callback import ImitationEvalCallback
 from rfc_gym.sb3.evaluate import evaluate
 from rfc_gym.sb3.policy import RFCPolicy
-from rfc_gym.sb3.recipe import find_config
+from rfc_gym.sb3.recipe import find_config, parse_expression
 from rfc_gym.sb3.train_env import make_train_env
 from rfc_gym.sb3.vec_regularizer import VecResidualRegularizer
 
@@ -63,8 +65,9 @@ batch_size = min(hp["batch_size"] if args.paper else SMALL["batch_size"], n_envs
 set_random_seed(args.seed)
 
 # ---------------------------------------------------------------- environment stack
-# The entry's env kwargs (the residual's x1000 unit in a +-1 Box, kd = 0.1 kp) and the clip.
-env_kwargs = {**(hp.get("env_kwargs") or {}), "clip": CLIP}
+# The registered defaults are the recipe's settings (the residual's x1000 unit in a +-1 Box,
+# kd = 0.1 kp, feedforward PD targets): only the clip is given.
+env_kwargs = {"clip": CLIP}
 env = make_train_env(ENV_ID, n_envs=n_envs, seed=args.seed, env_kwargs=env_kwargs)  # fast vector env
 env = VecResidualRegularizer(env)  # reward += w_reg · exp(−k_r ‖η_r‖²)   (RFC-Implicit)
 env = VecMonitor(env)  # episode return / length for the logs
@@ -75,7 +78,7 @@ model = PPO(
     RFCPolicy,  # separate (512, 256) ReLU actor / critic, fixed std 0.1
     env,
     learning_rate=hp["learning_rate"],  # actor lr 5e-5
-    policy_kwargs={"value_lr_ratio": 6.0},  # critic lr = 6 × 5e-5 = 3e-4
+    policy_kwargs=parse_expression(hp["policy_kwargs"], "policy_kwargs"),  # critic lr 6 × 5e-5; actor grad clip 40
     n_steps=n_steps,
     batch_size=batch_size,
     n_epochs=hp["n_epochs"],
@@ -96,7 +99,14 @@ timer = IterationTimer()
 # torch: --threads threads while the envs step (more would fight the physics threads for the
 # cores), every core during the update (the envs are idle then).
 threads = TorchThreadsPerPhase(rollout_threads=args.threads)
-model.learn(total_timesteps=timesteps, callback=[threads, timer, RFCTensorboardCallback(timer)], progress_bar=True)
+# The entry's evaluation from frame 0 (every iteration), with the residual budget as its child: it
+# sets the penalty on the policy's mean residual and the residual's noise from the evaluations.
+args.out.mkdir(parents=True, exist_ok=True)  # evaluations.jsonl goes there from the start
+EVAL = "rfc_gym.sb3.eval_callback.ImitationEvalCallback"
+evaluation_kwargs = next(item[EVAL] for item in hp["callback"] if isinstance(item, dict) and EVAL in item)
+evaluation = ImitationEvalCallback(env_id=ENV_ID, env_kwargs=env_kwargs, log_dir=args.out, **evaluation_kwargs)
+model.learn(total_timesteps=timesteps, callback=[threads, timer, evaluation, RFCTensorboardCallback(timer)],
+            progress_bar=True)
 
 # ---------------------------------------------------------------- save (atomically) and evaluate
 # An rfc-gym run folder: files written atomically, the manifest last (so a crash leaves the

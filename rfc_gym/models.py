@@ -76,7 +76,10 @@ def make_env(policy: Any, clip: str | None = None, n_envs: int = 1, seed: int = 
     import rfc_gym  # noqa: F401 - registers the ids
     from rfc_gym.wrappers.residual_regularizer import ResidualRegularizer
 
-    kwargs = {**policy.env_kwargs, **env_kwargs, "clip": clip or policy.clip or "cartwheel"}
+    clip = clip or policy.clip
+    if not clip:
+        raise ValueError(f"{policy.source} does not record the clip it was trained on; pass clip=NAME.")
+    kwargs = {**policy.env_kwargs, **env_kwargs, "clip": clip}
 
     def thunk() -> gym.Env:
         env = gym.make(policy.env_id, **kwargs)
@@ -106,12 +109,15 @@ def load(name_or_path: str | os.PathLike, clip: str | None = None, n_envs: int =
 
     policy = load_policy(resolve(name_or_path), normalize=normalize)
     env = make_env(policy, clip=clip, n_envs=n_envs, seed=seed, **env_kwargs)
-    if env.observation_space.shape != policy.model.observation_space.shape:
-        env.close()
-        raise ValueError(
-            f"{policy.source} expects observations of shape {policy.model.observation_space.shape}, the env gives "
-            f"{env.observation_space.shape}; load it with the env settings it was trained with."
-        )
+    for what in ("observation", "action"):
+        # The innermost VecEnv's: VecNormalize keeps the spaces it was pickled with.
+        want, got = getattr(policy.model, f"{what}_space").shape, getattr(env.unwrapped, f"{what}_space").shape
+        if want != got:
+            env.close()
+            raise ValueError(
+                f"{policy.source} expects {what}s of shape {want}, the env ({policy.env_id}) has {got}; load it with "
+                "the env settings it was trained with."
+            )
     return policy.model, env
 
 

@@ -45,15 +45,18 @@ def test_spaces_and_attributes(env_id):
     assert nj == u.model.nq - 7 == u.model.nv - 6
     n_res = RESIDUAL_SIZE.get(env_id, 9 * len(u.residual_body_names))
     assert u.action_space.shape == (nj + n_res,)
-    # Joint targets (and Explicit contact points) in [-1, 1]; wrench components in [-10, 10].
+    # Joint targets in [-1, 1]; wrench components in [-1, 1] (residual_bound 1), an Explicit body's
+    # times its mass over the root's, its contact point within the reach of its geoms.
     high = np.ones(nj + n_res)
-    if env_id == "RFCHumanoid-Implicit-v0":
-        high[nj:] = 10.0
-    elif env_id == "RFCHumanoid-Explicit-v0":
-        for j in range(len(u.residual_body_names)):
-            high[nj + 9 * j + 3 : nj + 9 * j + 9] = 10.0
-    np.testing.assert_array_equal(u.action_space.high, high)
-    np.testing.assert_array_equal(u.action_space.low, -high)
+    if env_id == "RFCHumanoid-Explicit-v0":
+        m = u.model
+        ids = [m.body(n).id for n in u.residual_body_names]
+        for j, body in enumerate(ids):
+            geoms = np.flatnonzero(m.geom_bodyid == body)
+            high[nj + 9 * j : nj + 9 * j + 3] = max(np.linalg.norm(m.geom_pos[g]) + m.geom_rbound[g] for g in geoms)
+            high[nj + 9 * j + 3 : nj + 9 * j + 9] = m.body_mass[body] / m.body_mass[ids[0]]
+    np.testing.assert_allclose(u.action_space.high, high, rtol=1e-6)
+    np.testing.assert_array_equal(u.action_space.low, -u.action_space.high)
     # root height 1, root quat 4, hinges J, root lin/ang velocity 6, hinge velocities J, phase 1
     assert u.observation_space.shape == (1 + 4 + nj + 6 + nj + 1,)
     assert u.dt == pytest.approx(1.0 / 30.0)

@@ -53,16 +53,25 @@ PER_ITER = N_ENVS * N_STEPS
 # ------------------------------------------------------------------ targets, by hand
 
 
-def test_issue_targets_by_clip_name():
-    assert (CLIP_TARGETS["cartwheel"].root_relative_mm, CLIP_TARGETS["cartwheel"].global_mm,
-            CLIP_TARGETS["cartwheel"].residual_force_n) == (60.0, 223.0, 20.6)
-    assert (CLIP_TARGETS["backflip"].root_relative_mm, CLIP_TARGETS["backflip"].global_mm,
-            CLIP_TARGETS["backflip"].residual_force_n) == (71.0, 101.0, 15.4)
-    assert targets_for_clip("backflip") == CLIP_TARGETS["backflip"]
-    assert targets_for_clip("ballet1") == CLIP_TARGETS["cartwheel"]  # the documented default
+#: The original RFC's numbers on the eight clips (root-relative mm, global mm, force N), written out.
+ORIGINAL = {"ballet1": (174, 1052, 15.4), "ballet2": (120, 675, 15.6), "ballet3": (55, 307, 18.2),
+            "backflip": (71, 101, 15.4), "cartwheel": (60, 223, 20.6), "jump_kick": (41, 164, 21.3),
+            "side_flip": (70, 108, 16.6), "handspring": (50, 90, 23.2)}
+
+
+def test_targets_are_the_original_s_numbers_by_clip_name():
+    for clip, numbers in ORIGINAL.items():
+        t = targets_for_clip(clip)
+        assert (t.root_relative_mm, t.global_mm, t.residual_force_n) == numbers and t.name == clip
+        assert t.needs_success == (not clip.startswith("ballet"))  # the world-reward clips
+    assert targets_for_clip("/data/backflip.amc") == CLIP_TARGETS["backflip"]
+    # Any other clip: completion and root-relative only, success where it is scored in the world frame.
+    other = targets_for_clip("124_03", "world")
+    assert (other.name, other.global_mm, other.residual_force_n, other.needs_success) == ("generic", None, None, True)
+    assert not targets_for_clip("124_03", "local").needs_success
     assert parse_targets("backflip") == CLIP_TARGETS["backflip"]
     custom = parse_targets("root_relative_mm=50, residual_force_n=none")
-    assert (custom.root_relative_mm, custom.global_mm, custom.residual_force_n) == (50.0, 223.0, None)
+    assert (custom.root_relative_mm, custom.global_mm, custom.residual_force_n) == (50.0, None, None)
     with pytest.raises(ValueError, match="KEY=VALUE"):
         parse_targets("mpjpe=3")
     with pytest.raises(ValueError, match="not a number"):
@@ -83,20 +92,27 @@ def metrics(completed: bool, rr: float, g: float, force: float, success: bool | 
     "m, expect",
     [
         # A fall: nothing counts, however small the error over the frames it lasted.
-        (metrics(False, 10.0, 10.0, 1.0), dict(completes=False, succeeds=False, root_relative=False, **{"global": False}, residual=False, local=False, all=False)),
-        (metrics(True, 84.0, 541.0, 67.0), dict(completes=True, succeeds=True, root_relative=False, **{"global": False}, residual=False, local=False, all=False)),
-        (metrics(True, 59.0, 268.0, 79.0), dict(completes=True, succeeds=True, root_relative=True, **{"global": False}, residual=False, local=False, all=False)),
-        (metrics(True, 60.0, 223.0, 20.6), dict(completes=True, succeeds=True, root_relative=True, **{"global": True}, residual=True, local=True, all=True)),
-        # Tracks the pose with little help, off the reference's world path: target 2 (local), not 1.
-        (metrics(True, 59.0, 900.0, 10.0), dict(completes=True, succeeds=True, root_relative=True, **{"global": False}, residual=True, local=True, all=False)),
+        (metrics(False, 10.0, 10.0, 1.0), dict(completes=False, succeeds=False, root_relative=False, **{"global": False}, residual=False, local=False, must=False, all=False)),
+        (metrics(True, 84.0, 541.0, 67.0), dict(completes=True, succeeds=True, root_relative=False, **{"global": False}, residual=False, local=False, must=False, all=False)),
+        (metrics(True, 59.0, 268.0, 79.0), dict(completes=True, succeeds=True, root_relative=True, **{"global": False}, residual=False, local=False, must=False, all=False)),
+        (metrics(True, 60.0, 223.0, 20.6), dict(completes=True, succeeds=True, root_relative=True, **{"global": True}, residual=True, local=True, must=True, all=True)),
+        # Tracks the pose with little help, off the reference's world path: local, not all.
+        (metrics(True, 59.0, 900.0, 10.0), dict(completes=True, succeeds=True, root_relative=True, **{"global": False}, residual=True, local=True, must=True, all=False)),
         # Survived to the end without following it (some body > 0.5 m off): completes, no success.
         (metrics(True, 223.0, 444.0, 64.0, success=False),
-         dict(completes=True, succeeds=False, root_relative=False, **{"global": False}, residual=False, local=False, all=False)),
-        (metrics(True, 59.0, 200.0, math.nan), dict(completes=True, succeeds=True, root_relative=True, **{"global": True}, residual=False, local=False, all=False)),
+         dict(completes=True, succeeds=False, root_relative=False, **{"global": False}, residual=False, local=False, must=False, all=False)),
+        (metrics(True, 59.0, 200.0, math.nan), dict(completes=True, succeeds=True, root_relative=True, **{"global": True}, residual=False, local=False, must=False, all=False)),
     ],
 )
 def test_targets_met_by_hand(m: dict, expect: dict):
     assert targets_met(m, T) == expect
+
+
+def test_must_asks_for_success_where_the_targets_say():
+    world = ImitationTargets(60.0, 223.0, 20.6, needs_success=True)
+    tracked_off_path = metrics(True, 50.0, 400.0, 10.0, success=False)
+    assert targets_met(tracked_off_path, T)["must"] and not targets_met(tracked_off_path, world)["must"]
+    assert targets_met(metrics(True, 50.0, 400.0, 10.0), world)["must"]
 
 
 def test_first_crossings_are_the_first_records_that_met_each_target():
@@ -112,7 +128,7 @@ def test_first_crossings_are_the_first_records_that_met_each_target():
     assert first["root_relative"] == {"samples": 200, "wall_s": 20.0, "iteration": 4}
     assert first["global"]["samples"] == first["residual"]["samples"] == first["all"]["samples"] == 300
     assert first_crossings(records[:2])["all"] is None
-    # local (target 2) leaves the global error aside: met where root-relative and residual are.
+    # local leaves the global error aside: met where root-relative and residual are.
     records.insert(4, {"samples": 250, "wall_s": 25.0, "iteration": 5, "targets_met": targets_met(metrics(True, 50, 900, 15), T)})
     assert first_crossings(records)["local"]["samples"] == 250 and first_crossings(records)["all"]["samples"] == 300
 
@@ -278,11 +294,15 @@ def test_rl_zoo_yaml_callback_entry(tmp_path: Path, cmu_env):
     assert cb.every == 3
     model.env.close()
     hp = load_hyperparams(ENV_ID, config)
-    assert hp.eval_callback_kwargs == {"every": 3}
-    bad = dict(entry, callback="stable_baselines3.common.callbacks.CheckpointCallback")
-    config.write_text(yaml.safe_dump({ENV_ID: bad}))
-    with pytest.raises(ValueError, match="runs only its own"):
-        load_hyperparams(ENV_ID, config)
+    assert hp.callback_kwargs("rfc_gym.sb3.eval_callback.ImitationEvalCallback") == {"every": 3}
+    # Any importable SB3 callback may be named (RL Zoo's rule); anything else is refused.
+    sb3_own = dict(entry, callback="stable_baselines3.common.callbacks.StopTrainingOnMaxEpisodes")
+    config.write_text(yaml.safe_dump({ENV_ID: sb3_own}))
+    assert load_hyperparams(ENV_ID, config).callbacks == [("stable_baselines3.common.callbacks.StopTrainingOnMaxEpisodes", {})]
+    for bad, words in (("rfc_gym.sb3.recipe.LinearSchedule", "not a stable_baselines3"), ("no.such.Callback", "cannot import")):
+        config.write_text(yaml.safe_dump({ENV_ID: dict(entry, callback=bad)}))
+        with pytest.raises(ValueError, match=words):
+            load_hyperparams(ENV_ID, config)
 
 
 def test_rfc_gym_eval_prints_when_targets_were_first_met(evaluated_run: Path, tmp_path: Path, capsys):
@@ -305,7 +325,7 @@ def test_rfc_gym_eval_prints_when_targets_were_first_met(evaluated_run: Path, tm
     lines = capsys.readouterr().out.splitlines()
     start = next(i for i, line in enumerate(lines) if line.startswith("during training (4 evaluations"))
     assert lines[start + 1] == f"  completes: first met at {PER_ITER} samples, {records[1]['wall_s'] / 60:.1f} min"
-    assert lines[start + 2:start + 8] == [f"  {k}: not yet met" for k in ("succeeds", "root_relative", "global", "residual", "local", "all")]
+    assert lines[start + 2:start + 9] == [f"  {k}: not yet met" for k in ("succeeds", "root_relative", "global", "residual", "local", "must", "all")]
 
 
 def test_the_policy_that_first_met_each_target_is_kept(tmp_path: Path, cmu_env):

@@ -43,8 +43,9 @@ def _free_floating(env_id: str, gain_multiplier: float = 0.0, **kwargs):
 
 
 def test_residual_range_holds_the_weight():
-    """The largest force the action Box allows, per axis of the implicit force and of each
-    explicit body's force, is ≥ 1.5 m·g; joint targets and contact points stay in [-1, 1]."""
+    """The largest force the action Box allows on the root (implicit, and the Explicit root) is
+    ≥ 1.5 m·g per axis; every other Explicit body's wrench bound is the root's × m_body / m_root
+    and its contact point stays within the body's geoms; joint targets stay in [-1, 1]."""
     for env_id in ("RFCHumanoid-Implicit-v0", "RFCHumanoid-Explicit-v0"):
         env = gym.make(env_id, clip=CLIP).unwrapped
         weight = float(mujoco.mj_getTotalmass(env.model)) * 9.81
@@ -52,14 +53,21 @@ def test_residual_range_holds_the_weight():
         np.testing.assert_array_equal(env.action_space.low, -env.action_space.high)
         residual = high[env.num_joint_actions :].reshape(len(env.residual_body_names), -1)
         force = residual[:, 0:3] if env_id.endswith("Implicit-v0") else residual[:, 3:6]
-        assert env.residual_scale == SCALE and (force * SCALE >= 1.5 * weight).all(), (env_id, force, weight)
+        assert (force[0] * env.residual_scale >= 1.5 * weight).all(), (env_id, force, weight)
         assert (high[: env.num_joint_actions] == 1.0).all()
         if env_id.endswith("Explicit-v0"):
-            assert (residual[:, 0:3] == 1.0).all()  # contact points, metres
+            ids = [env.model.body(n).id for n in env.residual_body_names]
+            mass = env.model.body_mass[ids]
+            np.testing.assert_allclose(residual[:, 3:], np.repeat(force[0, 0] * mass[:, None] / mass[0], 6, axis=1), rtol=1e-6)
+            for j, body in enumerate(ids):
+                geoms = np.flatnonzero(env.model.geom_bodyid == body)
+                reach = max(np.linalg.norm(env.model.geom_pos[g]) + env.model.geom_rbound[g] for g in geoms)
+                np.testing.assert_allclose(residual[j, 0:3], min(1.0, reach), rtol=1e-6)  # contact points, metres
         # SB3 clips to the Box; so does the env: beyond the bound is the bound.
         a = np.zeros(env.action_space.shape)
-        a[env.num_joint_actions + (0 if env_id.endswith("Implicit-v0") else 3)] = 3 * BOUND
-        assert env._check_action(a)[env.num_joint_actions + (0 if env_id.endswith("Implicit-v0") else 3)] == BOUND
+        k = env.num_joint_actions + (0 if env_id.endswith("Implicit-v0") else 3)
+        a[k] = 3 * high[k]
+        assert env._check_action(a)[k] == high[k]
 
 
 def _set_state(env, qpos: np.ndarray, qvel: np.ndarray) -> None:

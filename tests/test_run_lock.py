@@ -194,11 +194,13 @@ def test_garbage_statistics_with_a_matching_hash(finished_run, tmp_path, capsys)
 def test_run_dominated_by_unstable_steps_warns(tmp_path, monkeypatch):
     """Issue case: training with every step unstable (residual_scale=1e9) exited 0 after 2 047
     MuJoCo warnings without a word from rfc_gym."""
-    monkeypatch.chdir(tmp_path)  # MuJoCo appends its warnings to ./MUJOCO_LOG.TXT
+    monkeypatch.chdir(tmp_path)  # nothing may land in the working folder (MuJoCo's MUJOCO_LOG.TXT)
     with pytest.warns(RuntimeWarning, match=r"32 of the 32 steps .* were unstable \(100 %") as record:
         train(tiny(tmp_path / "run", timesteps=2 * PER_ITER, env_kwargs={"residual_scale": 1e9}))
-    assert sum("unstable" in str(w.message) for w in record) == 1  # once per run
-    assert "residual_scale" in str(record[0].message)
+    # Once per run (the envs' per-episode SimulationWarnings aside).
+    rollout = [w for w in record if w.category is RuntimeWarning and "unstable" in str(w.message)]
+    assert len(rollout) == 1 and "residual_scale" in str(rollout[0].message)
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
     with warnings.catch_warnings():
         warnings.simplefilter("error", RuntimeWarning)  # a normal run stays silent
         train(tiny(tmp_path / "ok", timesteps=PER_ITER))

@@ -273,7 +273,9 @@ def test_residual_norms_from_actions_match_the_env_info(env_id: str, cmu_env):
     venv.close()
     env = gym.make(env_id, clip=CLIP, start_frame=5)
     env.reset(seed=0)
-    action = np.random.default_rng(1).uniform(-1, 1, size=env.action_space.shape)
+    # SB3's clipped actions, which the callback reads: within the Box (an Explicit hand's is narrower).
+    action = np.clip(np.random.default_rng(1).uniform(-1, 1, size=env.action_space.shape), env.action_space.low,
+                     env.action_space.high)
     _, _, _, _, info = env.step(action)
     force, torque = layout.norms(action[None])
     assert force[0] == pytest.approx(np.linalg.norm(info["residual_force"], axis=-1).mean(), rel=1e-9)

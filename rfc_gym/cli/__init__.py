@@ -13,6 +13,7 @@ _COMMAND_MODULES = [
     "rfc_gym.cli.data_cmd",
     "rfc_gym.cli.model_cmd",
     "rfc_gym.cli.train_cmd",
+    "rfc_gym.cli.results_cmd",
     "rfc_gym.cli.cvae_cmd",
     "rfc_gym.cli.view_cmd",
 ]

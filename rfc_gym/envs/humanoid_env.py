@@ -30,12 +30,15 @@ residual_scale            1000.0           wrench = action × scale (N, N·m); t
                                            100.0 (with the fixed std 0.1: 10 N of exploration)
 residual_bound            1.0              Box bound of the wrench components (action units):
                                            ±1000 N holds 1.7× the body's weight (578 N), as the
-                                           paper's never-clipped output could; joint targets and
-                                           contact points stay in [-1, 1]
+                                           paper's never-clipped output could; joint targets stay
+                                           in [-1, 1]. Explicit: body j's wrench bound is
+                                           residual_bound · m_j / m_root and its contact point
+                                           stays within the body's extent (rfc_gym.envs.residual)
 residual_bodies           None             Explicit: body names; None: root, feet and hands
                                            (rfc_gym.envs.residual.EXPLICIT_BODIES)
 contact_scale             1.0              Explicit: contact point = action × scale (m, body frame)
-frame_skip                15               physics steps (1/450 s) per env step (30 Hz)
+frame_skip                15               physics steps (1/450 s) per env step; must fill one
+                                           reference frame (1/30 s): 15 with the default timestep
 gain_multiplier           1.0              scales every kp and kd
 kd_ratio                  None             kd = kd_ratio · kp (s); None: ``config.kd_ratio``
                                            (0.1, the original code's; the paper says 0.2)
@@ -78,14 +81,19 @@ advances the reference by one frame; ``terminated`` when the root falls more tha
 paper has no such test, so a body may crouch through a flip without falling), or the simulation
 becomes invalid (``info["unstable"] = True``: a MuJoCo warning, a non-finite state, or one beyond
 the bounds of :mod:`rfc_gym.envs.simulation`, ‖qvel‖ ≤ 1000 and ‖qpos[2:]‖ ≤ 1000, which keep every
-observation entry within ±1000; the observation is then the last valid one and the reward 0);
+observation entry within ±1000; the observation is then the last valid one and the reward 0; a step
+that raised a MuJoCo warning, the first of its kind in the episode, also has
+``info["mujoco_warnings"]``, MuJoCo's texts, and issues a
+:class:`~rfc_gym.envs.simulation.SimulationWarning`, while MuJoCo itself prints nothing);
 ``truncated`` at the last reference frame. After an episode ended, ``step`` raises
 :class:`gymnasium.error.ResetNeeded` until ``reset`` is called.
 
 Bad settings are refused when the env is built (each message names the kwarg and its allowed
 range): numbers must be finite, ``residual_scale``, ``contact_scale``, ``gain_multiplier``,
 ``kd_ratio``, ``termination_margin`` ≥ 0, ``termination_distance`` > 0 (or None), ``init_noise`` in
-[0, π], ``reference_target_scale`` > 0, ``frame_skip`` an int ≥ 1, ``start_frame`` "random" or an
+[0, π], ``reference_target_scale`` > 0, ``residual_bound`` in (0, 1e4], ``frame_skip`` the int that
+fills one reference frame (15), ``width`` / ``height`` ints in [1, 1920] / [1, 1080],
+``residual_bodies`` a list of distinct names, ``start_frame`` "random" or an
 int (not a bool) in [0, T − 2] for a clip of T frames; ``reset(options={"start_frame": ...})`` is
 checked the same way. A reference with non-finite values or a state beyond the simulation's bounds
 is refused too (:func:`check_reference`; also by ``set_reference``).
@@ -104,11 +112,57 @@ from gymnasium.error import ResetNeeded
 from rfc_gym.config import DEFAULT_HUMANOID, REWARDS, HumanoidConfig, RewardSpec
 from rfc_gym.envs.control import feedforward_targets
 from rfc_gym.envs.observations import OBS_FRAMES, observation_structure, write_observation
-from rfc_gym.envs.residual import EXPLICIT_BODIES, RESIDUAL_BOUND, RESIDUAL_SCALE, action_bounds
+from rfc_gym.envs.residual import EXPLICIT_BODIES, RESIDUAL_BOUND, RESIDUAL_SCALE, action_bounds, explicit_body_limits
 from rfc_gym.envs.rewards import ImitationReward
-from rfc_gym.envs.simulation import MAX_QPOS_NORM, MAX_QVEL_NORM, HumanoidSim, SimOptions
+from rfc_gym.envs.simulation import MAX_QPOS_NORM, MAX_QVEL_NORM, ROOT_BODY, HumanoidSim, SimOptions, warn_simulation
 from rfc_gym.mocap.inverse_dynamics import reference_inverse_dynamics
 from rfc_gym.mocap.reference import ReferenceMotion, load_reference
+
+
+#: Largest ``residual_bound`` (action units): × the default 1000 N per unit, 10 MN, far beyond any
+#: support a body needs; the limit keeps the float32 action Box finite.
+MAX_RESIDUAL_BOUND = 1e4
+#: Largest rendered frame, px (width, height): the humanoid model's offscreen buffer.
+MAX_FRAME_SIZE = (1920, 1080)
+
+
+def check_frame_skip(value: Any, fps: float, timestep: float) -> int:
+    """``value`` as physics steps per env step, which must be round(1 / (fps · timestep)).
+
+    Each env step advances the reference by one frame (1/``fps`` s), so its physics must last that
+    frame: 15 steps of 1/450 s for a 30 Hz reference. Any other count makes the humanoid chase a
+    reference that runs faster or slower than its own time (and ``frame_skip`` 10⁹ would run for
+    hours in one uninterruptible call). Another control rate needs another ``config.timestep``.
+    """
+    steps = max(1, round(1.0 / (fps * timestep)))
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value != steps:
+        raise ValueError(
+            f"frame_skip must be {steps}, got {value!r}: an env step advances the {fps:g} Hz reference by one frame "
+            f"({1.0 / fps:.4g} s), which is {steps} physics steps of {timestep:.4g} s (config.timestep sets the rate)"
+        )
+    return int(value)
+
+
+def check_residual_bodies(value: Any) -> None:
+    """Refuse ``residual_bodies`` that are not None or a list / tuple of distinct body names: the
+    action's layout follows their order, which a set does not keep (it differs between processes)."""
+    if value is None:
+        return
+    if not isinstance(value, (list, tuple)) or not all(isinstance(b, str) for b in value):
+        raise ValueError(
+            f"residual_bodies must be a list of body names or None (a list: the action's layout follows its order), "
+            f"got {value!r}"
+        )
+    repeated = sorted({b for b in value if list(value).count(b) > 1})
+    if repeated:
+        raise ValueError(f"residual_bodies names {', '.join(repeated)} more than once; give each body once")
+
+
+def check_frame_size(name: str, value: Any, most: int) -> int:
+    """``value`` as a rendered frame's ``name`` ("width" / "height"): an int in [1, ``most``] px."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or not 1 <= value <= most:
+        raise ValueError(f"{name} must be an integer in [1, {most}] (px), got {value!r}")
+    return int(value)
 
 
 def check_start_frame(value: Any, num_frames: int, what: str = "start_frame") -> str | int:
@@ -257,7 +311,8 @@ class RFCHumanoidEnv(gym.Env):
         #: Whether the zero action's PD targets carry the reference's inverse-dynamics torques.
         self.feedforward = bool(feedforward)
         self.render_mode = render_mode
-        self._render_options = {"width": int(width), "height": int(height),
+        self._render_options = {"width": check_frame_size("width", width, MAX_FRAME_SIZE[0]),
+                                "height": check_frame_size("height", height, MAX_FRAME_SIZE[1]),
                                 "camera": -1 if camera_name is None else camera_name}
         self._renderer = None  # made on the first render() (rfc_gym.envs.rendering)
         #: (force, torque, point) of the last step's residual (world N, N·m, m), or None after a reset.
@@ -286,7 +341,9 @@ class RFCHumanoidEnv(gym.Env):
             raise ValueError(f"obs_frame must be one of {OBS_FRAMES}, got {obs_frame!r}")
         start_frame = check_start_frame(start_frame, ref.num_frames)
         residual_scale = check_number("residual_scale", residual_scale, 0.0, unit="N or N·m per action unit")
-        residual_bound = check_number("residual_bound", residual_bound, 0.0, low_inclusive=False, unit="action units")
+        residual_bound = check_number(
+            "residual_bound", residual_bound, 0.0, low_inclusive=False, high=MAX_RESIDUAL_BOUND, unit="action units"
+        )
         contact_scale = check_number("contact_scale", contact_scale, 0.0, unit="m per action unit")
         gain_multiplier = check_number("gain_multiplier", gain_multiplier, 0.0, unit="factor on every kp and kd")
         termination_margin = check_number("termination_margin", termination_margin, 0.0, unit="m")
@@ -298,12 +355,10 @@ class RFCHumanoidEnv(gym.Env):
         reference_target_scale = check_number(
             "reference_target_scale", reference_target_scale, 0.0, low_inclusive=False, unit="rad per action unit"
         )
-        if isinstance(frame_skip, (bool, np.bool_)) or not isinstance(frame_skip, (int, np.integer)) or frame_skip < 1:
-            raise ValueError(f"frame_skip must be an integer ≥ 1 (physics steps per env step), got {frame_skip!r}")
+        frame_skip = check_frame_skip(frame_skip, ref.fps, config.timestep)
         if not isinstance(obs_include_phase, (bool, np.bool_)):
             raise ValueError(f"obs_include_phase must be True or False, got {obs_include_phase!r}")
-        if residual_bodies is not None and (isinstance(residual_bodies, str) or not all(isinstance(b, str) for b in residual_bodies)):
-            raise ValueError(f"residual_bodies must be a list of body names or None, got {residual_bodies!r}")
+        check_residual_bodies(residual_bodies)
         if residual_bodies is None and residual == "explicit":
             residual_bodies = EXPLICIT_BODIES
         self.sim = HumanoidSim(
@@ -338,9 +393,10 @@ class RFCHumanoidEnv(gym.Env):
         self.observation_structure = observation_structure(self.sim.nj, self.obs_include_phase)
         obs_dim = next(reversed(self.observation_structure.values())).stop
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(obs_dim,), dtype=np.float32)
-        low, high = action_bounds(self.sim.nj, residual, len(self.residual_body_names), self.residual_bound)
+        low, high = self._action_bounds()
         self.action_space = gym.spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
-        self._action_low, self._action_high = low, high
+        # The Box's own (float32) bounds, so that the env clips exactly where SB3 and the vector env do.
+        self._action_low, self._action_high = (b.astype(np.float64) for b in (self.action_space.low, self.action_space.high))
         self._min_root_z = ref.min_root_height - self.termination_margin
         self.joint_targets = self._joint_targets(ref)
         self._imitation: ImitationReward | None = None  # built on first use for self.reference
@@ -384,6 +440,15 @@ class RFCHumanoidEnv(gym.Env):
     @property
     def data(self):
         return self.sim.data
+
+    def _action_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(low, high) of the action Box; Explicit bodies' bounds follow their masses and sizes
+        (:func:`rfc_gym.envs.residual.explicit_body_limits`)."""
+        sim = self.sim
+        share = point = None
+        if self.residual_mode == "explicit":
+            share, point = explicit_body_limits(sim.model, sim.res_body_ids, ROOT_BODY, sim.options.contact_scale)
+        return action_bounds(sim.nj, self.residual_mode, len(self.residual_body_names), self.residual_bound, share, point)
 
     def _joint_targets(self, reference: ReferenceMotion) -> np.ndarray:
         """(T, nj) hinge targets of the zero joint action in "reference" mode, rad: row n for the
@@ -465,6 +530,9 @@ class RFCHumanoidEnv(gym.Env):
             "contact_normal_force": contact_normal,
             "joint_torque": sim.joint_torque(),
         }
+        if sim.last_warnings:
+            info["mujoco_warnings"] = sim.last_warnings
+            warn_simulation(sim.last_warnings, self.spec.id if self.spec is not None else type(self).__name__)
         if not ok:
             for k in self._reward_info_keys:
                 info[k] = 0.0

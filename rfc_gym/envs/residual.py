@@ -12,13 +12,19 @@
   moving with the body, entirely in C. The site position and gear are model fields, so every env
   owns its model copy.
 
-Actions: joint targets and contact points in [-1, 1]; wrench components in
-[−``residual_bound``, ``residual_bound``] (default 10). Wrenches are multiplied by
-``residual_scale`` (the paper's 100, N or N·m per unit) and contact points by ``contact_scale``
-(metres, default 1). The paper's residual output is never clipped; SB3 clips every action to its
-Box, so the wrench part of the Box must be wide enough to hold the body up (10 × 100 N = 1000 N
-≥ 1.7 × this humanoid's weight), while the unit, the fixed exploration std (0.1 → 10 N) and the
-regulariser stay exactly the paper's.
+Actions: joint targets in [-1, 1]; the Implicit wrench components in
+[−``residual_bound``, ``residual_bound``]. Wrenches are multiplied by ``residual_scale`` (N or
+N·m per unit; the paper's unit is 100) and contact points by ``contact_scale`` (metres, default 1).
+The paper's residual output is never clipped; SB3 clips every action to its Box, so the root's
+wrench bound must be wide enough to hold the body up (1 × 1000 N ≥ 1.7 × this humanoid's weight).
+
+An Explicit body can only carry a wrench in proportion to its mass: 1000 N on a 0.7 kg hand is an
+acceleration of ~1400 m/s² that no solver step survives, and a uniformly random action would make
+nearly every step unstable. So body j's wrench components are bounded by ``residual_bound`` ·
+m_j / m_root (:func:`explicit_body_limits`; the root keeps ``residual_bound``, a hand of this
+humanoid gets ~0.09 of it) and its contact point by the body's own extent (the radius about the
+body's origin of the sphere holding its geoms, ~0.16–0.22 m here; at most 1 action unit), since a
+point a metre away from a hand turns its force into a torque it could not feel.
 """
 
 from __future__ import annotations
@@ -45,12 +51,50 @@ RESIDUAL_SCALE = 1000.0
 EXPLICIT_BODIES: tuple[str, ...] = ("root", "lfoot", "rfoot", "lwrist", "rwrist")
 
 
-def action_bounds(num_joints: int, mode: str, num_bodies: int, residual_bound: float) -> tuple[np.ndarray, np.ndarray]:
-    """(low, high) of the action Box: ±1 for joint targets and contact points, ±residual_bound for
-    the residual wrench components (force and torque)."""
+def action_bounds(
+    num_joints: int, mode: str, num_bodies: int, residual_bound: float,
+    wrench_share: np.ndarray | None = None, point_bound: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(low, high) of the action Box: ±1 for joint targets, ±residual_bound for the residual wrench
+    components (force and torque; Explicit: times ``wrench_share[j]`` for body j) and ±1 for
+    contact points (Explicit: ``point_bound[j]`` for body j, action units), see
+    :func:`explicit_body_limits`."""
     high = np.ones(num_joints + residual_action_size(mode, num_bodies))
-    high[residual_wrench_indices(mode, num_joints, num_bodies)] = residual_bound
+    wrench = residual_wrench_indices(mode, num_joints, num_bodies)
+    high[wrench] = residual_bound
+    if mode == "explicit":
+        per_body = high[num_joints:].reshape(num_bodies, EXPLICIT_PER_BODY)
+        if wrench_share is not None:
+            per_body[:, 3:] *= np.asarray(wrench_share, dtype=float)[:, None]
+        if point_bound is not None:
+            per_body[:, :3] = np.asarray(point_bound, dtype=float)[:, None]
     return -high, high
+
+
+def body_extent(model: mujoco.MjModel, body_id: int) -> float:
+    """Radius (m) about the origin of body ``body_id`` of a sphere holding all its geoms (their
+    bounding spheres, body frame); 0 for a body without geoms."""
+    geoms = np.flatnonzero(model.geom_bodyid == body_id)
+    if geoms.size == 0:
+        return 0.0
+    return float(np.max(np.linalg.norm(model.geom_pos[geoms], axis=1) + model.geom_rbound[geoms]))
+
+
+def explicit_body_limits(
+    model: mujoco.MjModel, body_ids: np.ndarray, root_id: int, contact_scale: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """(wrench share, contact-point bound) of each Explicit residual body, for :func:`action_bounds`.
+
+    The share is m_j / m_root (body masses, kg), so every body's residual accelerates it at most
+    as much as the root's bound accelerates the root. The contact-point bound is the body's
+    :func:`body_extent` in action units (÷ ``contact_scale``, m per unit), at most 1 (all of
+    [-1, 1] where ``contact_scale`` is 0 or the body is larger than a unit).
+    """
+    mass = np.asarray(model.body_mass[body_ids], dtype=float)
+    share = mass / float(model.body_mass[root_id])
+    extent = np.array([body_extent(model, int(b)) for b in body_ids])
+    point = np.ones(len(body_ids)) if contact_scale <= 0 else np.minimum(1.0, extent / contact_scale)
+    return share, point
 
 
 def residual_wrench_indices(mode: str, num_joints: int, num_bodies: int) -> np.ndarray:

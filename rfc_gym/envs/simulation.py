@@ -4,12 +4,21 @@ vector env (so both produce identical transitions).
 It owns its ``MjModel`` copy (Explicit residuals write site positions and actuator gears into the
 model) and its ``MjData``; it turns an action into controls, steps the physics ``frame_skip`` times
 and reports what was applied. Rewards, observations and episode logic live elsewhere.
+
+MuJoCo prints each warning (e.g. "Nan, Inf or huge value in QACC") to stdout and appends it to
+``MUJOCO_LOG.TXT`` in the working folder, once per ``MjData`` reset. Building a
+:class:`HumanoidSim` routes those messages to the ``logging`` logger ``rfc_gym.mujoco`` at DEBUG
+level instead (:func:`route_mujoco_warnings`; a handler the program installed itself is kept),
+and :meth:`HumanoidSim.simulate` reads MjData's warning counters, so the env reports each kind
+of warning once per episode (``info["mujoco_warnings"]`` and a :class:`SimulationWarning`).
 """
 
 from __future__ import annotations
 
 import copy
+import logging
 import math
+import warnings
 from dataclasses import dataclass, replace
 
 import mujoco
@@ -31,19 +40,45 @@ from rfc_gym.mocap.asf import read_asf
 from rfc_gym.mocap.humanoid import END_EFFECTORS, build_humanoid
 from rfc_gym.mocap.reference import ReferenceMotion
 
+_MUJOCO_LOG = logging.getLogger("rfc_gym.mujoco")
+
+
+class SimulationWarning(RuntimeWarning):
+    """A MuJoCo warning raised while stepping an rfc_gym env (issued once per episode and kind)."""
+
+
+def _log_mujoco_message(message: str) -> None:
+    """MuJoCo's warning handler: the message to the debug log. It never raises: an exception
+    thrown back into MuJoCo's C code aborts the process."""
+    try:
+        _MUJOCO_LOG.debug("%s", message.strip())
+    except BaseException:  # noqa: BLE001 - see above; logging failures are not worth a crash
+        pass
+
+
+def route_mujoco_warnings() -> None:
+    """Send MuJoCo's warning messages to ``logging`` (logger ``rfc_gym.mujoco``, DEBUG) instead of
+    stdout and ``MUJOCO_LOG.TXT`` in the working folder, unless the program set its own handler
+    (``mujoco.set_mju_user_warning``). The envs report the warnings themselves, from MjData's
+    counters (:meth:`HumanoidSim.simulate`)."""
+    if mujoco.get_mju_user_warning() is None:
+        mujoco.set_mju_user_warning(_log_mujoco_message)
+
+
+def warn_simulation(messages: tuple[str, ...], where: str) -> None:
+    """Issue a :class:`SimulationWarning` per MuJoCo warning text of one env step; ``where``
+    names the env (kept short: Python shows each distinct message once per location by default)."""
+    for text in messages:
+        warnings.warn(f"MuJoCo warning in {where}: {text}", SimulationWarning, stacklevel=3)
+
+
 # Warnings that mean the integration can no longer be trusted.
 _FATAL_WARNINGS = (
     mujoco.mjtWarning.mjWARN_BADQACC,
     mujoco.mjtWarning.mjWARN_BADQPOS,
     mujoco.mjtWarning.mjWARN_BADQVEL,
 )
-_FATAL_WARNING_IDS = np.array([int(w) for w in _FATAL_WARNINGS])
-# mjWARN_BADQPOS, BADQVEL, BADQACC are consecutive enum values: one slice reads all three counters.
-_FATAL_WARNING_SLICE = (
-    slice(int(_FATAL_WARNING_IDS.min()), int(_FATAL_WARNING_IDS.max()) + 1)
-    if np.array_equal(np.sort(_FATAL_WARNING_IDS), np.arange(_FATAL_WARNING_IDS.min(), _FATAL_WARNING_IDS.max() + 1))
-    else _FATAL_WARNING_IDS
-)
+_FATAL_WARNING_IDS = tuple(int(w) for w in _FATAL_WARNINGS)
 # Body id of the humanoid's root (the free joint's body; 0 is MuJoCo's world body).
 ROOT_BODY = 1
 #: Bounds of a trusted state, which bound every observation entry (see ``observations.py``: its
@@ -142,6 +177,7 @@ class HumanoidSim:
             self.model = hum.model
             self.residual_body_names = ["root"] if options.residual == "implicit" else []
         m = self.model
+        route_mujoco_warnings()
         self.data = mujoco.MjData(m)
         self.nj = hum.num_hinges
         self.hinge_qpos = slice(7, 7 + self.nj)
@@ -189,6 +225,10 @@ class HumanoidSim:
         # Views into MjData's buffers (stable for the data's lifetime): attribute access on
         # MjData costs ~0.1–0.4 µs per call and these are read every step.
         self._warning_number = self.data.warning.number
+        self._warning_lastinfo = self.data.warning.lastinfo
+        #: Texts of the MuJoCo warnings the last :meth:`simulate` raised for the first time since
+        #: the state was set (so each kind once per episode); empty almost always.
+        self.last_warnings: tuple[str, ...] = ()
         self._qpos = self.data.qpos
         self._qpos_tail = self.data.qpos[2:]
         self._qvel = self.data.qvel
@@ -218,8 +258,10 @@ class HumanoidSim:
         d.qvel[:] = qvel
         mujoco.mj_forward(self.model, d)
 
-    def _warning_count(self) -> int:
-        return sum(self._warning_number[_FATAL_WARNING_SLICE].tolist())
+    def _new_warnings(self, before: list[int], after: list[int]) -> tuple[str, ...]:
+        """MuJoCo's texts of the warning kinds whose counter left 0 between ``before`` and ``after``."""
+        info = self._warning_lastinfo
+        return tuple(mujoco.mju_warningText(k, int(info[k])) for k, (a, b) in enumerate(zip(before, after)) if b and not a)
 
     def set_residual_scale(self, scale: float) -> None:
         """Use ``scale`` (N or N·m per action unit) for the wrenches of the next ``apply_action`` on
@@ -256,7 +298,8 @@ class HumanoidSim:
         MuJoCo warning (bad qpos / qvel / qacc), a non-finite value, or ‖qvel‖ > :data:`MAX_QVEL_NORM`
         or ‖qpos[2:]‖ > :data:`MAX_QPOS_NORM`."""
         m, d = self.model, self.data
-        warn0 = self._warning_count()
+        warn0 = self._warning_number.tolist()
+        self.last_warnings = ()
         if self.stable_pd is None:
             # nstep: the frame_skip steps in one C call (the GIL released once, not per step).
             mujoco.mj_step(m, d, self._frame_skip)
@@ -266,8 +309,11 @@ class HumanoidSim:
                 mujoco.mj_step1(m, d)
                 d.ctrl[: self.nj] = spd.torque(d, self.target)
                 mujoco.mj_step2(m, d)
-        if self._warning_count() != warn0:
-            return False
+        warn1 = self._warning_number.tolist()
+        if warn1 != warn0:
+            self.last_warnings = self._new_warnings(warn0, warn1)
+            if any(warn1[k] != warn0[k] for k in _FATAL_WARNING_IDS):
+                return False
         # Two dot products check finiteness and the bounds at once (a NaN or inf makes the squared
         # norm NaN or inf, and the comparison False): ~1 µs, against ~1 ms of physics.
         # The root's x-y (not observed) need only be finite.

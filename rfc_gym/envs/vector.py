@@ -27,7 +27,9 @@ and ``info["final_info"]``; ``DISABLED``: reset ended envs with
 
 Infos are Gymnasium's dict of arrays with ``_key`` masks (as ``VectorEnv._add_info`` builds
 them): ``frame`` (N,) int (reference frame of the returned state), ``unstable`` (N,) bool and
-``reward_<term>`` (N,) float, the masks False for envs that did not step (autoreset). The per-env
+``reward_<term>`` (N,) float, the masks False for envs that did not step (autoreset), and, in a
+step where a core raised a MuJoCo warning for the first time in its episode,
+``mujoco_warnings`` (object array of text tuples, masked as the others). The per-env
 residual and contact arrays of the single env's info are left out unless
 ``vector_info_details=True``, because contacts are ragged (ncon differs per env) and copying them
 costs time: then ``residual_force`` / ``residual_torque`` / ``residual_point`` are (N, nb, 3),
@@ -53,7 +55,7 @@ from gymnasium.vector.utils import batch_space
 
 from rfc_gym.envs.humanoid_env import RFCHumanoidEnv, body_deviation, check_number, check_start_frame, initial_state
 from rfc_gym.envs.observations import write_observation
-from rfc_gym.envs.simulation import HumanoidSim
+from rfc_gym.envs.simulation import HumanoidSim, warn_simulation
 
 __all__ = ["RFCHumanoidVectorEnv", "default_num_threads"]
 
@@ -315,6 +317,7 @@ class RFCHumanoidVectorEnv(gym.vector.VectorEnv):
             info[f"reward_{k}"], info[f"_reward_{k}"] = v, stepped.copy()
         if self.vector_info_details:
             self._add_detail_info(info, active, stepped)
+        self._add_warning_info(info, active)
 
         done = terminated | truncated
         if self.autoreset_mode == AutoresetMode.NEXT_STEP:
@@ -402,6 +405,20 @@ class RFCHumanoidVectorEnv(gym.vector.VectorEnv):
                 if body_pos is not None:
                     self._deviation[i] = body_deviation(sim._xpos, body_pos[nxt])
                 write_observation(sim._qpos, sim._qvel, nxt / last if with_phase else None, obs_frame, obs[i])
+
+    def _add_warning_info(self, info: dict[str, Any], active: np.ndarray) -> None:
+        """``mujoco_warnings`` (object array (N,) of text tuples, masked) where a core raised a MuJoCo
+        warning for the first time in its episode, and a SimulationWarning each, as the single env."""
+        warned = [i for i in active.tolist() if self.sims[i].last_warnings]
+        if not warned:
+            return
+        texts = np.full(self.num_envs, None, dtype=object)
+        mask = np.zeros(self.num_envs, dtype=bool)
+        name = self.spec.id if self.spec is not None else type(self).__name__
+        for i in warned:
+            texts[i], mask[i] = self.sims[i].last_warnings, True
+            warn_simulation(self.sims[i].last_warnings, f"{name} (env {i})")
+        info["mujoco_warnings"], info["_mujoco_warnings"] = texts, mask
 
     def _add_detail_info(self, info: dict[str, Any], active: np.ndarray, stepped: np.ndarray) -> None:
         n = self.num_envs

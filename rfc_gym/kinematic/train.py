@@ -27,7 +27,7 @@ import torch
 
 from rfc_gym._atomic import atomic_path
 from rfc_gym.kinematic.dataset import ClipSpec, WindowSampler, clip_state_sequences, split_heldout
-from rfc_gym.kinematic.model import CVAE, CVAEConfig
+from rfc_gym.kinematic.model import CVAE, MIN_STD, CVAEConfig
 
 __all__ = [
     "CHECKPOINT_NAME",
@@ -126,6 +126,17 @@ def _model_from_checkpoint(ckpt: dict[str, Any], path: str | os.PathLike) -> CVA
         model.load_state_dict(ckpt["model"])
     except (ValueError, TypeError, RuntimeError, KeyError) as exc:
         raise CheckpointError(f"{path}: weights do not match the stored config ({exc}); retrain") from exc
+    bad = [name for name, t in model.state_dict().items() if not torch.isfinite(t).all()]
+    if bad:
+        raise CheckpointError(
+            f"{path}: {', '.join(bad[:3])}{' …' if len(bad) > 3 else ''} hold non-finite values (NaN or inf): the "
+            "checkpoint is damaged or training diverged; retrain or use another checkpoint"
+        )
+    if not (model.std >= MIN_STD).all():
+        raise CheckpointError(
+            f"{path}: the normalisation std has entries below {MIN_STD:g} (the model divides by it); the checkpoint "
+            "is damaged: retrain"
+        )
     return model
 
 
@@ -198,7 +209,11 @@ def train_cvae(
         rather than silently overwritten.
     :raises CheckpointError: resuming a corrupt checkpoint or one with other settings.
     """
-    out = Path(out_dir)
+    from rfc_gym.cli.checks import validate_out_dir  # noqa: PLC0415 - the CLI's own check of a folder to write
+
+    if isinstance(epochs, bool) or not isinstance(epochs, int) or epochs < 1:
+        raise ValueError(f"epochs must be an integer ≥ 1 (total epochs to have finished), got {epochs!r}")
+    out = validate_out_dir(out_dir, what="out_dir (--out)")
     ckpt_path = out / CHECKPOINT_NAME
     if resume and not ckpt_path.is_file():
         raise FileNotFoundError(f"cannot resume: no checkpoint {ckpt_path}; drop resume to start a new run")

@@ -421,8 +421,9 @@ def resolve_clip(
     hint = ""
     loose = _LOOSE_ID_RE.match(text)
     if loose:
-        subject, trial = int(loose.group(1)), int(loose.group(2))
-        hint = f" (did you mean '{subject:02d}_{trial:02d}'?)"
+        padded = f"{int(loose.group(1)):02d}_{int(loose.group(2)):02d}"
+        # Suggested only when padding gives another, well-formed id ("999_999" has no such form).
+        hint = f" (did you mean '{padded}'?)" if padded != text and is_cmu_id(padded) else ""
     else:
         close = _close_names(key)
         if close:

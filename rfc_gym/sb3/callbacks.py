@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.callbacks import BaseCallback, ProgressBarCallback
 from stable_baselines3.common.logger import Logger, TensorBoardOutputFormat
 
 
@@ -29,6 +29,7 @@ __all__ = [
     "IterationTimer",
     "RFCTensorboardCallback",
     "PeriodicCheckpointCallback",
+    "SamplesProgressBar",
     "TorchThreadsPerPhase",
     "UnstableStepsWarning",
     "resume_logger",
@@ -376,3 +377,16 @@ def resume_logger(tensorboard_log: str, tb_log_name: str, verbose: int, resume_s
             fmt.writer.close()
             fmt.writer = SummaryWriter(log_dir=log_dir, purge_step=int(resume_step) + 1)
     return logger
+
+
+class SamplesProgressBar(ProgressBarCallback):
+    """SB3's progress bar counted in samples, with the run's mean samples/s as its rate: a rate
+    smoothed over recent steps drops to "? it/s" across each PPO update, when no sample is
+    collected for tens of seconds."""
+
+    def _on_training_start(self) -> None:
+        from tqdm.rich import tqdm  # noqa: PLC0415 - SB3's own bar
+
+        self.pbar = tqdm(total=self.locals["total_timesteps"] - self.model.num_timesteps, unit="samples",
+                         unit_scale=True, smoothing=0.0)
+

@@ -28,13 +28,17 @@ the manifest moved on; temporary files left by a run killed while writing (``.NA
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
+import io
 import json
 import os
 import re
 import shutil
 import time
 import zipfile
-from dataclasses import dataclass
+from collections.abc import Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -91,12 +95,15 @@ class CheckpointError(ValueError):
 
 @dataclass(frozen=True)
 class Checkpoint:
-    """A verified checkpoint: its manifest and the absolute paths of its files."""
+    """A verified checkpoint: its manifest, the paths of its files and their contents as read
+    and verified (each file read once, so what was checked is what a loader uses)."""
 
     run_dir: Path
     manifest: dict[str, Any]
     model_path: Path
     vec_normalize_path: Path | None
+    model_bytes: bytes = field(default=b"", repr=False, compare=False)
+    vec_normalize_bytes: bytes | None = field(default=None, repr=False, compare=False)
 
     @property
     def num_timesteps(self) -> int:
@@ -116,26 +123,43 @@ def save_checkpoint(
 ) -> Path:
     """Write model, VecNormalize statistics and (last) the manifest; prune old checkpoints.
 
+    A write that fails (a full disk) raises an ``OSError`` naming the file, after removing this
+    iteration's checkpoint files that no manifest names (no orphan is left; the last manifest and
+    its files stay as they were).
+
     :param meta: run description stored in the manifest (env id, clip, env kwargs, seed, sizes…).
     :return: the manifest path.
     """
     run_dir = Path(run_dir)
     ckpt_dir = run_dir / CHECKPOINT_DIR
     ckpt_dir.mkdir(parents=True, exist_ok=True)
+    written: list[Path] = []
+    try:
+        return _write_checkpoint(run_dir, model, vec_normalize, iteration, meta, written)
+    except OSError:
+        _remove_unnamed(run_dir, written)
+        raise
+
+
+def _write_checkpoint(run_dir: Path, model: BaseAlgorithm, vec_normalize: VecNormalize | None, iteration: int,
+                      meta: dict[str, Any], written: list[Path]) -> Path:
+    """The writes of :func:`save_checkpoint`; each numbered file written is appended to ``written``."""
     files: dict[str, dict[str, str]] = {}
     model_rel = f"{CHECKPOINT_DIR}/model_it{iteration:06d}.zip"
-    with atomic_path(run_dir / model_rel) as tmp:
+    with _writing(run_dir / model_rel) as tmp:
         model.save(tmp)  # the temp name ends in ".tmp", so SB3 appends no ".zip"
+    written.append(run_dir / model_rel)
     files["model"] = {"path": model_rel, "sha256": sha256_file(run_dir / model_rel)}
     if vec_normalize is not None:
         norm_rel = f"{CHECKPOINT_DIR}/vec_normalize_it{iteration:06d}.pkl"
-        with atomic_path(run_dir / norm_rel) as tmp:
+        with _writing(run_dir / norm_rel) as tmp:
             vec_normalize.save(str(tmp))
+        written.append(run_dir / norm_rel)
         files["vec_normalize"] = {"path": norm_rel, "sha256": sha256_file(run_dir / norm_rel)}
     # The root copies: SB3's usual names, each replaced atomically (copy to a temporary name, rename).
     for key, name in (("model", LATEST_MODEL), ("vec_normalize", LATEST_VEC_NORMALIZE)):
         if key in files:
-            with atomic_path(run_dir / name) as tmp:
+            with _writing(run_dir / name) as tmp:
                 shutil.copyfile(run_dir / files[key]["path"], tmp)
             files[f"{key}_latest"] = {"path": name, "sha256": files[key]["sha256"]}
     if "vec_normalize" not in files:
@@ -149,9 +173,33 @@ def save_checkpoint(
         "files": files,
     }
     manifest_path = run_dir / MANIFEST_NAME
-    atomic_write_text(manifest_path, json.dumps(manifest, indent=2, sort_keys=True) + "\n")
-    _prune(ckpt_dir, keep_iteration=iteration)
+    with _writing(manifest_path) as tmp:
+        tmp.write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+    _prune(run_dir / CHECKPOINT_DIR, keep_iteration=iteration)
     return manifest_path
+
+
+@contextlib.contextmanager
+def _writing(path: Path) -> Iterator[Path]:
+    """:func:`~rfc_gym._atomic.atomic_path` for a checkpoint file whose ``OSError`` (a full disk,
+    whose message from a plain ``write`` names no file) names ``path`` and the fix."""
+    try:
+        with atomic_path(path) as tmp:
+            yield tmp
+    except OSError as exc:
+        message = f"cannot write {path} ({exc.strerror or exc}); free disk space, then resume the run (--resume)"
+        raise (OSError(exc.errno, message) if exc.errno is not None else OSError(message)) from exc
+
+
+def _remove_unnamed(run_dir: Path, written: list[Path]) -> None:
+    """Delete the files of ``written`` that the run's manifest on disk does not name."""
+    try:
+        named = {run_dir / e["path"] for e in json.loads((run_dir / MANIFEST_NAME).read_text())["files"].values()}
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        named = set()
+    for path in written:
+        if path not in named:
+            path.unlink(missing_ok=True)
 
 
 def save_snapshot(
@@ -204,27 +252,34 @@ def find_checkpoint(run_dir: str | os.PathLike) -> Path | None:
     return path if path.is_file() else None
 
 
-def _verify_file(run_dir: Path, entry: dict[str, str], what: str, manifest_path: Path) -> Path:
+def _read_verified(run_dir: Path, entry: dict[str, str], what: str, manifest_path: Path) -> tuple[Path, bytes]:
+    """(path, contents) of the file a manifest ``entry`` names, read once and checked against its
+    SHA-256 (no window between the check and the use)."""
     path = run_dir / entry["path"]
-    if not path.is_file():
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
         raise CheckpointError(
             f"{manifest_path} names {what} file {path}, which does not exist. The run folder is "
             "incomplete: restore the file, or start a new run (without --resume / another --out)."
-        )
-    digest = sha256_file(path)
+        ) from None
+    except OSError as exc:
+        raise CheckpointError(f"cannot read {what} file {path} ({exc.strerror or exc}).") from exc
+    digest = hashlib.sha256(data).hexdigest()
     if digest != entry["sha256"]:
         raise CheckpointError(
             f"{what} file {path} is corrupt or was replaced: its SHA-256 {digest[:12]}… does not match "
             f"{entry['sha256'][:12]}… recorded in {manifest_path}. Restore the original file, or start "
             "a new run (without --resume / another --out)."
         )
-    return path
+    return path, data
 
 
-def check_model_zip(path: Path) -> None:
-    """Refuse a file that is not a complete SB3 model zip (e.g. truncated)."""
+def check_model_zip(path: Path, data: bytes | None = None) -> None:
+    """Refuse a file that is not a complete SB3 model zip (e.g. truncated); ``data``: its
+    contents as already read (else the file is read)."""
     try:
-        with zipfile.ZipFile(path) as zf:
+        with zipfile.ZipFile(path if data is None else io.BytesIO(data)) as zf:
             bad = zf.testzip()
             names = set(zf.namelist())
     except (zipfile.BadZipFile, OSError, EOFError) as exc:
@@ -253,44 +308,56 @@ def read_checkpoint(run_dir: str | os.PathLike, expect: dict[str, Any] | None = 
             f"no checkpoint in {run_dir}: {manifest_path} does not exist. Train first "
             f"(rfc-gym train --out {run_dir} ...), or drop --resume to start a new run."
         )
+    manifest = parse_manifest(manifest_path.read_bytes(), manifest_path, REQUIRED_FIELDS, "start a new run (another --out)")
+    files = manifest["files"]
+    model_path, model_bytes = _read_verified(run_dir, files["model"], "model", manifest_path)
+    check_model_zip(model_path, model_bytes)
+    norm_path = norm_bytes = None
+    if "vec_normalize" in files:
+        norm_path, norm_bytes = _read_verified(run_dir, files["vec_normalize"], "VecNormalize statistics", manifest_path)
+    check_manifest_fields(manifest, expect or {}, manifest_path)
+    return Checkpoint(run_dir, manifest, model_path, norm_path, model_bytes, norm_bytes)
+
+
+def parse_manifest(
+    text: bytes, manifest_path: Path, fields: dict[str, type | tuple[type, ...]], fix: str
+) -> dict[str, Any]:
+    """The manifest JSON ``text`` (read from ``manifest_path``) checked: an object of format
+    :data:`MANIFEST_FORMAT` with every field of ``fields`` of its type (no bools for ints) and a
+    ``files`` mapping of ``{"path": str, "sha256": str}`` entries that names a model.
+
+    :param fix: what the user can do, ending each message (e.g. "start a new run (another --out)").
+    :raises CheckpointError: naming the manifest and what is wrong with it.
+    """
     try:
-        manifest = json.loads(manifest_path.read_text())
+        manifest = json.loads(text)
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise CheckpointError(f"{manifest_path} is not valid JSON ({exc}); the folder is damaged: {fix}.") from exc
+    if not isinstance(manifest, dict):
         raise CheckpointError(
-            f"{manifest_path} is not valid JSON ({exc}); the run folder is damaged. Start a new run "
-            "(another --out)."
-        ) from exc
-    if not isinstance(manifest, dict) or manifest.get("format") != MANIFEST_FORMAT:
-        raise CheckpointError(
-            f"{manifest_path} has manifest format {manifest.get('format') if isinstance(manifest, dict) else None!r}; "
-            f"this rfc_gym reads format {MANIFEST_FORMAT}. Use the rfc_gym version that wrote it, or "
-            "start a new run."
+            f"{manifest_path} holds a JSON {type(manifest).__name__}, not a manifest object; the folder is damaged: {fix}."
         )
-    missing = [k for k in REQUIRED_FIELDS if k not in manifest]
+    if manifest.get("format") != MANIFEST_FORMAT or isinstance(manifest.get("format"), bool):
+        raise CheckpointError(
+            f"{manifest_path} has manifest format {manifest.get('format')!r}; this rfc_gym reads format "
+            f"{MANIFEST_FORMAT}. Use the rfc_gym version that wrote it, or {fix}."
+        )
+    missing = [k for k in fields if k not in manifest]
     wrong = [
-        f"{k} ({type(manifest[k]).__name__})" for k, t in REQUIRED_FIELDS.items()
+        f"{k} ({type(manifest[k]).__name__})" for k, t in fields.items()
         if k in manifest and (not isinstance(manifest[k], t) or isinstance(manifest[k], bool))
     ]
     if missing or wrong:
         what = (f"lacks {', '.join(missing)}" if missing else "") + ("; " if missing and wrong else "") + (
             f"has fields of the wrong type: {', '.join(wrong)}" if wrong else "")
-        raise CheckpointError(
-            f"{manifest_path} {what}: the manifest was edited or damaged. Restore it, or start a new run "
-            "(another --out)."
-        )
+        raise CheckpointError(f"{manifest_path} {what}: the manifest was edited or damaged. Restore it, or {fix}.")
     files = manifest["files"]
     if not all(isinstance(v, dict) and isinstance(v.get("path"), str) and isinstance(v.get("sha256"), str)
                for v in files.values()):
-        raise CheckpointError(f"{manifest_path} has a malformed 'files' entry; the run folder is damaged. Start a new run.")
+        raise CheckpointError(f"{manifest_path} has a malformed 'files' entry; the folder is damaged: {fix}.")
     if "model" not in files:
-        raise CheckpointError(f"{manifest_path} names no model file; the run folder is damaged. Start a new run.")
-    model_path = _verify_file(run_dir, files["model"], "model", manifest_path)
-    check_model_zip(model_path)
-    norm_path = None
-    if "vec_normalize" in files:
-        norm_path = _verify_file(run_dir, files["vec_normalize"], "VecNormalize statistics", manifest_path)
-    check_manifest_fields(manifest, expect or {}, manifest_path)
-    return Checkpoint(run_dir=run_dir, manifest=manifest, model_path=model_path, vec_normalize_path=norm_path)
+        raise CheckpointError(f"{manifest_path} names no model file; the folder is damaged: {fix}.")
+    return manifest
 
 
 def check_manifest_fields(manifest: dict[str, Any], expect: dict[str, Any], manifest_path: Path) -> None:

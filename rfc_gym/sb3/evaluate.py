@@ -41,6 +41,11 @@ START_MODES: dict[str, int | str] = {"frame0": 0, "random": "random"}
 #: Extra steps allowed beyond the clip length before an episode is cut (a safety cap: the env
 #: truncates at the clip's last frame by itself).
 _STEP_CAP_MARGIN = 10
+#: Seeds are NumPy's: integers in [0, 2**32 - 1] (the largest episode's seed included).
+MAX_SEED = 2**32 - 1
+#: Env kwargs an evaluation chooses itself (the clip from ``clip=``, each episode's start frame,
+#: no rendering); an override of one would be ignored or, for the clip, recorded but not used.
+_POLICY_KWARGS = ("clip", "start_frame", "render_mode")
 #: Former private name of :func:`rfc_gym.sb3.loading.load_vec_normalize`.
 _load_vec_normalize = load_vec_normalize
 
@@ -170,18 +175,30 @@ def evaluate_policy_on(
 
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}.")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed <= MAX_SEED - episodes:
+        raise ValueError(
+            f"seed must be an integer in [0, {MAX_SEED - episodes}] (episode k uses seed + k, and NumPy seeds are "
+            f"in [0, 2**32 - 1]), got {seed!r}; pass --seed 0 or another non-negative number."
+        )
+    fixed = sorted(set(env_kwargs or {}) & set(_POLICY_KWARGS))
+    if fixed:
+        raise ValueError(
+            f"env_kwargs {', '.join(f'{k}={(env_kwargs or {})[k]!r}' for k in fixed)}: the evaluation sets "
+            f"{', '.join(fixed)} itself; give the clip with --clip NAME (python: clip=NAME), not as an env kwarg."
+        )
     unknown = [m for m in start_modes if m not in START_MODES]
     if unknown:
         raise ValueError(f"unknown start mode(s) {unknown}; valid: {', '.join(START_MODES)}.")
     kwargs = {**policy.env_kwargs, **(env_kwargs or {}), "clip": clip}
     env = gym.make(policy.env_id, **kwargs)
     try:
-        want = policy.model.observation_space.shape
-        if env.observation_space.shape != want:
-            raise ValueError(
-                f"{policy.source} expects observations of shape {want}, but {policy.env_id} on clip {clip!r} "
-                f"gives {env.observation_space.shape}; evaluate with the env settings it was trained with."
-            )
+        for what in ("observation", "action"):
+            want, got = getattr(policy.model, f"{what}_space").shape, getattr(env, f"{what}_space").shape
+            if want != got:
+                raise ValueError(
+                    f"{policy.source} expects {what}s of shape {want}, but {policy.env_id} on clip {clip!r} has "
+                    f"{got}; evaluate with the env settings it was trained with."
+                )
         results: dict[str, Any] = {}
         for mode in start_modes:
             per_episode = []

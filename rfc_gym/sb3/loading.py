@@ -28,11 +28,16 @@ any other model ``.zip``                             ``vec_normalize=``, else ``
                                                      ``vec_normalize.pkl`` beside it (checked)
 ==================================================  ===============================================
 
-"Same moment" where no name says it: VecNormalize counts every observation it normalised
-while training (``obs_rms.count`` = 1e-4 + num_envs per reset + num_envs per step) and the model
-counts its steps (``num_timesteps``, num_envs per step), so statistics saved with their model
-have ``0 < count − num_timesteps ≤`` :data:`MAX_RESET_LAG` × num_envs. Statistics with fewer
-observations than the model's steps are older than the model; far more, newer.
+"Same moment", checked on every path (a manifest's hashes say which files a run wrote together,
+not that someone did not rewrite a hash): while training, VecNormalize adds one discounted return
+per env step to ``ret_rms`` (``ret_rms.count`` = 1e-4 + num_envs per step; resets add none, unlike
+``obs_rms.count``, which grows by num_envs at every ``learn()`` call and so drifts with each
+resume) and the model counts the same steps (``num_timesteps``). Statistics saved with their
+model have counted exactly the model's steps; fewer: they are older than the model; more, newer.
+
+Each file is read once and what was read is checked (hash, zip, statistics) and then used, so a
+run that writes a checkpoint meanwhile cannot slip in a file of another moment after the check.
+Statistics with non-finite values are refused too.
 
 No statistics at all is an error unless the caller says ``normalize=False``
 (``--no-normalize``): the policy was trained on raw observations.
@@ -40,6 +45,8 @@ No statistics at all is an error unless the caller says ``normalize=False``
 
 from __future__ import annotations
 
+import hashlib
+import io
 import json
 import os
 import pickle
@@ -55,20 +62,28 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import VecNormalize
 
 import rfc_gym
-from rfc_gym.sb3.checkpoint import SNAPSHOT_MANIFEST, CheckpointError, check_model_zip, find_checkpoint, read_checkpoint
-from rfc_gym.mocap.data import sha256_file
+from rfc_gym.sb3.checkpoint import (
+    MANIFEST_NAME,
+    SNAPSHOT_MANIFEST,
+    CheckpointError,
+    check_model_zip,
+    find_checkpoint,
+    parse_manifest,
+    read_checkpoint,
+)
 
 __all__ = [
     "PairingError", "LoadedPolicy", "load_policy", "load_vec_normalize", "model_num_timesteps",
-    "check_same_moment", "read_zoo_yaml", "SHIPPED_MANIFEST", "MAX_RESET_LAG",
+    "check_same_moment", "read_zoo_yaml", "SHIPPED_MANIFEST", "SHIPPED_FIELDS",
 ]
 
 #: The manifest of a shipped model folder (``models/NAME``; :mod:`rfc_gym.models`) and of a
 #: run's milestone snapshot (the same layout).
 SHIPPED_MANIFEST = SNAPSHOT_MANIFEST
-#: A pair saved together has count − num_timesteps ≤ this × num_envs (one reset per learn() call:
-#: a run resumed a few times; RL Zoo's final pair: 1).
-MAX_RESET_LAG = 8
+#: Fields (and JSON types) a shipped model's manifest must have (:func:`rfc_gym.models.package`).
+SHIPPED_FIELDS: dict[str, type | tuple[type, ...]] = {
+    "env_id": str, "clip": str, "env_kwargs": dict, "num_timesteps": int, "files": dict,
+}
 _ENV_IDS: tuple[str, ...] = tuple(rfc_gym.ENV_IDS) + tuple(rfc_gym.SYNTHESIS_ENV_IDS)
 #: Env kwargs of the training run that an evaluation does not reuse (it sets its own).
 _EVAL_OVERRIDDEN_KWARGS = ("clip", "start_frame", "render_mode")
@@ -111,42 +126,68 @@ class LoadedPolicy:
 
 def load_vec_normalize(path: str | os.PathLike) -> VecNormalize:
     """VecNormalize statistics from ``path`` (frozen: ``training`` and ``norm_reward`` off)."""
-    path = Path(path)
+    return _stats_from_bytes(_read(Path(path), "VecNormalize statistics"), Path(path))
+
+
+def _read(path: Path, what: str) -> bytes:
+    """The contents of ``path``, read once (every check and the loading use these bytes)."""
+    try:
+        return path.read_bytes()
+    except OSError as exc:
+        raise CheckpointError(f"cannot read {what} {path} ({exc.strerror or exc}).") from exc
+
+
+def _stats_from_bytes(data: bytes, path: Path) -> VecNormalize:
+    """Frozen VecNormalize statistics unpickled from ``data`` (read from ``path``), refused when
+    they are not VecNormalize statistics or hold non-finite means, variances or counts."""
     # VecNormalize.load() also wants a venv; only the statistics are needed to normalise.
     try:
-        with open(path, "rb") as fh:
-            stats = pickle.load(fh)
+        stats = pickle.loads(data)  # noqa: S301 - statistics files are pickles (the README says so)
     except Exception as exc:  # noqa: BLE001 - any unpickling failure means a damaged file
         raise CheckpointError(f"cannot read VecNormalize statistics {path} ({exc}); the file is damaged.") from exc
     if not isinstance(stats, VecNormalize):
         raise CheckpointError(f"{path} holds a {type(stats).__name__}, not VecNormalize statistics.")
+    rms = [stats.ret_rms] + (list(stats.obs_rms.values()) if isinstance(stats.obs_rms, dict) else [stats.obs_rms])
+    if not all(np.isfinite(r.mean).all() and np.isfinite(r.var).all() and np.isfinite(r.count) for r in rms):
+        raise PairingError(
+            f"VecNormalize statistics {path} hold non-finite means, variances or counts (NaN or inf): the file is "
+            "damaged or training diverged; use the statistics of another checkpoint."
+        )
     stats.training = False
     stats.norm_reward = False
     return stats
 
 
+def _zip_num_timesteps(data: bytes, path: Path) -> int:
+    """``num_timesteps`` in the SB3 model zip ``data`` (read from ``path``; its ``data`` JSON, no torch)."""
+    check_model_zip(path, data)
+    with zipfile.ZipFile(io.BytesIO(data)) as zf:
+        try:
+            steps = json.loads(zf.read("data")).get("num_timesteps", 0)
+        except (ValueError, AttributeError) as exc:
+            raise CheckpointError(f"model file {path} has an unreadable 'data' entry ({exc}); retrain or reinstall.") from exc
+    if isinstance(steps, bool) or not isinstance(steps, int):
+        raise CheckpointError(f"model file {path} records num_timesteps {steps!r}, not a step count; it is damaged.")
+    return steps
+
+
 def model_num_timesteps(path: str | os.PathLike) -> int:
     """``num_timesteps`` stored in an SB3 model zip (read from its ``data`` JSON, no torch)."""
-    check_model_zip(Path(path))
-    with zipfile.ZipFile(path) as zf:
-        data = json.loads(zf.read("data"))
-    return int(data.get("num_timesteps", 0))
+    return _zip_num_timesteps(_read(Path(path), "model"), Path(path))
 
 
-def check_same_moment(model_path: Path, stats_path: Path, stats: VecNormalize, hint: str = "") -> None:
-    """Raise :class:`PairingError` unless ``stats`` were saved with the model (module docstring)."""
-    steps = model_num_timesteps(model_path)
-    count = float(stats.obs_rms.count)
-    n = max(int(getattr(stats, "num_envs", 1)), 1)
-    lag = count - steps
-    if 0 < lag <= MAX_RESET_LAG * n + 1:
+def check_same_moment(model_path: Path, steps: int, stats_path: Path, stats: VecNormalize, hint: str = "") -> None:
+    """Raise :class:`PairingError` unless ``stats`` counted exactly the model's ``steps`` env steps
+    (module docstring: one ``ret_rms`` update per env step while training)."""
+    seen = round(float(stats.ret_rms.count))
+    if seen == steps:
         return
-    when = "older than" if lag <= 0 else "newer than"
+    n = max(int(getattr(stats, "num_envs", 1)), 1)
+    when = "older than" if seen < steps else "newer than"
     raise PairingError(
-        f"{stats_path} and {model_path} are not from the same moment of training: the statistics have "
-        f"seen {count:.0f} observations, the model {steps} steps ({num_envs_text(n)}), so the statistics are "
-        f"{when} the model. {hint}Pass the statistics saved with this model (--vec-normalize FILE), or "
-        "evaluate the model they belong to."
+        f"{stats_path} and {model_path} are not from the same moment of training: the statistics have counted "
+        f"{seen} env steps, the model {steps} steps ({num_envs_text(n)}), so the statistics are {when} the model. "
+        f"{hint}Pass the statistics saved with this model (--vec-normalize FILE), or evaluate the model they belong to."
     )
 
 
@@ -154,8 +195,30 @@ def num_envs_text(n: int) -> str:
     return f"{n} env" + ("s" if n != 1 else "")
 
 
-def _verified(path: Path, entry: dict[str, str] | None, manifest_path: Path) -> bool:
-    return entry is not None and path.is_file() and sha256_file(path) == entry.get("sha256")
+def _policy(
+    model_path: Path, model_data: bytes, stats_path: Path | None, stats_data: bytes | None, env_id: str,
+    env_kwargs: dict[str, Any], clip: str | None, source: str, hint: str = "",
+) -> LoadedPolicy:
+    """A :class:`LoadedPolicy` from file contents already read: the zip checked, the statistics
+    checked to be of the model's moment, then the model built (from the same bytes)."""
+    steps = _zip_num_timesteps(model_data, model_path)
+    stats = None
+    if stats_data is not None and stats_path is not None:
+        stats = _stats_from_bytes(stats_data, stats_path)
+        check_same_moment(model_path, steps, stats_path, stats, hint)
+    try:
+        model = PPO.load(io.BytesIO(model_data), device="cpu")
+    except Exception as exc:  # noqa: BLE001 - torch / SB3 errors of a damaged zip, as one line
+        raise CheckpointError(f"cannot load model {model_path} ({type(exc).__name__}: {exc}); it is damaged.") from exc
+    return LoadedPolicy(model, env_id, stats, env_kwargs, clip, source, model_path, stats_path)
+
+
+def _verified_bytes(path: Path, entry: dict[str, str] | None) -> bytes | None:
+    """The contents of ``path`` if it exists and matches ``entry``'s SHA-256 (read once), else None."""
+    if entry is None or not path.is_file():
+        return None
+    data = _read(path, "file")
+    return data if hashlib.sha256(data).hexdigest() == entry.get("sha256") else None
 
 
 class _ZooLoader(yaml.SafeLoader):
@@ -201,83 +264,120 @@ def _default_clip() -> str:
 # ------------------------------------------------------------------------------ layouts
 
 
-def _from_manifest(folder: Path, manifest: dict[str, Any], model: Path, stats: Path | None, source: str,
-                   normalize: bool) -> LoadedPolicy:
-    stats_obj = load_vec_normalize(stats) if (stats is not None and normalize) else None
-    return LoadedPolicy(
-        PPO.load(model, device="cpu"), manifest["env_id"], stats_obj, _manifest_env_kwargs(manifest),
-        manifest.get("clip"), source, model, stats if normalize else None,
-    )
+def _from_manifest(manifest: dict[str, Any], model: Path, model_data: bytes, stats: Path | None,
+                   stats_data: bytes | None, source: str, normalize: bool) -> LoadedPolicy:
+    use = stats_data is not None and normalize
+    return _policy(model, model_data, stats if use else None, stats_data if use else None, manifest["env_id"],
+                   _manifest_env_kwargs(manifest), manifest.get("clip"), source)
 
 
 def _run_folder(path: Path, normalize: bool) -> LoadedPolicy:
-    ckpt = read_checkpoint(path)
-    if ckpt.vec_normalize_path is None and normalize:
-        normalize = False  # trained without normalisation: the manifest says so
-    return _from_manifest(path, ckpt.manifest, ckpt.model_path, ckpt.vec_normalize_path, str(path), normalize)
+    ckpt = read_checkpoint(path)  # each file read once and verified; these bytes are what loads
+    return _from_manifest(ckpt.manifest, ckpt.model_path, ckpt.model_bytes, ckpt.vec_normalize_path,
+                          ckpt.vec_normalize_bytes, str(path), normalize)
+
+
+def _check_env_id(manifest: dict[str, Any], manifest_path: Path) -> None:
+    if manifest["env_id"] not in _ENV_IDS:
+        raise CheckpointError(
+            f"{manifest_path} names env_id {manifest['env_id']!r}, which is not an rfc_gym env ({', '.join(_ENV_IDS)}); "
+            "the manifest was edited or damaged: reinstall the model."
+        )
+
+
+def _trained_normalized(manifest: dict[str, Any]) -> bool:
+    """Whether a shipped manifest's recipe normalised observations (its hyperparams' ``normalize``;
+    a manifest without the recipe: assumed, as every rfc_gym recipe does)."""
+    hyperparams = manifest.get("hyperparams")
+    return not isinstance(hyperparams, dict) or bool(hyperparams.get("normalize", True))
 
 
 def _shipped_folder(path: Path, normalize: bool) -> LoadedPolicy:
     manifest_path = path / SHIPPED_MANIFEST
-    try:
-        manifest = json.loads(manifest_path.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise CheckpointError(f"cannot read {manifest_path} ({exc}); the shipped model folder is damaged.") from exc
-    files = manifest.get("files", {})
-    model = path / files.get("model", {}).get("path", "model.zip")
-    if not _verified(model, files.get("model"), manifest_path):
+    fix = "reinstall the model (or package it again with rfc_gym.models.package)"
+    manifest = parse_manifest(_read(manifest_path, "manifest"), manifest_path, SHIPPED_FIELDS, fix)
+    _check_env_id(manifest, manifest_path)
+    files = manifest["files"]
+    model = path / files["model"]["path"]
+    model_data = _verified_bytes(model, files["model"])
+    if model_data is None:
         raise CheckpointError(f"{model} is missing or does not match the SHA-256 in {manifest_path}; reinstall the model.")
-    stats = None
+    stats = stats_data = None
     if "vec_normalize" in files:
         stats = path / files["vec_normalize"]["path"]
-        if not _verified(stats, files["vec_normalize"], manifest_path):
+        stats_data = _verified_bytes(stats, files["vec_normalize"])
+        if stats_data is None:
             raise PairingError(
                 f"{stats} is missing or does not match the SHA-256 in {manifest_path}, so it is not the statistics "
                 f"of {model}; reinstall the model."
             )
-    return _from_manifest(path, manifest, model, stats, str(path), normalize and stats is not None)
+    elif normalize and _trained_normalized(manifest):
+        raise PairingError(
+            f"{manifest_path} names no observation statistics (files.vec_normalize), but its recipe normalises "
+            "observations: the policy would act on raw ones. Reinstall the model, or pass --no-normalize "
+            "(normalize=False) if it was trained without VecNormalize."
+        )
+    return _from_manifest(manifest, model, model_data, stats, stats_data, str(path), normalize)
+
+
+def _root_pair(path: Path, run: Path, files: dict[str, Any], normalize: bool) -> tuple[bytes, Path, bytes | None]:
+    """(model bytes, statistics path, statistics bytes) of ``RUN/model.zip`` and its
+    ``RUN/vecnormalize.pkl``, each read once and checked against the manifest's hashes."""
+    manifest_path = run / MANIFEST_NAME
+    stats = run / "vecnormalize.pkl"
+    model_data = _verified_bytes(path, files.get("model_latest"))
+    if model_data is None:
+        raise PairingError(
+            f"{path} is not the model that {manifest_path} names as the latest (its SHA-256 differs): a checkpoint "
+            f"was interrupted, or is being written, while {path.name} and {stats.name} were being replaced, or a file "
+            f"was copied in. Evaluate the run folder {run} (its manifest names a verified pair)."
+        )
+    if "vec_normalize" not in files or not normalize:
+        return model_data, stats, None
+    stats_data = _verified_bytes(stats, files.get("vec_normalize_latest"))
+    if stats_data is None:
+        raise PairingError(
+            f"{stats} is not the statistics of {path} (missing, or its SHA-256 differs from {manifest_path}). "
+            f"Evaluate the run folder {run} instead."
+        )
+    return model_data, stats, stats_data
+
+
+def _numbered_pair(path: Path, run: Path, manifest: dict[str, Any], normalize: bool) -> tuple[bytes, Path, bytes | None]:
+    """(model bytes, statistics path, statistics bytes) of ``RUN/checkpoints/model_itK.zip`` and
+    ``vec_normalize_itK.pkl`` beside it (same K), each read once; their moment is checked later."""
+    if manifest.get("eval_env_kwargs"):
+        raise PairingError(
+            f"{run} changed {sorted(manifest['eval_env_kwargs'])} during training (a curriculum), and its "
+            f"manifest records the value only for the latest checkpoint, so {path.name} cannot be evaluated "
+            f"with the settings it was trained for. Evaluate the run folder {run}."
+        )
+    m = _CKPT_RE.match(path.name)
+    stats = path.parent / f"vec_normalize_it{m.group(1)}.pkl" if m else path.with_suffix(".pkl")
+    model_data = _read(path, "model")
+    if "vec_normalize" not in manifest.get("files", {}) or not normalize:
+        return model_data, stats, None
+    if not stats.is_file():
+        others = sorted(p.name for p in path.parent.glob("vec_normalize_it*.pkl"))
+        raise PairingError(
+            f"{path} needs its own observation statistics {stats}, which do not exist (found: "
+            f"{', '.join(others) or 'none'}; statistics of another iteration would normalise wrongly). "
+            f"Evaluate the run folder {run}, or a checkpoint whose statistics exist."
+        )
+    return model_data, stats, _read(stats, "VecNormalize statistics")
 
 
 def _file_in_run(path: Path, run: Path, normalize: bool) -> LoadedPolicy:
     """``RUN/model.zip`` or ``RUN/checkpoints/model_itK.zip``: statistics of the same checkpoint."""
-    ckpt_manifest = json.loads((run / "checkpoint.json").read_text())
-    files = ckpt_manifest.get("files", {})
-    has_stats = "vec_normalize" in files
+    manifest_path = run / MANIFEST_NAME
+    manifest = parse_manifest(_read(manifest_path, "manifest"), manifest_path, {"env_id": str, "files": dict},
+                              "evaluate another run")
     if path.parent == run:
-        stats = run / "vecnormalize.pkl"
-        if not _verified(path, files.get("model_latest"), run / "checkpoint.json"):
-            raise PairingError(
-                f"{path} is not the model that {run / 'checkpoint.json'} names as the latest (its SHA-256 differs): "
-                f"a checkpoint was interrupted while {path.name} and {stats.name} were being replaced, or a file was "
-                f"copied in. Evaluate the run folder {run} (its manifest names a verified pair)."
-            )
-        if has_stats and normalize and not _verified(stats, files.get("vec_normalize_latest"), run / "checkpoint.json"):
-            raise PairingError(
-                f"{stats} is not the statistics of {path} (missing, or its SHA-256 differs from "
-                f"{run / 'checkpoint.json'}). Evaluate the run folder {run} instead."
-            )
+        model_data, stats, stats_data = _root_pair(path, run, manifest["files"], normalize)
     else:
-        if ckpt_manifest.get("eval_env_kwargs"):
-            raise PairingError(
-                f"{run} changed {sorted(ckpt_manifest['eval_env_kwargs'])} during training (a curriculum), and its "
-                f"manifest records the value only for the latest checkpoint, so {path.name} cannot be evaluated "
-                f"with the settings it was trained for. Evaluate the run folder {run}."
-            )
-        m = _CKPT_RE.match(path.name)
-        stats = path.parent / f"vec_normalize_it{m.group(1)}.pkl" if m else path.with_suffix(".pkl")
-        if has_stats and normalize and not stats.is_file():
-            others = sorted(p.name for p in path.parent.glob("vec_normalize_it*.pkl"))
-            raise PairingError(
-                f"{path} needs its own observation statistics {stats}, which do not exist (found: "
-                f"{', '.join(others) or 'none'}; statistics of another iteration would normalise wrongly). "
-                f"Evaluate the run folder {run}, or a checkpoint whose statistics exist."
-            )
-    use = has_stats and normalize
-    return LoadedPolicy(
-        PPO.load(path, device="cpu"), ckpt_manifest["env_id"], load_vec_normalize(stats) if use else None,
-        _manifest_env_kwargs(ckpt_manifest), ckpt_manifest.get("clip"), str(path), path,
-        stats if use else None,
-    )
+        model_data, stats, stats_data = _numbered_pair(path, run, manifest, normalize)
+    return _policy(path, model_data, stats if stats_data is not None else None, stats_data, manifest["env_id"],
+                   _manifest_env_kwargs(manifest), manifest.get("clip"), str(path))
 
 
 def _zoo_env_folder(run: Path) -> Path | None:
@@ -319,15 +419,11 @@ def _zoo_file(path: Path, env_dir: Path, normalize: bool, vec_normalize: Path | 
             stats = final
             if not stats.is_file():
                 raise PairingError(f"{path}: the run was trained with normalisation but {stats} does not exist.")
-            check_same_moment(path, stats, load_vec_normalize(stats), hint=(
-                "RL Zoo saves ENV_ID/vecnormalize.pkl with each new best model and overwrites it at the end of "
-                "training. " if path.name == "best_model.zip" else ""))
-    stats_obj = load_vec_normalize(stats) if stats is not None else None
-    if stats_obj is not None and vec_normalize is not None:
-        check_same_moment(path, stats, stats_obj)
+    hint = ("RL Zoo saves ENV_ID/vecnormalize.pkl with each new best model and overwrites it at the end of "
+            "training. " if path.name == "best_model.zip" and vec_normalize is None else "")
+    stats_data = _read(stats, "VecNormalize statistics") if stats is not None else None
     clip = kwargs.get("clip") or _default_clip()
-    return LoadedPolicy(PPO.load(path, device="cpu"), env_id, stats_obj, _eval_kwargs(kwargs), clip, str(path),
-                        path, stats)
+    return _policy(path, _read(path, "model"), stats, stats_data, env_id, _eval_kwargs(kwargs), clip, str(path), hint)
 
 
 def _zoo_run(path: Path, env_dir: Path, normalize: bool, vec_normalize: Path | None) -> LoadedPolicy:
@@ -359,10 +455,8 @@ def _bare_file(path: Path, env_id: str | None, normalize: bool, vec_normalize: P
                 "(python: vec_normalize=...), or --no-normalize (normalize=False) if it was trained without."
             )
         stats_path = found[0]
-    stats = load_vec_normalize(stats_path) if stats_path is not None else None
-    if stats is not None:
-        check_same_moment(path, stats_path, stats)
-    return LoadedPolicy(PPO.load(path, device="cpu"), env_id, stats, {}, None, str(path), path, stats_path)
+    stats_data = _read(stats_path, "VecNormalize statistics") if stats_path is not None else None
+    return _policy(path, _read(path, "model"), stats_path, stats_data, env_id, {}, None, str(path))
 
 
 def load_policy(

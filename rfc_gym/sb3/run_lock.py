@@ -8,8 +8,12 @@ both running and overwriting each other's checkpoints.
 A lock held by a process that died (SIGKILL, a crash, a reboot) is *stale* and is recovered
 without any action: the kernel releases a ``flock`` when the holder's file descriptor closes,
 however the process ended, so the next run simply takes it and rewrites the holder's details.
-The lock file itself is never deleted (deleting it while another process is opening it would let
-two processes lock two different files); after a clean exit it is left empty.
+The lock file of a run is never deleted (deleting it while another process is opening it would
+let two processes lock two different files); after a clean exit it is left empty. The one
+exception is a folder the lock itself created and in which nothing else was written (a start
+refused after taking the lock): it is removed with its lock file while still held, so a refused
+start leaves no empty run folder behind, and a process that opened the old lock file meanwhile
+finds its folder gone instead of writing into it.
 
 ``flock`` is per open file, so two runs in one process also exclude each other. It works on
 local file systems; on NFS it depends on the server (Linux ≥ 2.6.12 emulates it with byte-range
@@ -59,6 +63,15 @@ def _describe(holder: dict | None) -> str:
     )
 
 
+def _remove_if_unused(run_dir: Path, lock_path: Path) -> None:
+    """Remove ``run_dir`` and its lock file if nothing else was written into it (call while holding
+    the lock)."""
+    with contextlib.suppress(OSError):
+        if [p.name for p in run_dir.iterdir()] == [lock_path.name]:
+            lock_path.unlink()
+            run_dir.rmdir()
+
+
 @contextlib.contextmanager
 def run_lock(run_dir: str | os.PathLike) -> Iterator[Path]:
     """Hold the exclusive lock of ``run_dir`` (created if missing) for the ``with`` block.
@@ -67,6 +80,7 @@ def run_lock(run_dir: str | os.PathLike) -> Iterator[Path]:
     :raises NotADirectoryError: ``run_dir`` (or a parent) is a file.
     """
     run_dir = Path(run_dir)
+    created = not run_dir.exists()
     run_dir.mkdir(parents=True, exist_ok=True)
     path = run_dir / LOCK_NAME
     fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
@@ -91,6 +105,8 @@ def run_lock(run_dir: str | os.PathLike) -> Iterator[Path]:
             yield path
         finally:
             os.ftruncate(fd, 0)  # still held here: nobody else can be reading a half-written holder
+            if created:
+                _remove_if_unused(run_dir, path)
             fcntl.flock(fd, fcntl.LOCK_UN)
     finally:
         os.close(fd)

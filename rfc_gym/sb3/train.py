@@ -39,6 +39,7 @@ from rfc_gym.sb3.callbacks import (
     IterationTimer,
     PeriodicCheckpointCallback,
     RFCTensorboardCallback,
+    SamplesProgressBar,
     TorchThreadsPerPhase,
     UnstableStepsWarning,
     resume_logger,
@@ -392,6 +393,7 @@ def _train_locked(cfg: TrainConfig, clock: RunClock) -> TrainResult:
         [cb for cb in (threads_cb, timer, evaluation, checkpoints) if cb is not None]
         + recipe
         + [tb, unstable]
+        + ([SamplesProgressBar()] if cfg.progress_bar else [])
         + list(cfg.extra_callbacks)
     )
     remaining = hp.n_timesteps - model.num_timesteps
@@ -402,7 +404,6 @@ def _train_locked(cfg: TrainConfig, clock: RunClock) -> TrainResult:
                 callback=callbacks,
                 reset_num_timesteps=ckpt is None,
                 tb_log_name=TB_LOG_NAME,
-                progress_bar=cfg.progress_bar,
             )
         final_iteration = model.num_timesteps // hp.samples_per_iteration
         if ckpt is None or final_iteration != ckpt.iteration:
