@@ -97,10 +97,14 @@ def make_env(policy: Any, clip: str | None = None, n_envs: int = 1, seed: int = 
 
 
 def load(name_or_path: str | os.PathLike, clip: str | None = None, n_envs: int = 1, seed: int = 0,
-         normalize: bool = True, **env_kwargs: Any):
+         normalize: bool = True, start_frame: int | str = 0, regularize: bool = False, **env_kwargs: Any):
     """(SB3 model, VecEnv) of a shipped model name or any run / model path (module docstring).
 
     :param clip: clip to act on (default: the one it was trained on).
+    :param start_frame: the reference frame every episode starts from: 0, as ``rfc-gym eval``
+        reports, or ``"random"`` (reference-state initialisation, as in training).
+    :param regularize: add the residual regulariser's reward to the env's (training's reward);
+        False, the default, gives the imitation reward alone, the return ``rfc-gym eval`` reports.
     :param env_kwargs: env constructor arguments on top of the training run's.
     :raises FileNotFoundError: unknown name; :class:`~rfc_gym.sb3.loading.PairingError`: the
         statistics are missing or from another moment.
@@ -108,7 +112,8 @@ def load(name_or_path: str | os.PathLike, clip: str | None = None, n_envs: int =
     from rfc_gym.sb3.loading import load_policy
 
     policy = load_policy(resolve(name_or_path), normalize=normalize)
-    env = make_env(policy, clip=clip, n_envs=n_envs, seed=seed, **env_kwargs)
+    env = make_env(policy, clip=clip, n_envs=n_envs, seed=seed, regularize=regularize,
+                   **{**env_kwargs, "start_frame": start_frame})
     for what in ("observation", "action"):
         # The innermost VecEnv's: VecNormalize keeps the spaces it was pickled with.
         want, got = getattr(policy.model, f"{what}_space").shape, getattr(env.unwrapped, f"{what}_space").shape

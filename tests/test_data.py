@@ -275,7 +275,7 @@ def test_data_list_table(monkeypatch, capsys):
     assert run_cli(monkeypatch, ["data", "list"]) == 0
     out = capsys.readouterr().out
     for name, cmu_id in CLIP_IDS.items():
-        line = next(l for l in out.splitlines() if f" {name} " in l)
+        line = next(row for row in out.splitlines() if f" {name} " in row)
         assert cmu_id in line and " yes " in line
     assert f"found in {SHARED}" in out
     assert re.search(r"cartwheel\s+90_02\s+120\s+66–150\s+85\s+2\.80\s+world", out)

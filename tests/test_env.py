@@ -11,6 +11,7 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import rfc_gym  # noqa: F401  (registers the ids)
+from rfc_gym.envs.humanoid_env import RFCHumanoidEnv
 
 CLIP = "cartwheel"
 IDS = ("RFCHumanoid-Implicit-v0", "RFCHumanoid-Explicit-v0", "RFCHumanoid-NoResidual-v0")
@@ -60,12 +61,10 @@ def test_spaces_and_attributes(env_id):
     # root height 1, root quat 4, hinges J, root lin/ang velocity 6, hinge velocities J, phase 1
     assert u.observation_space.shape == (1 + 4 + nj + 6 + nj + 1,)
     assert u.dt == pytest.approx(1.0 / 30.0)
-    expected_bodies = {"RFCHumanoid-Implicit-v0": ["root"], "RFCHumanoid-NoResidual-v0": []}
-    if env_id in expected_bodies:
-        assert u.residual_body_names == expected_bodies[env_id]
-    else:  # default: every body of the humanoid
-        names = [mujoco.mj_id2name(u.model, mujoco.mjtObj.mjOBJ_BODY, i) for i in range(1, u.model.nbody)]
-        assert u.residual_body_names == names
+    # RFC-Explicit by default: the root, the feet and the hands.
+    expected_bodies = {"RFCHumanoid-Implicit-v0": ["root"], "RFCHumanoid-NoResidual-v0": [],
+                       "RFCHumanoid-Explicit-v0": ["root", "lfoot", "rfoot", "lwrist", "rwrist"]}
+    assert u.residual_body_names == expected_bodies[env_id]
     assert u.residual_mode == {"RFCHumanoid-Implicit-v0": "implicit", "RFCHumanoid-Explicit-v0": "explicit",
                                "RFCHumanoid-NoResidual-v0": "none"}[env_id]
 
@@ -312,3 +311,26 @@ def test_zero_gain_does_not_hold_the_reference():
         if term:
             break
     assert min(poses) < 0.5
+
+
+def test_envs_pickle_and_deepcopy_like_gymnasium_s_mujoco_envs(cmu_env):
+    """The copy is rebuilt from the constructor's arguments (EzPickle): the same seed gives the
+    same first observation and the same step as the original."""
+    import copy
+    import pickle
+
+    env = gym.make("RFCHumanoid-Explicit-v0", clip="cartwheel").unwrapped
+    for twin in (pickle.loads(pickle.dumps(env)), copy.deepcopy(env)):
+        a, _ = env.reset(seed=5)
+        b, _ = twin.reset(seed=5)
+        np.testing.assert_array_equal(a, b)
+        action = np.full(env.action_space.shape, 0.01, dtype=np.float32)
+        np.testing.assert_array_equal(env.step(action)[0], twin.step(action)[0])
+        assert twin.action_space == env.action_space
+
+
+def test_a_misspelt_kwarg_names_the_nearest_valid_ones(cmu_env):
+    with pytest.raises(TypeError, match=r"no argument 'frame_skp'; did you mean frame_skip"):
+        gym.make("RFCHumanoid-Implicit-v0", clip="cartwheel", frame_skp=10)
+    with pytest.raises(TypeError, match=r"no argument 'qwerty'\. Its arguments"):
+        RFCHumanoidEnv(clip="cartwheel", qwerty=1)

@@ -39,7 +39,7 @@ from rfc_gym.sb3.eval_callback import (  # noqa: E402
     targets_met,
 )
 from rfc_gym.sb3.evaluate import evaluate  # noqa: E402
-from rfc_gym.sb3.train import TrainConfig, train  # noqa: E402
+from rfc_gym.sb3.train import train  # noqa: E402
 from conftest import tiny_train_config as tiny  # noqa: E402
 
 ENV_ID = "RFCHumanoid-Implicit-v0"

@@ -94,8 +94,9 @@ def test_a_wrong_capture_rate_is_caught(cmu_id, model):
 
 def _hold(clip_or_ref, frame: int, config: HumanoidConfig | None = None) -> tuple[float, int | None]:
     """Hold a reference frame: PD targets = that pose, zero velocity, zero residual. Returns the
-    largest |Δ root height| (m) over HOLD_STEPS steps and the first step it exceeded 5 cm."""
-    kw = {"config": config} if config is not None else {}
+    largest |Δ root height| (m) over HOLD_STEPS steps and the first step it exceeded 5 cm. The
+    servos damp at the paper's kd = 0.2 kp (the config's kd_ratio unless one is given)."""
+    kw = {"config": config} if config is not None else {"kd_ratio": 0.2}
     env = gym.make("RFCHumanoid-Implicit-v0", clip=clip_or_ref, target_mode="reference", **kw).unwrapped
     q0 = env.reference.qpos[frame].copy()
     env.reset(seed=0)
@@ -129,7 +130,8 @@ def test_the_old_feet_and_reference_cannot_stand():
     shifted vertically (no retargeting) — the humanoid falls within seconds."""
     from rfc_gym.config import DEFAULT_HUMANOID
 
-    old = HumanoidConfig(foot=None, passive_radius={**DEFAULT_HUMANOID.passive_radius, "ltoes": 0.03, "rtoes": 0.03})
+    old = HumanoidConfig(foot=None, passive_radius={**DEFAULT_HUMANOID.passive_radius, "ltoes": 0.03, "rtoes": 0.03},
+                         kd_ratio=0.2)
     worst, fell = _hold("cartwheel", 0, config=old)
     assert fell is not None and fell < 100, (worst, fell)
 
@@ -243,8 +245,13 @@ def _root_steering(env, kp=2000.0, kd=200.0, kp_rot=300.0, kd_rot=40.0) -> tuple
             return steps, truncated and not terminated, clipped
 
 
+#: The paper's servos (kd = 0.2 kp, targets at the next reference angle): with the recipe's
+#: feedforward targets the joints carry the reference alone, and ±100 N of steering suffices.
+PAPER_SERVOS = {"kd_ratio": 0.2, "feedforward": False}
+
+
 def test_a_root_wrench_in_range_completes_the_cartwheel():
-    env = gym.make("RFCHumanoid-Implicit-v0", clip="cartwheel").unwrapped
+    env = gym.make("RFCHumanoid-Implicit-v0", clip="cartwheel", **PAPER_SERVOS).unwrapped
     steps, completed, clipped = _root_steering(env)
     assert completed and steps == env.reference.num_frames - 1, steps
     assert clipped == 0
@@ -252,7 +259,8 @@ def test_a_root_wrench_in_range_completes_the_cartwheel():
 
 def test_the_old_residual_range_cannot():
     """The same controller clipped to the old ±100 N / 100 N·m range (Box bound 1) falls."""
-    env = gym.make("RFCHumanoid-Implicit-v0", clip="cartwheel", residual_bound=1.0).unwrapped
+    env = gym.make("RFCHumanoid-Implicit-v0", clip="cartwheel", residual_scale=100.0, residual_bound=1.0,
+                   **PAPER_SERVOS).unwrapped
     steps, completed, clipped = _root_steering(env)
     assert not completed and clipped > 0, (steps, clipped)
 

@@ -194,7 +194,7 @@ def test_feedforward_zero_action_follows_the_cartwheel_more_closely(cmu_env):
 def test_feedforward_kwarg_is_checked(cmu_env):
     with pytest.raises(ValueError, match="target_mode='reference'"):
         gym.make("RFCHumanoid-Implicit-v0", clip="cartwheel", feedforward=True, target_mode="range")
-    with pytest.raises(ValueError, match="feedforward must be True or False"):
+    with pytest.raises(ValueError, match="feedforward must be True, False or None"):
         gym.make("RFCHumanoid-Implicit-v0", clip="cartwheel", feedforward="yes")
 
 

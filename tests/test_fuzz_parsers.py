@@ -93,7 +93,7 @@ def base_texts() -> tuple[str, str]:
 
 def _content_lines(lines: list[str]) -> list[int]:
     """Indices of lines that are not blank and not comments."""
-    return [i for i, l in enumerate(lines) if l.strip() and not l.lstrip().startswith("#")]
+    return [i for i, text in enumerate(lines) if text.strip() and not text.lstrip().startswith("#")]
 
 
 def _mutate_number(rng: random.Random, text: str) -> tuple[str, str, int | None]:
@@ -157,7 +157,7 @@ def _truncate(rng: random.Random, text: str) -> tuple[str, str]:
 def _hierarchy(rng: random.Random, text: str) -> tuple[str, str]:
     """One edit of the ``:hierarchy`` block of an ASF."""
     lines = text.splitlines()
-    start = next(i for i, l in enumerate(lines) if l.strip() == ":hierarchy")
+    start = next(i for i, text in enumerate(lines) if text.strip() == ":hierarchy")
     begin = start + 1
     end = next(i for i in range(begin + 1, len(lines)) if lines[i].strip() == "end")
     rows = list(range(begin + 1, end))

@@ -362,3 +362,73 @@ def test_a_fetch_of_a_malformed_id_suggests_nothing_it_was_given(capsys) -> None
     assert "unknown clip '999_999'" in err and "did you mean" not in err
     assert main(["data", "fetch", "9_2"]) != 0
     assert "did you mean '09_02'" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------------------ the recipe (YAML) and train's sizes
+
+
+def _recipe(tmp_path: Path, **changes) -> Path:
+    """The project's Implicit entry with ``changes``, in a file of its own."""
+    import yaml
+
+    from rfc_gym.sb3.recipe import find_config
+
+    entry = {**yaml.safe_load(find_config().read_text())[IMPLICIT], **changes}
+    path = tmp_path / "ppo.yml"
+    path.write_text(yaml.safe_dump({IMPLICIT: entry}))
+    return path
+
+
+@pytest.mark.parametrize("changes, words", [
+    ({"policy_kwargs": "th.os.system('touch PWNED') or dict(value_lr_ratio=6.0)"}, r"not allowed.*never executed"),
+    ({"policy_kwargs": "dict(activation_fn=__import__('os').system)"}, r"not allowed"),
+    ({"policy_kwargs": "dict(net_arch=open('/etc/passwd'))"}, r"not allowed"),
+    ({"normalize": "eval('1')"}, r"not allowed"),
+    ({"gamma": 2.0}, r"gamma must be a number > 0 and <= 1"),
+    ({"clip_range": -0.2}, r"clip_range must be a number > 0 and <= 1"),
+    ({"batch_size": 0}, r"batch_size must be a number >= 2"),
+    ({"batch_size": 1}, r"batch_size must be a number >= 2"),
+    ({"n_epochs": 0}, r"n_epochs must be a number >= 1"),
+    ({"learning_rate": "lin_nan"}, r"learning_rate: 'lin_nan' is not a number"),
+    ({"n_steps": 100_000_000}, r"n_steps must be a number >= 1 and <= 1e\+06"),
+    ({"n_envs": 100_000}, r"n_envs must be a number >= 1 and <= 4096"),
+    ({"callback": ["rfc_gym.sb3.recipe.LinearSchedule"]}, r"not a stable_baselines3"),
+], ids=["code in policy_kwargs", "import in policy_kwargs", "open in policy_kwargs", "eval in normalize", "gamma 2",
+        "negative clip", "batch 0", "batch 1", "no epochs", "nan schedule", "n_steps 1e8", "n_envs 1e5", "not a callback"])
+def test_the_recipe_is_checked_before_anything_runs(tmp_path: Path, changes: dict, words: str, monkeypatch) -> None:
+    from rfc_gym.sb3.recipe import load_hyperparams
+
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(ValueError, match=words):
+        load_hyperparams(IMPLICIT, _recipe(tmp_path, **changes))
+    assert not (tmp_path / "PWNED").exists()
+
+
+def test_the_recipe_parses_what_the_shipped_file_uses() -> None:
+    from torch import nn
+
+    from rfc_gym.sb3.recipe import parse_expression
+
+    assert parse_expression("dict(value_lr_ratio=6.0, actor_max_grad_norm=40.0)", "x") == {
+        "value_lr_ratio": 6.0, "actor_max_grad_norm": 40.0}
+    assert parse_expression("dict(net_arch=dict(pi=[512, 256]), activation_fn=th.nn.ReLU)", "x") == {
+        "net_arch": {"pi": [512, 256]}, "activation_fn": nn.ReLU}
+    assert parse_expression("{'norm_obs': True, 'clip_obs': -1e3}", "x") == {"norm_obs": True, "clip_obs": -1000.0}
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--n-steps", "100000000"], r"n_steps must be a number >= 1 and <= 1e\+06"),
+    (["--n-envs", "100000"], r"n_envs must be a number >= 1 and <= 4096"),
+    (["--update-threads", "1000"], r"--update-threads: must be at most"),
+    (["--batch-size", "1"], r"batch_size must be a number >= 2"),
+], ids=["n_steps 1e8", "n_envs 1e5", "1000 threads", "batch 1"])
+def test_train_refuses_sizes_out_of_bounds_at_once(tmp_path: Path, args: list[str], words: str, capsys) -> None:
+    import re
+    import time
+
+    start = time.perf_counter()
+    code = main(["train", "--env", IMPLICIT, "--clip", "cartwheel", "--out", str(tmp_path / "run"), *args])
+    err = capsys.readouterr().err
+    assert code == 2 and re.search(words, err), err
+    assert time.perf_counter() - start < 30  # refused before any env is built, not after a search
+    assert not (tmp_path / "run").exists()

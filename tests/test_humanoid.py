@@ -50,7 +50,7 @@ def test_gains_limits_armature_timestep(humanoid08):
     np.testing.assert_allclose(m.dof_armature[:6], 0.0)
     np.testing.assert_allclose(m.dof_damping, 0.0)  # the PD actuators do all the damping
     kp = humanoid08.kp
-    np.testing.assert_allclose(humanoid08.kd, 0.2 * kp)
+    np.testing.assert_allclose(humanoid08.kd, 0.1 * kp)  # the original code's damping (the paper says 0.2)
     assert kp.min() >= 200 and kp.max() <= 1000  # paper: kp in 200-1000
     lim = humanoid08.torque_limit
     assert lim.min() >= 50 and lim.max() <= 200

@@ -19,10 +19,9 @@ import pytest
 import rfc_gym  # noqa: F401  (registers the ids)
 
 CLIP = "cartwheel"
-# Residual action → N (N·m): the paper's scale, the env's default. The wrench part of the action
-# Box is ±10, so that the residual can hold the body's weight (issue 11).
+# Residual action → N (N·m): the paper's scale, given explicitly (the env's default is ×1000 in a
+# ±1 Box); the checks below hold for any scale.
 SCALE = 100.0
-BOUND = 10.0
 # A standing frame (every clip starts standing) and one mid-clip frame, for a non-trivial pose.
 FRAMES = (0, 60)
 
@@ -36,7 +35,8 @@ def _free_floating(env_id: str, gain_multiplier: float = 0.0, **kwargs):
     """An env whose humanoid feels no gravity, no contacts and (by default) no joint torques
     (kp = kd = 0). Joint torques are internal forces: they change neither the CoM's motion nor
     the angular momentum about it, so the checks below hold with any gains."""
-    env = gym.make(env_id, clip=CLIP, gain_multiplier=gain_multiplier, start_frame=0, **kwargs).unwrapped
+    env = gym.make(env_id, clip=CLIP, gain_multiplier=gain_multiplier, start_frame=0, residual_scale=SCALE,
+                   **kwargs).unwrapped
     env.model.opt.gravity[:] = 0.0
     env.model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
     return env
@@ -173,12 +173,15 @@ def test_implicit_torque_is_in_the_heading_frame():
 @pytest.mark.parametrize("frame", FRAMES)
 def test_explicit_wrench_is_jacobian_transpose(frame):
     bodies = ["root", "lradius"]
-    env = gym.make("RFCHumanoid-Explicit-v0", clip=CLIP, gain_multiplier=0.0, residual_bodies=bodies, start_frame=frame).unwrapped
+    env = gym.make("RFCHumanoid-Explicit-v0", clip=CLIP, gain_multiplier=0.0, residual_bodies=bodies, start_frame=frame,
+                   residual_scale=SCALE).unwrapped
     env.reset(seed=0)
     m, d = env.model, env.data
     nj = env.num_joint_actions
     rng = np.random.default_rng(frame)
-    residual = rng.uniform(-0.9, 0.9, size=(len(bodies), 9))
+    # Within each body's bounds (the forearm's wrench and contact point are bounded tighter).
+    high = env.action_space.high[nj:].reshape(len(bodies), 9)
+    residual = rng.uniform(-0.9, 0.9, size=(len(bodies), 9)) * high
     action = np.concatenate([np.zeros(nj), residual.ravel()])
     env.step(action)
     mujoco.mj_forward(m, d)
@@ -205,10 +208,12 @@ def test_explicit_wrench_is_jacobian_transpose(frame):
 def test_explicit_info_reports_world_wrench():
     """``info`` gives the world-frame wrench R_j·ξ_j·SCALE of each residual body."""
     bodies = ["root", "lradius"]
-    env = gym.make("RFCHumanoid-Explicit-v0", clip=CLIP, residual_bodies=bodies, start_frame=0).unwrapped
+    env = gym.make("RFCHumanoid-Explicit-v0", clip=CLIP, residual_bodies=bodies, start_frame=0,
+                   residual_scale=SCALE).unwrapped
     env.reset(seed=0)
+    high = env.action_space.high[env.num_joint_actions:].reshape(len(bodies), 9)
     residual = np.array([[0.1, 0.0, 0.0, 0.5, -0.2, 0.3, 0.0, 0.4, -0.1],
-                         [0.0, 0.05, 0.0, -0.3, 0.6, 0.1, 0.2, 0.0, 0.3]])
+                         [0.0, 0.05, 0.0, -0.3, 0.6, 0.1, 0.2, 0.0, 0.3]]) * high
     action = np.concatenate([np.zeros(env.num_joint_actions), residual.ravel()])
     _, _, _, _, info = env.step(action)
     d, m = env.data, env.model

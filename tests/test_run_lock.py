@@ -13,7 +13,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -30,7 +29,7 @@ from stable_baselines3.common.callbacks import BaseCallback  # noqa: E402
 import rfc_gym.cli  # noqa: E402
 from rfc_gym.sb3.checkpoint import MANIFEST_NAME, CheckpointError  # noqa: E402
 from rfc_gym.sb3.run_lock import LOCK_NAME, RunLockedError, lock_holder, run_lock  # noqa: E402
-from rfc_gym.sb3.train import TrainConfig, train  # noqa: E402
+from rfc_gym.sb3.train import train  # noqa: E402
 from conftest import copy_run, tiny_train_config as tiny  # noqa: E402
 
 ENV_ID = "RFCHumanoid-Implicit-v0"

@@ -25,7 +25,7 @@ from stable_baselines3.common.callbacks import BaseCallback  # noqa: E402
 from stable_baselines3.common.vec_env import DummyVecEnv  # noqa: E402
 
 from rfc_gym.sb3.checkpoint import MANIFEST_NAME, CheckpointError, check_model_zip, read_checkpoint  # noqa: E402
-from rfc_gym.sb3.train import TrainConfig, train  # noqa: E402
+from rfc_gym.sb3.train import train  # noqa: E402
 from rfc_gym.sb3.recipe import find_config  # noqa: E402
 from conftest import copy_run, tiny_train_config as tiny  # noqa: E402
 
@@ -109,10 +109,10 @@ def test_first_run_manifest_and_normalisation(one_iteration_run: Path):
     model = PPO.load(ckpt.model_path, device="cpu")
     assert type(model.policy).__name__ == "RFCPolicy"
     assert model.policy.value_lr_ratio == pytest.approx(6.0)
-    # The fixed std 0.1 everywhere; the default recipe's x1000 residual unit (100 N of noise) reached
-    # the env and the manifest.
+    # The fixed std 0.1 everywhere (100 N of residual noise at the registered x1000 unit, before any
+    # completion); the manifest holds the kwargs the run gave, which here is the clip alone.
     assert model.policy.log_std.exp().detach().numpy() == pytest.approx(0.1)
-    assert m["env_kwargs"] == {"residual_scale": 1000, "residual_bound": 1, "kd_ratio": 0.1, "feedforward": True, "clip": CLIP}
+    assert m["env_kwargs"] == {"clip": CLIP}
     assert model.action_space.high[-6:] == pytest.approx(1.0)
     assert model.num_timesteps == PER_ITER
 
@@ -239,8 +239,8 @@ def test_vec_regularizer_reward_by_hand(cmu_env):
     import rfc_gym  # noqa: F401 - registers the ids
     from rfc_gym.sb3.vec_regularizer import VecResidualRegularizer
 
-    def make():
-        return gym.make(ENV_ID, clip=CLIP, start_frame=0)
+    def make():  # the paper's x100 unit, in a +-10 Box
+        return gym.make(ENV_ID, clip=CLIP, start_frame=0, residual_scale=100.0, residual_bound=10.0)
 
     plain, wrapped = DummyVecEnv([make, make]), VecResidualRegularizer(DummyVecEnv([make, make]))
     plain.reset(), wrapped.reset()
@@ -404,7 +404,7 @@ def test_subproc_residual_layout_without_pickling_the_simulation(cmu_env):
         layout = residual_action_layout(venv, {"clip": CLIP, "residual_scale": 50.0})
         # Implicit: one residual body (the root), 52 hinge actions before the 6 residual ones.
         assert (layout.mode, layout.num_joint_actions, layout.num_bodies, layout.scale) == ("implicit", NH, 1, 50.0)
-        assert residual_action_layout(venv).scale == 100.0  # the env's default (paper: 100)
+        assert residual_action_layout(venv).scale == 1000.0  # the env's default (the paper: 100)
     finally:
         venv.close()
 

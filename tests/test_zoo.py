@@ -64,7 +64,7 @@ def test_rfc_gym_train_reads_the_same_file():
         "rfc_gym.sb3.callbacks.RFCTensorboardCallback", "rfc_gym.sb3.eval_callback.ImitationEvalCallback"]
     with pytest.raises(ValueError, match="only sizes"):
         load_hyperparams("RFCHumanoid-Explicit-v0", overrides={"gamma": 1})
-    with pytest.raises(ValueError, match="no entry"):
+    with pytest.raises(ValueError, match="unknown env id 'Humanoid-v5'"):
         load_hyperparams("Humanoid-v5")
 
 
@@ -86,8 +86,14 @@ def _zoo_train(tmp_path: Path, config: Path, env_kwargs: list[str]) -> Path:
 def test_rl_zoo_cli_trains_with_our_yaml(tmp_path: Path, cmu_env):
     pytest.importorskip("rl_zoo3")
     env_id = "RFCHumanoid-Implicit-v0"
-    # The registered defaults are the recipe's, so the clip is all RL Zoo needs.
-    run = _zoo_train(tmp_path, CONFIG, ["clip:'cartwheel'"])
+    # The registered defaults are the recipe's, so the clip is all RL Zoo needs. (The project's entry,
+    # with the evaluation's records sent to a folder of the test's: SB3's own is a temporary one.)
+    table = yaml.safe_load(CONFIG.read_text())
+    entry = table[env_id]
+    entry["callback"][0]["rfc_gym.sb3.eval_callback.ImitationEvalCallback"]["log_dir"] = str(tmp_path / "evals")
+    config = tmp_path / "ppo.yml"
+    config.write_text(yaml.safe_dump({env_id: entry}))
+    run = _zoo_train(tmp_path, config, ["clip:'cartwheel'"])
     model_path = run / f"{env_id}.zip"
     assert model_path.is_file()
 
@@ -106,12 +112,14 @@ def test_rl_zoo_cli_trains_with_our_yaml(tmp_path: Path, cmu_env):
     assert stats.norm_obs and not stats.norm_reward
     saved = yaml.load((run / env_id / "config.yml").read_text(), Loader=yaml.UnsafeLoader)
     assert dict(saved)["env_wrapper"] == REGULARIZER
-    assert dict(saved)["env_kwargs"] == {"clip": "cartwheel"}
+    assert "env_kwargs" not in dict(saved)  # the entry gives none: the registered defaults
     # RL Zoo built the entry's evaluation with the budget as its child: one record per iteration,
-    # each with the budget's state (all zero: 256 samples never complete the clip).
-    records = [json.loads(line) for line in (tmp_path / "evaluations.jsonl").read_text().splitlines()]
+    # each with the budget's state, which leaves level 0 at the run's first completion.
+    records = [json.loads(line) for line in (tmp_path / "evals" / "evaluations.jsonl").read_text().splitlines()]
     assert [r["samples"] for r in records] == [0, 128, 256]
-    assert all(r["residual_budget"]["weight_force"] == 0 and not r["targets_met"]["completes"] for r in records)
+    for k, r in enumerate(records):
+        completed = any(q["targets_met"]["completes"] for q in records[:k + 1])
+        assert (r["residual_budget"]["best_level"] >= 1) == completed
 
 
 def test_synthesis_ids_fall_back_to_the_entry_of_their_rfc_id(tmp_path: Path):

@@ -13,7 +13,6 @@ status 2) rather than as a traceback after minutes of work.
 from __future__ import annotations
 
 import argparse
-import difflib
 import inspect
 import os
 from collections.abc import Callable, Iterable
@@ -133,10 +132,12 @@ def check_env_kwargs(env_id: str, kwargs: Iterable[str], flag: str = "--env-kwar
     :raises ValueError: e.g. ``--env-kwarg init_nosie: RFCHumanoid-Implicit-v0 has no such
         argument; did you mean init_noise? Valid: ...``.
     """
+    from rfc_gym.envs.humanoid_env import nearest_names  # noqa: PLC0415 - MuJoCo only when checking
+
     valid = env_kwarg_names(env_id)
     for name in kwargs:
         if name not in valid:
-            close = difflib.get_close_matches(name, sorted(valid), n=3, cutoff=0.5)
+            close = nearest_names(name, valid)
             hint = f"; did you mean {' or '.join(close)}?" if close else "."
             raise ValueError(
                 f"{flag} {name}: {env_id} has no such argument{hint} Valid names: {', '.join(sorted(valid))}"

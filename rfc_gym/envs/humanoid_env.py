@@ -64,7 +64,7 @@ feedforward               None             "reference" mode: the zero action's t
                                            servos give the reference's inverse-dynamics joint
                                            torques instead of dragging behind it
                                            (rfc_gym.envs.control.feedforward_targets); None: on
-                                           in "reference" mode, off otherwise
+                                           in "reference" mode with non-zero gains, else off
 config                    DEFAULT_HUMANOID the humanoid's physical table (rfc_gym.config)
 render_mode               None             "rgb_array" (frames with the reference ghost, residual
                                            and contact arrows, caption) or "human" (MuJoCo's
@@ -102,12 +102,16 @@ is refused too (:func:`check_reference`; also by ``set_reference``).
 from __future__ import annotations
 
 import dataclasses
+import difflib
+import inspect
 import math
+from collections.abc import Iterable
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium.error import ResetNeeded
+from gymnasium.utils import EzPickle
 
 from rfc_gym.config import DEFAULT_HUMANOID, REWARDS, HumanoidConfig, RewardSpec
 from rfc_gym.envs.control import feedforward_targets
@@ -256,10 +260,30 @@ def initial_state(
     return index, qpos, qvel
 
 
-class RFCHumanoidEnv(gym.Env):
-    """Residual Force Control humanoid imitating one reference clip. See the module docstring."""
+def nearest_names(name: str, valid: Iterable[str]) -> list[str]:
+    """Up to three of ``valid`` spelt like ``name`` (``frame_skp`` → ``frame_skip``)."""
+    return difflib.get_close_matches(name, sorted(valid), n=3, cutoff=0.5)
+
+
+class RFCHumanoidEnv(gym.Env, EzPickle):
+    """Residual Force Control humanoid imitating one reference clip. See the module docstring.
+
+    Pickling and ``copy.deepcopy`` rebuild the env from its constructor's arguments (Gymnasium's
+    ``EzPickle``, as its MuJoCo envs do: MuJoCo's model objects do not pickle).
+    """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 30}
+
+    def __new__(cls, *args: Any, **kwargs: Any) -> RFCHumanoidEnv:
+        # Python's own refusal of a misspelt kwarg names no valid one; this one does.
+        valid = inspect.signature(cls.__init__).parameters
+        for name in kwargs:
+            if name not in valid:
+                close = nearest_names(name, set(valid) - {"self"})
+                hint = f"; did you mean {' or '.join(close)}?" if close else "."
+                raise TypeError(f"{cls.__name__} has no argument {name!r}{hint} Its arguments are listed in "
+                                "rfc_gym/envs/humanoid_env.py (docs/env_kwargs.md).")
+        return super().__new__(cls)
 
     def __init__(
         self,
@@ -295,12 +319,13 @@ class RFCHumanoidEnv(gym.Env):
         anchor_root: bool = False,
         feedforward: bool | None = None,
     ):
+        EzPickle.__init__(self, **{k: v for k, v in locals().items() if k not in ("self", "__class__")})
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         if not isinstance(anchor_root, (bool, np.bool_)):
             raise ValueError(f"anchor_root must be True or False, got {anchor_root!r}")
-        if feedforward is None:
-            feedforward = target_mode == "reference"
+        if feedforward is None:  # zero gains have no servo to give the torques through
+            feedforward = target_mode == "reference" and gain_multiplier != 0
         if not isinstance(feedforward, (bool, np.bool_)):
             raise ValueError(f"feedforward must be True, False or None, got {feedforward!r}")
         if feedforward and target_mode != "reference":
@@ -581,16 +606,6 @@ class RFCHumanoidEnv(gym.Env):
             self._renderer.close()
             self._renderer = None
         super().close()
-
-    def set_residual_scale(self, scale: float) -> None:
-        """Set ``residual_scale`` (N or N·m per action unit) from the next step on; the action
-        space stays as it is. For a curriculum that shrinks the residual's range during training
-        (:class:`rfc_gym.sb3.residual_scale_schedule.ResidualScaleSchedule`)."""
-        if self.residual_mode == "none":
-            name = self.spec.id if self.spec else "this env"
-            raise ValueError(f"{name} has no residual force; there is no residual_scale to set.")
-        self.residual_scale = check_number("residual_scale", scale, 0.0, unit="N or N·m per action unit")
-        self.sim.set_residual_scale(self.residual_scale)
 
     # ----------------------------------------------------------------- helpers
     def _check_action(self, action) -> np.ndarray:

@@ -32,7 +32,7 @@ if TYPE_CHECKING:
     import mujoco
 
 __all__ = [
-    "RENDER_MODES", "FORCE_SCALE", "TORQUE_SCALE", "RenderError", "has_display", "FrameRenderer",
+    "RENDER_MODES", "FORCE_SCALE", "TORQUE_SCALE", "CONTACT_FORCE_SCALE", "RenderError", "has_display", "FrameRenderer",
     "HumanViewer", "make_renderer",
 ]
 
@@ -44,8 +44,9 @@ TORQUE_SCALE = 1.0 / 100.0
 #: capsule connector between the same points spans them, the arrow half; tests/test_render.py
 #: checks drawn lengths against a projection), so arrows are given twice their vector.
 ARROW_DRAW_FACTOR = 2.0
-#: Contact force arrows (MuJoCo's own, mjVIS_CONTACTFORCE), m per N: rerun's contact scale.
-CONTACT_FORCE_SCALE = 1.0 / 500.0
+#: Contact force arrows (MuJoCo's own, mjVIS_CONTACTFORCE), m per N, also rerun's: a landing's
+#: ~700 N per contact point is 0.35 m, inside a frame that shows the body whole.
+CONTACT_FORCE_SCALE = 1.0 / 2000.0
 #: Shaft radius of the residual arrows, m.
 ARROW_WIDTH = 0.03
 #: Scene slots: two humanoids (~40 geoms each), contacts and arrows fit many times over.
@@ -156,7 +157,8 @@ def caption_lines(env: Any) -> list[str]:
 
 #: The legend: what each colour means.
 LEGEND = (("simulated", scene.SIM_RGBA), ("reference", scene.REF_SOLID_RGBA),
-          ("residual force", scene.RESIDUAL_FORCE_RGBA), ("residual torque", scene.RESIDUAL_TORQUE_RGBA))
+          ("residual force", scene.RESIDUAL_FORCE_RGBA), ("residual torque", scene.RESIDUAL_TORQUE_RGBA),
+          ("contact force", scene.CONTACT_NORMAL_RGBA), ("contact point", scene.CONTACT_POINT_RGBA))
 
 _FONT_CACHE: dict[int, Any] = {}
 

@@ -19,7 +19,7 @@ import copy
 import logging
 import math
 import warnings
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import mujoco
 import numpy as np
@@ -262,11 +262,6 @@ class HumanoidSim:
         """MuJoCo's texts of the warning kinds whose counter left 0 between ``before`` and ``after``."""
         info = self._warning_lastinfo
         return tuple(mujoco.mju_warningText(k, int(info[k])) for k, (a, b) in enumerate(zip(before, after)) if b and not a)
-
-    def set_residual_scale(self, scale: float) -> None:
-        """Use ``scale`` (N or N·m per action unit) for the wrenches of the next ``apply_action`` on
-        (a training curriculum on the residual's range; the caller checks the value)."""
-        self.options = replace(self.options, residual_scale=float(scale))
 
     # ------------------------------------------------------------------ step
     def apply_action(self, action: np.ndarray, ref_next_hinges: np.ndarray | None) -> None:

@@ -178,13 +178,6 @@ class RFCHumanoidVectorEnv(gym.vector.VectorEnv):
     def residual_scale(self) -> float:
         return self._proto.residual_scale
 
-    def set_residual_scale(self, scale: float) -> None:
-        """Every env's ``residual_scale`` (N or N·m per action unit) from the next step on, as
-        :meth:`RFCHumanoidEnv.set_residual_scale` (the same checks)."""
-        self._proto.set_residual_scale(scale)  # checks it; sets sims[0] (the prototype's own)
-        for sim in self.sims[1:]:
-            sim.set_residual_scale(self._proto.residual_scale)
-
     @property
     def residual_bound(self) -> float:
         return self._proto.residual_bound

@@ -469,7 +469,7 @@ def _fill_bone(
             while j < len(toks):
                 pair_ln = toks[j][0]
                 if toks[j][1] != "(" or j + 3 >= len(toks) or toks[j + 3][1] != ")":
-                    text = " ".join(t for l, t in toks if l == pair_ln)
+                    text = " ".join(t for ln, t in toks if ln == pair_ln)
                     raise lines.error(pair_ln, f"malformed limits {text!r}; expected '(lo hi)' per dof")
                 lim = []
                 for tln, t in toks[j + 1 : j + 3]:

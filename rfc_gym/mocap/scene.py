@@ -145,8 +145,8 @@ def add_visual_scene(spec: mujoco.MjSpec, ground: str = "ground", root_body: str
 
     spec.visual.global_.offwidth, spec.visual.global_.offheight = OFFSCREEN_SIZE
     spec.visual.quality.shadowsize = 2048  # llvmpipe: 4096 cost ~20 % more per frame
-    # Contact force arrows (mjVIS_CONTACTFORCE): length = force × map.force / meanmass; ~1 m per
-    # 500 N for this humanoid (meanmass ≈ 2.8 kg); the renderers set it exactly from meanmass.
+    # Contact force arrows (mjVIS_CONTACTFORCE): length = force × map.force / meanmass; the
+    # renderers set it from meanmass (rfc_gym.envs.rendering.CONTACT_FORCE_SCALE).
     spec.visual.map.force = 0.005
     spec.visual.scale.forcewidth = 0.03
     spec.visual.scale.contactwidth = 0.06

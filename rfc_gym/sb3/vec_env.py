@@ -145,13 +145,8 @@ class RFCSB3VecEnv(VecEnv):
             self._ep_return[idx] = 0.0
             self._ep_length[idx] = 0
             return [(obs[i], {"frame": int(info["frame"][i])}) for i in idx]
-        if method_name == "set_residual_scale":
-            if len(idx) != self.num_envs:
-                raise ValueError("residual_scale is shared by all sub-envs; set it for all of them (indices=None)")
-            self.venv.set_residual_scale(*method_args, **method_kwargs)
-            return [None] * len(idx)
         raise AttributeError(
-            "env_method supports 'get_wrapper_attr', 'reset' and 'set_residual_scale' on RFC vector envs, "
+            "env_method supports 'get_wrapper_attr' and 'reset' on RFC vector envs, "
             f"not {method_name!r}"
         )
 

@@ -69,7 +69,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from rfc_gym.envs.rendering import FORCE_SCALE, TORQUE_SCALE
+from rfc_gym.envs.rendering import CONTACT_FORCE_SCALE, FORCE_SCALE, TORQUE_SCALE
 from rfc_gym.math3d import quat_mul, quat_rotate, wxyz_to_xyzw
 from rfc_gym.mocap import scene
 
@@ -110,8 +110,7 @@ JOINT_TORQUE_SCALARS = "torque"
 # (rfc_gym.envs.rendering) draw the residual arrows at the same scales.
 DEFAULT_FORCE_SCALE = FORCE_SCALE  # m per N
 DEFAULT_TORQUE_SCALE = TORQUE_SCALE  # m per N·m
-# Contact forces per contact point are a fraction of body weight; a longer scale keeps them visible.
-DEFAULT_CONTACT_FORCE_SCALE = 1.0 / 500.0  # m per N
+DEFAULT_CONTACT_FORCE_SCALE = CONTACT_FORCE_SCALE  # m per N
 
 # The one colour scheme (rfc_gym.mocap.scene): the simulated humanoid in the model's orange, the
 # reference as a translucent blue ghost (solid-ish blue when drawn alone), as in the videos.
