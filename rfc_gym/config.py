@@ -80,7 +80,7 @@ class FootSpec:
     """The foot's collision shape: one box ("sole") from heel to toe tip, flat in the rest pose.
 
     A capsule foot has no heel and rolls; the shank's capsule reached below it, so the humanoid
-    stood on the end of its shin (issue 11). The box is axis-aligned in the foot body's frame,
+    stood on the end of its shin. The box is axis-aligned in the foot body's frame,
     which is the world frame in the rest pose (a standing pose: the sole is then level). Lengths
     in metres, measured from the ankle (the foot body's origin) along the rest-pose forward (+x),
     lateral (±y, centred on the foot bone) and up (+z) axes. The original RFC's box foot reached

@@ -20,7 +20,7 @@ import pytest
 
 # Headless test runs render through MuJoCo's EGL backend (Mesa's libEGL) unless told otherwise;
 # MUJOCO_GL must be set before MuJoCo is first imported. Render tests skip, saying why, where no
-# backend works (tests/test_render.py: gl_problem).
+# backend works (tests/envs/test_render.py.py: gl_problem).
 if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) and "MUJOCO_GL" not in os.environ:
     import ctypes.util
 
@@ -37,7 +37,7 @@ CLIP_IDS = {
 }
 
 #: Capture rate (fps) and the original RFC segment (first, last 30 Hz frames, both inclusive) of
-#: each clip, written out from issue 11 (the original release's data conversion).
+#: each clip, written out from the original release's data conversion.
 SEGMENTS = {
     "ballet1": (120, 0, 175), "ballet2": (120, 0, 297), "ballet3": (120, 68, 249),
     "backflip": (60, 0, 100), "cartwheel": (120, 66, 150), "jump_kick": (120, 20, 128),

@@ -38,15 +38,15 @@ HISTORY = re.compile("|".join(f"(?:{p})" for p in _PARTS), re.IGNORECASE | re.MU
 #: File groups scanned for history words, as globs relative to the repository root.
 GROUPS: dict[str, tuple[str, ...]] = {
     "docs": ("README.md", "BENCHMARKS.md", "docs/*.md", "LICENSE"),
-    "package": ("rfc_gym/**/*.py",),
+    "package": ("rfc_gym/**/*.py", "setup.cfg", "pyproject.toml"),
     "zoo_configs": ("zoo_configs/*.yml",),
-    "tests": ("tests/*.py",),
+    "tests": ("tests/**/*.py",),
     "benchmarks": ("benchmarks/*.py", "benchmarks/*.yml"),
     "examples": ("examples/*.py",),
     "manifests": ("models/*/manifest.json",),
 }
 #: Groups still being cleaned; remove a name here once its files pass.
-PENDING = {"package", "zoo_configs", "tests", "benchmarks", "examples", "manifests"}
+PENDING: set[str] = set()
 
 
 def group_files(group: str) -> list[Path]:

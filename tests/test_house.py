@@ -115,6 +115,7 @@ def test_readme_states_the_paper_budget() -> None:
     assert "docs/frame.png" in text and (REPO / "docs" / "frame.png").is_file()
 
 
+@pytest.mark.slow
 def test_example_uses_public_api_and_writes_a_run_eval_accepts(tmp_path: Path, cmu_env) -> None:
     import subprocess
     import sys

@@ -11,6 +11,7 @@ import pytest
 REPO = Path(__file__).resolve().parent.parent
 
 
+@pytest.mark.slow
 def test_ruff_finds_nothing():
     ruff = shutil.which("ruff")
     if ruff is None:

@@ -59,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("rfc-gym: interrupted", file=sys.stderr)
         return 130
-    except Exception as exc:  # noqa: BLE001 - every error becomes a message (issue 14)
+    except Exception as exc:  # noqa: BLE001 - every error becomes a one-line message
         if os.environ.get(TRACEBACK_ENV, "").strip() not in ("", "0"):
             raise
         known = isinstance(exc, (OSError, ValueError, KeyError, RuntimeError, ImportError, ArithmeticError))

@@ -4,8 +4,8 @@ Action mapping (joint part, per hinge i, a_i ∈ [-1, 1]):
 
 * ``target_mode="reference"`` (default): u_i = q̂_i(t+1) + a_i · ``reference_target_scale`` (rad),
   a residual over the next reference frame. Not the paper's mapping, but the zero action then
-  tracks the clip, and it learned far faster (issue 12's probe: the 196-frame cartwheel completed
-  after 2 M samples, against 35 frames after 5 M with "range").
+  tracks the clip, and it learns far faster (measured on a 196-frame cartwheel: it completes
+  after 2 M samples, where "range" reaches 35 frames after 5 M).
 * ``target_mode="range"`` (the policy outputs absolute target angles): u_i = c_i + a_i · s_i with
   c_i the centre and s_i the half-width of the hinge's range (rad), so the action spans the
   joint's range (its zero action is a crouch).

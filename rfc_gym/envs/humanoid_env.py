@@ -56,7 +56,7 @@ controller                "native"         "native" (MuJoCo position servos, imp
                                            with the same implicit damping
 target_mode               "reference"      joint action → target: "reference" (next reference
                                            angle + action × reference_target_scale; measured to
-                                           learn far faster, issue 12), "range" (span each
+                                           learn far faster), "range" (span each
                                            joint's range: absolute targets) or "neutral" (the
                                            paper's: rest pose + action × reference_target_scale)
 reference_target_scale    0.5              rad per unit action ("reference", "neutral")

@@ -68,13 +68,3 @@ def write_observation(qpos: np.ndarray, qvel: np.ndarray, phase: float | None, f
     out[11 + nj : 11 + 2 * nj] = qvel[6:]
     if phase is not None:
         out[11 + 2 * nj] = phase
-
-
-def build_observation(qpos: np.ndarray, qvel: np.ndarray, phase: np.ndarray | None, frame: str = "heading") -> np.ndarray:
-    """Batched observation (B, obs_dim) float32 from qpos (B, nq), qvel (B, nv), phase (B,):
-    :func:`write_observation` row by row."""
-    b, nj = qpos.shape[0], qpos.shape[1] - 7
-    out = np.empty((b, 12 + 2 * nj if phase is not None else 11 + 2 * nj), dtype=np.float32)
-    for i in range(b):
-        write_observation(qpos[i], qvel[i], None if phase is None else float(phase[i]), frame, out[i])
-    return out

@@ -150,12 +150,6 @@ class ResidualState:
     point: np.ndarray  # (nb, 3) m
 
 
-def split_explicit(residual: np.ndarray, num_bodies: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Explicit residual action (…, 9·nb) → contact points, forces, torques (…, nb, 3) each."""
-    r = residual.reshape(residual.shape[:-1] + (num_bodies, EXPLICIT_PER_BODY))
-    return r[..., 0:3], r[..., 3:6], r[..., 6:9]
-
-
 def rotate_scalar(w: float, x: float, y: float, z: float, a: float, b: float, c: float) -> tuple[float, float, float]:
     """Rotate the vector (a, b, c) by the unit quaternion (w, x, y, z), on Python floats.
 

@@ -52,10 +52,6 @@ class AMCMotion:
     def num_frames(self) -> int:
         return len(self.frame_numbers)
 
-    @property
-    def bone_names(self) -> list[str]:
-        return list(self.values)
-
 
 def read_amc(path: str | os.PathLike, skeleton=None) -> AMCMotion:
     """Parse an AMC file.

@@ -17,8 +17,8 @@ is the captured one, only the path is the one this body's limbs give (the cartwh
 0.05 m and 0.02 m, and is 6 % shorter). Two supports that slide apart (a widening stance) cannot
 both be held by moving the root; their mean is.
 
-Measured (BENCHMARKS.md, tenth session): the then shipped policies already travel the anchored path
-more closely than the captured one, and training on it leaves the learnt residual as large.
+Measured (BENCHMARKS.md): trained policies travel the anchored path more closely than the
+captured one, and training on it leaves the learnt residual as large.
 
 World frame, Z-up, metres.
 """

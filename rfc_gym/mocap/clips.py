@@ -81,7 +81,7 @@ def _clip(name: str, cmu_id: str, reward_kind: RewardKind, fps: float, first: in
 #: The clips of the RFC paper. The acrobatics are scored with the world-frame DeepMimic reward
 #: (the paper's choice for them); the ballet clips with the heading-invariant EgoPose reward.
 #: Capture rates and segments are those of the original RFC release's data conversion, so our
-#: numbers compare with its results (issue 11).
+#: numbers compare with its results.
 CLIPS: dict[str, ClipInfo] = {
     c.name: c
     for c in (
@@ -236,11 +236,6 @@ class ClipSource:
     subject: str | None
     capture_fps: float = CMU_FPS
     frames: tuple[int, int | None] | None = None
-
-    @property
-    def in_registry(self) -> bool:
-        """Whether this is one of the named clips of :data:`CLIPS`."""
-        return self.name in CLIPS and CLIPS[self.name].cmu_id == self.cmu_id
 
     def segment_bounds(self, num_amc_frames: int) -> tuple[int, int, int]:
         """``(first, last, total)``: the segment's first and last 30 Hz frames (inclusive) in a file

@@ -60,7 +60,6 @@ __all__ = [
     "read_checkpoint",
     "check_manifest_fields",
     "find_checkpoint",
-    "load_vec_normalize",
     "remove_stale_temp_files",
     "REQUIRED_FIELDS",
 ]
@@ -376,22 +375,6 @@ def check_manifest_fields(manifest: dict[str, Any], expect: dict[str, Any], mani
 def _jsonable(value: Any) -> Any:
     """Normalise a value the way a JSON round trip does (tuples → lists)."""
     return json.loads(json.dumps(value, sort_keys=True, default=str))
-
-
-def load_vec_normalize(path: str | os.PathLike, venv: Any) -> VecNormalize:
-    """``VecNormalize.load(path, venv)``, refusing a file that does not unpickle into VecNormalize
-    statistics (e.g. garbage whose hash was also rewritten into the manifest) with a message
-    naming it, instead of an ``UnpicklingError``."""
-    try:
-        loaded = VecNormalize.load(str(path), venv)
-    except Exception as exc:  # noqa: BLE001 - any unpickling failure means a damaged file
-        raise CheckpointError(
-            f"VecNormalize statistics {path} cannot be read ({type(exc).__name__}: {exc}); the file is damaged. "
-            "Restore it, or start a new run (another --out)."
-        ) from exc
-    if not isinstance(loaded, VecNormalize):
-        raise CheckpointError(f"{path} holds a {type(loaded).__name__}, not VecNormalize statistics.")
-    return loaded
 
 
 def remove_stale_temp_files(run_dir: str | os.PathLike) -> list[Path]:

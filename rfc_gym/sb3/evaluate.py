@@ -23,7 +23,7 @@ import gymnasium as gym
 import numpy as np
 
 from rfc_gym.metrics import aggregate, episode_metrics
-from rfc_gym.sb3.loading import LoadedPolicy, PairingError, load_policy, load_vec_normalize
+from rfc_gym.sb3.loading import LoadedPolicy, PairingError, load_policy
 
 __all__ = [
     "START_MODES",
@@ -46,8 +46,6 @@ MAX_SEED = 2**32 - 1
 #: Env kwargs an evaluation chooses itself (the clip from ``clip=``, each episode's start frame,
 #: no rendering); an override of one would be ignored or, for the clip, recorded but not used.
 _POLICY_KWARGS = ("clip", "start_frame", "render_mode")
-#: Former private name of :func:`rfc_gym.sb3.loading.load_vec_normalize`.
-_load_vec_normalize = load_vec_normalize
 
 
 @dataclass

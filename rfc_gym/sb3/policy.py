@@ -538,10 +538,6 @@ class RFCPolicy(ActorCriticPolicy):
         """Parameters trained at the actor learning rate."""
         return list(self._group(ACTOR_GROUP)["params"])
 
-    def critic_parameters(self) -> list[nn.Parameter]:
-        """Parameters trained at the critic learning rate."""
-        return list(self._group(CRITIC_GROUP)["params"])
-
     def _group(self, name: str) -> dict[str, Any]:
         for group in self.optimizer.param_groups:
             if group.get("name") == name:

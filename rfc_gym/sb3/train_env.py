@@ -20,7 +20,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv,
 import rfc_gym
 from rfc_gym.envs.residual import RESIDUAL_SCALE
 from rfc_gym.sb3.callbacks import ResidualActionLayout
-from rfc_gym.sb3.checkpoint import load_vec_normalize
+from rfc_gym.sb3.loading import load_vec_normalize
 from rfc_gym.sb3.recipe import ZooHyperparams
 from rfc_gym.sb3.vec_regularizer import VecResidualRegularizer, residual_layout
 
@@ -143,9 +143,11 @@ def wrap_train_env(venv: VecEnv, hp: ZooHyperparams, vec_normalize_path: str | o
     if hp.normalize_kwargs is None:
         return venv
     if vec_normalize_path is not None:
-        venv = load_vec_normalize(vec_normalize_path, venv)
-        venv.training = True  # keep updating the running statistics where they left off
-        return venv
+        stats = load_vec_normalize(vec_normalize_path)  # checked, frozen
+        stats.set_venv(venv)
+        stats.training = True  # keep updating the running statistics where they left off
+        stats.norm_reward = bool(hp.normalize_kwargs.get("norm_reward", True))
+        return stats
     return VecNormalize(venv, **hp.normalize_kwargs)
 
 

@@ -1,4 +1,4 @@
-"""Run folders under hostile conditions (issue 14): one writer per folder (a second training is
+"""Run folders under hostile conditions: one writer per folder (a second training is
 refused naming the first, a killed holder's lock is recovered), temporary files of a killed write
 removed on resume, TensorBoard without repeated steps after a resume, damaged manifests and
 statistics refused with the file named, a warning for a run dominated by unstable steps, and

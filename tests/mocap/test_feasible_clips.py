@@ -1,4 +1,4 @@
-"""Issue 11: clips a body can do. Capture rates (free fall at g), the original segments, feet that
+"""Clips a body can do. Capture rates (free fall at g), the original segments, feet that
 stand, references without spikes, and a residual range that can hold the body up.
 
 Everything is measured with MuJoCo's own functions on the reference's qpos (COM from body masses

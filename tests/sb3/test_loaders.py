@@ -239,7 +239,7 @@ def test_package_leaves_out_the_optimizer_state(run: Path, tmp_path: Path) -> No
 
 
 def test_view_of_a_run_logs_the_regulariser_reward(run: Path, tmp_path: Path) -> None:
-    from test_rerun import by_step, read_rrd
+    from rrd import by_step, read_rrd
 
     out = tmp_path / "run.rrd"
     assert main(["view", str(run), "--out", str(out), "--max-steps", "3"]) == 0

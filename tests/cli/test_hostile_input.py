@@ -1,11 +1,11 @@
-"""Regression tests for the hand-made cases of issue 14 ("hostile input"): malformed ASF/AMC
+"""Regression tests for hand-made hostile input: malformed ASF/AMC
 files, env kwargs and reset options, episode boundaries, wrappers applied twice, and the
 ``rfc-gym`` commands' argument errors. Each case must end in a clear error naming the file and
 line (parsers) or the argument and its allowed range (env, CLI), a flagged episode end, or a
 bounded observation; never a hang, a traceback or a NaN.
 
 Expected lines are found in the CMU files' own text here (``_line_of``), not taken from the
-code under test. Run-folder cases (lock, resume, TensorBoard) are in tests/test_run_lock.py.
+code under test. Run-folder cases (lock, resume, TensorBoard) are in tests/sb3/test_run_lock.py.py.
 """
 
 from __future__ import annotations

@@ -11,8 +11,6 @@ import os
 import subprocess
 import sys
 import textwrap
-import warnings
-from collections import defaultdict
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
@@ -20,7 +18,6 @@ from typing import Any
 import gymnasium as gym
 import mujoco
 import numpy as np
-import pyarrow as pa
 import pytest
 from rerun.chunk import RrdReader
 
@@ -28,8 +25,9 @@ from rfc_gym.envs.contacts import contact_forces_world
 from rfc_gym.math3d import quat_rotate
 from rfc_gym.viz import rerun_log as rl
 from rfc_gym.wrappers.rerun_recorder import RerunRecorder
+from rrd import by_step, has_footer, read_rrd, static_value, static_value_list
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
+REPO_ROOT = Path(__file__).resolve().parents[2]
 
 # A small "humanoid": free torso capsule with hinged capsule limbs, plus a free box and a free
 # sphere (with a cylinder and a mesh on it) so every drawable geom type appears.
@@ -99,76 +97,6 @@ def box_on_plane_mjcf(tilt_deg: float) -> str:
         </body>
       </worldbody>
     </mujoco>"""
-
-
-# ------------------------------------------------------------------------------------------
-# Reading recordings back
-# ------------------------------------------------------------------------------------------
-
-_SKIP_COLUMNS = {"rerun.controls.RowId", "log_time"}
-
-
-def read_rrd(path: Path) -> dict[str, list[dict[str, Any]]]:
-    """entity path → rows; a row maps ``step`` / ``sim_time`` (s) / component names to values.
-
-    Static rows have no ``step``. Read with ``RrdReader(path).stream()`` so it also works for a
-    file whose footer has not been written yet.
-    """
-    rows: dict[str, list[dict[str, Any]]] = defaultdict(list)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # "no footer" warning for still-open files
-        reader = RrdReader(path)
-        for chunk in reader.stream():
-            batch = chunk.to_record_batch()
-            columns: dict[str, list[Any]] = {}
-            for name in batch.schema.names:
-                if name in _SKIP_COLUMNS:
-                    continue
-                col = batch.column(name)
-                if name == "sim_time":
-                    columns[name] = [None if v is None else v * 1e-9
-                                     for v in col.cast(pa.int64()).to_pylist()]
-                else:
-                    columns[name] = col.to_pylist()
-            for i in range(batch.num_rows):
-                rows[chunk.entity_path].append(
-                    {k: v[i] for k, v in columns.items() if v[i] is not None}
-                )
-    return rows
-
-
-def by_step(rows: dict[str, list[dict[str, Any]]], entity: str, component: str) -> dict[int, np.ndarray]:
-    """{step: component value as an array} for one entity's temporal rows."""
-    out = {}
-    for row in rows["/" + entity]:
-        if "step" in row and component in row:
-            value = np.asarray(row[component], dtype=float)
-            # An empty batch reads back as []; every batch that can be empty here is of 3-vectors.
-            out[row["step"]] = value if value.size else np.zeros((0, 3))
-    return out
-
-
-def static_value_list(rows: dict[str, list[dict[str, Any]]], entity: str, component: str) -> list[Any]:
-    values = [r[component] for r in rows["/" + entity] if "step" not in r and component in r]
-    assert len(values) == 1, f"{entity}:{component}: {len(values)} static values"
-    return values[0]
-
-
-def static_value(rows: dict[str, list[dict[str, Any]]], entity: str, component: str) -> np.ndarray:
-    return np.asarray(static_value_list(rows, entity, component), dtype=float)
-
-
-def has_footer(path: Path) -> bool:
-    """True when the file was closed properly (``RrdReader.store()`` needs the footer)."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        try:
-            RrdReader(path).store()
-        except RuntimeError as err:  # rerun 0.41: "Legacy RRD without footer: <path> ..."
-            if "without footer" in str(err):
-                return False
-            raise
-    return True
 
 
 def xyzw_rotate(q_xyzw: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -752,6 +680,7 @@ def test_recorder_file_complete_after_exception(tmp_path: Path) -> None:
     assert sorted(by_step(rows, "scalars/reward/total", "Scalars:scalars")) == list(range(1, 7))
 
 
+@pytest.mark.slow
 def test_recorder_file_complete_after_uncaught_exception(tmp_path: Path) -> None:
     """An uncaught exception ends the interpreter; the atexit hook still writes a whole file."""
     path = tmp_path / "uncaught.rrd"

@@ -1,8 +1,8 @@
 """Hostile input as a table: each row a case a hostile user tries, and the one-line error (its
 key words) or the right result it must end in. Loading rows use the shipped models' files
 (their step counts are the manifests' ``num_timesteps``); env rows name every bound; the CVAE
-rows use the tiny synthetic run of tests/test_cvae.py. Longer runs (training, RL Zoo) are in
-tests/test_loaders.py and tests/test_hostile_input.py.
+rows use the tiny synthetic run of tests/kinematic/test_cvae.py.py. Longer runs (training, RL Zoo) are in
+tests/sb3/test_loaders.py.py and tests/cli/test_hostile_input.py.py.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from rfc_gym.cli import main  # noqa: E402
 from rfc_gym.sb3.checkpoint import CheckpointError  # noqa: E402
 from rfc_gym.sb3.loading import PairingError, load_policy  # noqa: E402
 
-MODELS = Path(__file__).resolve().parent.parent / "models"
+MODELS = Path(__file__).resolve().parents[2] / "models"
 IMPLICIT, EXPLICIT, NORESIDUAL = "RFCHumanoid-Implicit-v0", "RFCHumanoid-Explicit-v0", "RFCHumanoid-NoResidual-v0"
 
 pytestmark = pytest.mark.usefixtures("cmu_env")

@@ -1,5 +1,5 @@
 """The fused per-step code (``ImitationReward``, ``write_observation``) against the readable
-batched formulas (``imitation_reward``, ``build_observation``) on perturbed, moving states."""
+batched formulas (``imitation_reward``, the observation written out) on perturbed, moving states."""
 
 import gymnasium as gym
 import mujoco

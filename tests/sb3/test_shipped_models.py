@@ -1,4 +1,4 @@
-"""Every policy shipped under ``models/`` still imitates its clip (issue 12, "shipped and reproducible").
+"""Every policy shipped under ``models/`` still imitates its clip, as its manifest reports.
 
 For each ``models/<name>/`` holding a manifest (``manifest.json``, or an ``rfc-gym train`` run's
 ``checkpoint.json``) the model and its observation statistics are loaded with ``rfc-gym eval``'s
@@ -31,9 +31,11 @@ pytest.importorskip("stable_baselines3")
 
 from rfc_gym.sb3.evaluate import load_policy, record_metrics, rollout_episode  # noqa: E402
 
+pytestmark = pytest.mark.slow  # whole replays of the shipped policies
+
 #: The shipped models; $RFC_GYM_SHIPPED_MODELS points the test at another folder (to try a model
 #: before committing it).
-MODELS = Path(os.environ.get("RFC_GYM_SHIPPED_MODELS") or Path(__file__).resolve().parent.parent / "models")
+MODELS = Path(os.environ.get("RFC_GYM_SHIPPED_MODELS") or Path(__file__).resolve().parents[2] / "models")
 MANIFEST_NAMES = ("manifest.json", "checkpoint.json")
 STATS_NAMES = ("vecnormalize.pkl", "vec_normalize.pkl", "obs_stats.pkl")
 #: Allowed MPJPE increase over the recorded value (mm, or relative): the same code on another

@@ -1,6 +1,6 @@
 """``rfc-gym view`` / ``rfc-gym data view`` / the CVAE ``.rrd`` writer / mp4 videos.
 
-Recordings are read back with rerun's reader (helpers of ``test_rerun``) and compared with the
+Recordings are read back with rerun's reader (tests/rrd.py) and compared with the
 reference module's own forward kinematics (``ReferenceMotion.body_pos``) or with an independent
 rollout of the same policy through SB3 directly.
 """
@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from rfc_gym.cli import main
-from test_rerun import by_step, has_footer, read_rrd, static_value_list
+from rrd import by_step, has_footer, read_rrd, static_value_list
 
 ENV_ID = "RFCHumanoid-Explicit-v0"
 VIDEO_FRAMES = 10
@@ -242,6 +242,7 @@ def test_unknown_gl_backend_is_named() -> None:
         choose_gl_backend("directx")
 
 
+@pytest.mark.slow
 def test_missing_gl_backend_error_names_the_fix(tmp_path: Path) -> None:
     """OSMesa in a fresh process: it renders where libOSMesa is installed, else says what to install."""
     script = textwrap.dedent("""
@@ -266,6 +267,7 @@ def test_missing_gl_backend_error_names_the_fix(tmp_path: Path) -> None:
         assert "MUJOCO_GL=egl" in proc.stdout  # and the alternatives
 
 
+@pytest.mark.slow
 def test_cli_with_unusable_mujoco_gl_names_the_fix(tmp_path: Path, cmu_env) -> None:
     """MUJOCO_GL=osmesa: works where libOSMesa is installed; else a one-line error, no traceback."""
     import ctypes.util

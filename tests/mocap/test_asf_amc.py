@@ -94,7 +94,7 @@ def test_amc_frame_counts_and_values(acclaim, clip):
             np.testing.assert_array_equal(motion.values[bone][fi], vals)
 
 
-# Segment lengths (30 Hz frames) of the original RFC results, from issue 11.
+# Segment lengths (30 Hz frames) of the original RFC results.
 SEGMENT_FRAMES = {"ballet1": 176, "ballet2": 298, "ballet3": 182, "backflip": 101, "cartwheel": 85,
                   "jump_kick": 109, "side_flip": 76, "handspring": 90}
 

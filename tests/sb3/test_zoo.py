@@ -17,9 +17,11 @@ import yaml
 
 from rfc_gym.sb3.recipe import find_config, load_hyperparams
 
+pytestmark = pytest.mark.slow  # RL Zoo's CLI in subprocesses
+
 ENV_IDS = ("RFCHumanoid-Implicit-v0", "RFCHumanoid-Explicit-v0", "RFCHumanoid-NoResidual-v0")
 REGULARIZER = "rfc_gym.wrappers.residual_regularizer.ResidualRegularizer"
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 CONFIG = REPO / "zoo_configs" / "ppo.yml"
 
 

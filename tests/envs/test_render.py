@@ -262,7 +262,7 @@ def test_one_colour_scheme_everywhere(tmp_path: Path, cmu_env, humanoid08) -> No
     from rfc_gym.cli import main
     from rfc_gym.viz import rerun_log as rl
     from rfc_gym.viz import video
-    from test_rerun import read_rrd, static_value
+    from rrd import read_rrd, static_value
 
     assert rl.GHOST_RGBA == video.GHOST_RGBA == scene.REF_RGBA
     assert rl.RESIDUAL_FORCE_RGBA == scene.RESIDUAL_FORCE_RGBA

@@ -11,7 +11,7 @@ import pytest
 from rfc_gym.cli import main
 from rfc_gym.cli.results_cmd import BEGIN, END, results_table, table_row
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 
 
 def manifest(env_id="RFCHumanoid-Implicit-v0", clip="side_flip", completed=1.0, success=1.0, **first):
