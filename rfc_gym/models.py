@@ -130,7 +130,6 @@ def package(
     run_dir: str | os.PathLike,
     out_dir: str | os.PathLike,
     notes: str = "",
-    commit: str | None = None,
     eval_report: dict | None = None,
 ) -> Path:
     """Make a shipped model folder ``out_dir`` from the latest checkpoint of an ``rfc-gym train`` run,
@@ -141,8 +140,9 @@ def package(
     statistics, each written atomically, and writes manifest.json last (atomically). The manifest
     carries the env id, clip, env kwargs, recipe (hyperparams), seed, samples, the run's
     wall-clock (``train_wall_s``) and its periodic evaluation summary (first crossings of the
-    targets), the commit it was trained from and, if given, an ``rfc-gym eval --json`` report of
-    the checkpoint (``eval``: what the shipped-model test compares against). Returns the manifest
+    targets), ``notes`` and, if given, an ``rfc-gym eval --json`` report of the checkpoint
+    (``eval``: what the shipped-model test compares against; the paths it names are rewritten
+    as ``models/NAME/...``, so the manifest names no machine path). Returns the manifest
     path.
     """
     from rfc_gym._atomic import atomic_path, atomic_write_text
@@ -170,16 +170,16 @@ def package(
     manifest = {
         "format": 1,
         **{k: m.get(k) for k in ("env_id", "clip", "cvae", "env_kwargs", "num_timesteps", "iteration", "seed",
-                                  "hyperparams", "hyperparams_entry", "preset", "compute_dtype", "rfc_gym_version",
+                                  "hyperparams", "hyperparams_entry", "compute_dtype", "rfc_gym_version",
                                   "train_wall_s", "evaluation")},
-        # What a curriculum moved during training (the policy's settings now) is kept apart from
-        # the constructor kwargs the run started with; rfc-gym eval applies it on top.
-        **({"eval_env_kwargs": m["eval_env_kwargs"]} if m.get("eval_env_kwargs") else {}),
         **({"milestone": m["milestone"]} if m.get("milestone") else {}),
-        "source_run": str(Path(run_dir).resolve()),
-        "commit": commit,
         "notes": notes,
-        "eval": eval_report,
+        "eval": None if eval_report is None else {
+            **eval_report,
+            **{key: f"{out.parent.name}/{out.name}/{name}".rstrip("/") for key, name in (("model", ""), ("model_file", "model.zip"),
+                                                                      ("statistics", "vecnormalize.pkl"))
+               if key in eval_report},
+        },
         "files": files,
     }
     path = out / "manifest.json"

@@ -247,10 +247,8 @@ def _eval_kwargs(kwargs: dict[str, Any]) -> dict[str, Any]:
 
 
 def _manifest_env_kwargs(manifest: dict[str, Any]) -> dict[str, Any]:
-    """The env kwargs a manifest's policy is evaluated with: the training env's constructor
-    kwargs, then ``eval_env_kwargs`` (what a training curriculum had moved by that checkpoint, e.g.
-    a ResidualScaleSchedule's ``residual_scale``) on top."""
-    return _eval_kwargs({**(manifest.get("env_kwargs") or {}), **(manifest.get("eval_env_kwargs") or {})})
+    """The env kwargs a manifest's policy is evaluated with: the training env's constructor kwargs."""
+    return _eval_kwargs(manifest.get("env_kwargs") or {})
 
 
 def _default_clip() -> str:
@@ -346,12 +344,6 @@ def _root_pair(path: Path, run: Path, files: dict[str, Any], normalize: bool) ->
 def _numbered_pair(path: Path, run: Path, manifest: dict[str, Any], normalize: bool) -> tuple[bytes, Path, bytes | None]:
     """(model bytes, statistics path, statistics bytes) of ``RUN/checkpoints/model_itK.zip`` and
     ``vec_normalize_itK.pkl`` beside it (same K), each read once; their moment is checked later."""
-    if manifest.get("eval_env_kwargs"):
-        raise PairingError(
-            f"{run} changed {sorted(manifest['eval_env_kwargs'])} during training (a curriculum), and its "
-            f"manifest records the value only for the latest checkpoint, so {path.name} cannot be evaluated "
-            f"with the settings it was trained for. Evaluate the run folder {run}."
-        )
     m = _CKPT_RE.match(path.name)
     stats = path.parent / f"vec_normalize_it{m.group(1)}.pkl" if m else path.with_suffix(".pkl")
     model_data = _read(path, "model")

@@ -60,7 +60,7 @@ def test_gains_limits_armature_timestep(humanoid08):
         assert m.actuator_trnid[a, 0] == mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, h.name)
         # Position servo: force = kp·ctrl − kp·q − kd·qdot, clipped to ±limit.
         assert m.actuator_gainprm[a, 0] == pytest.approx(h.kp)
-        np.testing.assert_allclose(m.actuator_biasprm[a, :3], [0.0, -h.kp, -0.2 * h.kp])
+        np.testing.assert_allclose(m.actuator_biasprm[a, :3], [0.0, -h.kp, -0.1 * h.kp])
         np.testing.assert_allclose(m.actuator_forcerange[a], [-h.torque_limit, h.torque_limit])
         assert m.actuator_forcelimited[a]
     # Legs strongest, head weakest (hand-written from config: leg 1000, head 200 → limit 50).

@@ -141,3 +141,16 @@ def test_shipped_model_holds_no_optimizer_state(folder: Path):
     with zipfile.ZipFile(model) as z:
         state = torch.load(io.BytesIO(z.read("policy.optimizer.pth")), map_location="cpu", weights_only=True)
     assert state["state"] == {}, f"{folder.name}/model.zip holds optimizer state; ship it with rfc_gym.models.package"
+
+
+def test_models_load_with_sb3_evaluate_policy_gives_rfc_gym_eval_s_return():
+    """The README's snippet: SB3's own evaluation of ``rfc_gym.models.load`` (frame 0, imitation
+    reward) is the frame-0 return of the model's ``rfc-gym eval`` report."""
+    import rfc_gym
+    from stable_baselines3.common.evaluation import evaluate_policy
+
+    model, venv = rfc_gym.models.load(MODELS / "cartwheel-implicit")
+    mean, std = evaluate_policy(model, venv, n_eval_episodes=1)
+    manifest = json.loads((MODELS / "cartwheel-implicit" / "manifest.json").read_text())
+    assert mean == pytest.approx(manifest["eval"]["results"]["frame0"]["aggregate"]["return"], abs=1e-4)
+    assert std == 0.0

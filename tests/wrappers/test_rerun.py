@@ -686,7 +686,7 @@ def test_recorder_file_complete_after_uncaught_exception(tmp_path: Path) -> None
     path = tmp_path / "uncaught.rrd"
     script = textwrap.dedent(f"""
         import sys
-        sys.path.insert(0, {str(Path(__file__).parent)!r})
+        sys.path[:0] = [{str(Path(__file__).parent)!r}, {str(Path(__file__).parents[1])!r}]
         from test_rerun import ToyRFCEnv, run_episode
         from rfc_gym.wrappers.rerun_recorder import RerunRecorder
         env = RerunRecorder(ToyRFCEnv(max_steps=50), {str(path)!r})
