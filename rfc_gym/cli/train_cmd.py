@@ -5,8 +5,8 @@
   [--update-threads T] [--config YAML] [--eval-every K] [--eval-random-starts N]
   [--eval-targets CLIP|KEY=VALUE,…]``
 
-``--eval-every K`` evaluates the policy from frame 0 every K iterations (default 5;
-0: never) into ``OUT/evaluations.jsonl``, ``OUT/imitation.json`` and TensorBoard ``eval/*``,
+``--eval-every K`` evaluates the policy from frame 0 every K iterations (default: the YAML
+entry's, 1 for RFC-Implicit, whose residual budget acts on the evaluations; 0: never) into ``OUT/evaluations.jsonl``, ``OUT/imitation.json`` and TensorBoard ``eval/*``,
 with the first samples / wall-clock at which each imitation target was met.
 
 ``--cvae DIR`` trains the extended motion synthesis: ``--env RFCHumanoid-Implicit-v0 --cvae DIR``
@@ -148,8 +148,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--eval-random-starts", type=_non_negative, default=0, metavar="N",
                    help="also N episodes from fixed random frames per evaluation (default 0)")
     p.add_argument("--eval-targets", default=None, metavar="CLIP|KEY=VALUE,...",
-                   help="imitation thresholds: a clip name (cartwheel: 60 mm / 223 mm / 20.6 N, backflip: 71 / 101 / "
-                   "15.4) or root_relative_mm=..,global_mm=..,residual_force_n=.. (default: the clip's, else the cartwheel's)")
+                   help="imitation thresholds: a clip of the paper (the original's numbers on it, e.g. cartwheel: 60 mm / "
+                   "223 mm / 20.6 N) or root_relative_mm=..,global_mm=..,residual_force_n=.. (default: the clip's own; "
+                   "any other clip: completion and 100 mm root-relative)")
     p.add_argument("--env-kwarg", type=_env_kwarg, action="append", default=[], metavar="KEY=VALUE",
                    help="extra env constructor argument (repeatable), e.g. init_noise=0.01")
     p.add_argument("--vec-env", choices=_VEC_ENV_KINDS, default="auto", help="rollout vector env (default: fast if available)")
