@@ -75,12 +75,19 @@ def _rehash(folder: Path) -> None:
 # ------------------------------------------------------------------------------ statistics of another moment
 
 
+def _steps(name: str = "cartwheel-implicit") -> int:
+    """The shipped model's training steps, as its manifest records them."""
+    return int(json.loads((MODELS / name / "manifest.json").read_text())["num_timesteps"])
+
+
 def test_shipped_copy_with_another_models_statistics_is_refused(tmp_path: Path) -> None:
     copy = _shipped_copy(tmp_path)
     shutil.copyfile(MODELS / "backflip-implicit" / "vecnormalize.pkl", copy / "vecnormalize.pkl")
     _rehash(copy)
-    # backflip-implicit's statistics saw its 5 000 000 steps; cartwheel-implicit's model made 2 250 000.
-    with pytest.raises(PairingError, match=r"not from the same moment.*5000000 env steps, the model 2250000 steps.*newer"):
+    # backflip-implicit's statistics saw its steps, more than cartwheel-implicit's model made.
+    theirs, ours = _steps("backflip-implicit"), _steps()
+    assert theirs > ours
+    with pytest.raises(PairingError, match=rf"not from the same moment.*{theirs} env steps, the model {ours} steps.*newer"):
         load_policy(copy)
     assert main(["eval", str(copy), "--episodes", "1"]) == 2
 
@@ -90,12 +97,13 @@ def test_statistics_of_the_next_iteration_are_refused(tmp_path: Path, layout: st
     copy = _shipped_copy(tmp_path)
     # One more iteration (50 envs × 1000 steps) counted: newer than the model.
     _write_stats(copy / "vecnormalize.pkl", copy / "vecnormalize.pkl", lambda s: setattr(s.ret_rms, "count", s.ret_rms.count + 50_000))
+    words = f"{_steps() + 50_000} env steps, the model {_steps()} steps"
     if layout == "shipped":
         _rehash(copy)
-        with pytest.raises(PairingError, match="2300000 env steps, the model 2250000 steps"):
+        with pytest.raises(PairingError, match=words):
             load_policy(copy)
     else:
-        with pytest.raises(PairingError, match="2300000 env steps, the model 2250000 steps"):
+        with pytest.raises(PairingError, match=words):
             load_policy(copy / "model.zip", env_id=IMPLICIT, vec_normalize=copy / "vecnormalize.pkl")
 
 
@@ -104,7 +112,7 @@ def test_a_pair_resumed_many_times_is_accepted(tmp_path: Path) -> None:
     copy = _shipped_copy(tmp_path)
     _write_stats(copy / "vecnormalize.pkl", tmp_path / "resumed.pkl", lambda s: setattr(s.obs_rms, "count", s.obs_rms.count + 40 * 50))
     policy = load_policy(copy / "model.zip", env_id=IMPLICIT, vec_normalize=tmp_path / "resumed.pkl")
-    assert policy.model.num_timesteps == 2_250_000 and policy.stats_path == tmp_path / "resumed.pkl"
+    assert policy.model.num_timesteps == _steps() and policy.stats_path == tmp_path / "resumed.pkl"
 
 
 def test_loading_reads_each_file_once(tmp_path: Path, monkeypatch) -> None:

@@ -182,7 +182,7 @@ def test_garbage_statistics_with_a_matching_hash(finished_run, tmp_path, capsys)
     stats.write_bytes(b"\x80\x04 this is not a pickle")
     digest = hashlib.sha256(stats.read_bytes()).hexdigest()
     _rewrite_manifest(run, lambda m: m["files"]["vec_normalize"].update(sha256=digest))
-    with pytest.raises(CheckpointError, match="VecNormalize statistics .* cannot be read"):
+    with pytest.raises(CheckpointError, match="cannot read VecNormalize statistics .*damaged"):
         train(tiny(run, timesteps=2 * PER_ITER, resume=True))
     rc = rfc_gym.cli.main(["train", "--env", ENV_ID, "--clip", "cartwheel", "--out", str(run), "--resume",
                            "--vec-env", "dummy", "--no-progress", "--quiet", "--timesteps", "64"])
