@@ -332,11 +332,13 @@ def print_first_crossings(run: Path) -> None:
         return
     summary = json.loads(path.read_text())
     targets = summary.get("targets") or {}
-    print(
-        f"during training ({summary.get('evaluations')} evaluations from frame 0; targets {targets.get('name')}: "
-        f"root-relative {targets.get('root_relative_mm')} mm, global {targets.get('global_mm')} mm, "
-        f"residual {targets.get('residual_force_n')} N):"
-    )
+    limits = ", ".join(f"{label} {targets[key]:g} {unit}" for key, label, unit in (
+        ("root_relative_mm", "root-relative", "mm"), ("global_mm", "global", "mm"), ("residual_force_n", "residual", "N"))
+        if targets.get(key) is not None)
+    source = ("no original numbers for this clip, generic targets" if targets.get("name") == "generic"
+              else f"the original's numbers on {targets.get('name')}")
+    success = ", success" if targets.get("needs_success") else ""
+    print(f"during training ({summary.get('evaluations')} evaluations from frame 0; {source}: {limits}{success}):")
     from rfc_gym.sb3.checkpoint import MILESTONE_DIR  # noqa: PLC0415
     from rfc_gym.sb3.eval_callback import TARGET_KEYS  # noqa: PLC0415
 

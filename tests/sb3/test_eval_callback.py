@@ -368,3 +368,19 @@ def test_the_policy_that_first_met_each_target_is_kept(tmp_path: Path, cmu_env):
     report = evaluate(shipped.parent, clip=CLIP, episodes=1, seed=0, start_modes=["frame0"])
     assert report["results"]["frame0"]["episodes"][0]["mpjpe_root_relative_mm"] == pytest.approx(
         records[0]["frame0"]["mpjpe_root_relative_mm"], rel=1e-9)
+
+
+def test_the_summary_says_which_targets_it_used(tmp_path: Path, capsys):
+    """A clip of the paper is judged by the original's numbers on it; any other clip by generic
+    targets, and the summary says so instead of naming another clip."""
+    from dataclasses import asdict
+
+    from rfc_gym.cli.train_cmd import print_first_crossings
+    from rfc_gym.sb3.eval_callback import GENERIC_TARGETS
+
+    for targets, words in ((CLIP_TARGETS["jump_kick"], "the original's numbers on jump_kick: root-relative 41 mm, "
+                            "global 164 mm, residual 21.3 N, success):"),
+                           (GENERIC_TARGETS, "no original numbers for this clip, generic targets: root-relative 100 mm):")):
+        (tmp_path / SUMMARY_NAME).write_text(json.dumps({"targets": asdict(targets), "evaluations": 3, "first_crossed": {}}))
+        print_first_crossings(tmp_path)
+        assert capsys.readouterr().out.splitlines()[0] == f"during training (3 evaluations from frame 0; {words}"
