@@ -23,8 +23,8 @@ After each evaluation of its parent
 * from the first completion the budgets are ``loose`` times larger and tighten geometrically to
   ``force_n`` / ``torque_nm`` over ``tighten`` samples, or at once when the clip first succeeds:
   a clip whose path is still far from the reference keeps the help it tracks with (a cartwheel
-  held to 10 N from its first completion, 0.5 m off its path, stays 0.5 m off), and one that
-  tracks needs no more than the budget;
+  whose residual is pressed to 0.5 N from its first completion, 0.58 m off its path, stays 0.3-0.6
+  m off through 2.25 M samples), and one that tracks needs no more than the budget;
 * while tracking holds, a weight whose quantity is over its budget rises by ``rise`` (from
   ``weight_start``), one under its budget relaxes by ``relax``; when tracking slips both fall by
   ``fall``. Each clip's balance between help and size is thus found by the run, not set per clip;
