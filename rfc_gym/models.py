@@ -174,17 +174,19 @@ def package(
                                   "train_wall_s", "evaluation")},
         **({"milestone": m["milestone"]} if m.get("milestone") else {}),
         "notes": notes,
-        "eval": None if eval_report is None else {
-            **eval_report,
-            **{key: f"{out.parent.name}/{out.name}/{name}".rstrip("/") for key, name in (("model", ""), ("model_file", "model.zip"),
-                                                                      ("statistics", "vecnormalize.pkl"))
-               if key in eval_report},
-        },
+        "eval": None if eval_report is None else {**eval_report, **_shipped_paths(eval_report, out)},
         "files": files,
     }
     path = out / "manifest.json"
     atomic_write_text(path, json.dumps(manifest, indent=2, sort_keys=True) + "\n")
     return path
+
+
+def _shipped_paths(report: dict, out: Path) -> dict[str, str]:
+    """The paths an ``rfc-gym eval`` report names, as ``models/NAME/...`` of the shipped folder."""
+    folder = f"{out.parent.name}/{out.name}"
+    names = {"model": folder, "model_file": f"{folder}/model.zip", "statistics": f"{folder}/vecnormalize.pkl"}
+    return {key: path for key, path in names.items() if key in report}
 
 
 #: The entry of an SB3 model zip that holds the policy's optimizer (``PPO.save``).

@@ -245,3 +245,20 @@ def test_view_of_a_run_logs_the_regulariser_reward(run: Path, tmp_path: Path) ->
     assert main(["view", str(run), "--out", str(out), "--max-steps", "3"]) == 0
     values = by_step(read_rrd(out), "scalars/reward/residual", "Scalars:scalars")
     assert len(values) == 3 and all(0.0 < float(v[0]) <= 1.0 for v in values.values())
+
+
+def test_a_packaged_manifest_names_no_machine_path(run: Path, tmp_path: Path) -> None:
+    """package() keeps an eval report but names its files as models/NAME/..., and records no
+    source run or commit."""
+    import json
+
+    import rfc_gym.models as models
+
+    report = {"model": str(run), "model_file": str(run / "model.zip"), "statistics": str(run / "vecnormalize.pkl"),
+              "results": {}}
+    path = models.package(run, tmp_path / "models" / "x", notes="a note", eval_report=report)
+    manifest = json.loads(path.read_text())
+    assert (manifest["eval"]["model"], manifest["eval"]["model_file"], manifest["eval"]["statistics"]) == (
+        "models/x", "models/x/model.zip", "models/x/vecnormalize.pkl")
+    assert str(tmp_path) not in path.read_text() and str(run) not in path.read_text()
+    assert "commit" not in manifest and "source_run" not in manifest and manifest["notes"] == "a note"
