@@ -20,7 +20,7 @@ import pytest
 
 # Headless test runs render through MuJoCo's EGL backend (Mesa's libEGL) unless told otherwise;
 # MUJOCO_GL must be set before MuJoCo is first imported. Render tests skip, saying why, where no
-# backend works (tests/envs/test_render.py.py: gl_problem).
+# backend works (tests/envs/test_render.py: gl_problem).
 if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) and "MUJOCO_GL" not in os.environ:
     import ctypes.util
 

@@ -186,7 +186,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def cmd_train(args: argparse.Namespace) -> int:
     from rfc_gym.sb3.train import TrainConfig, train  # noqa: PLC0415 - torch/SB3 only when needed
-    from rfc_gym.sb3.train_env import synthesis_env_id  # noqa: PLC0415
+    from rfc_gym.sb3.recipe import synthesis_env_id  # noqa: PLC0415
 
     env_name = synthesis_env_id(args.env) if args.cvae is not None else args.env
     env_kwargs = dict(args.env_kwarg)

@@ -41,7 +41,7 @@ RENDER_MODES = ("rgb_array", "human")
 FORCE_SCALE = 1.0 / 500.0
 TORQUE_SCALE = 1.0 / 100.0
 #: MuJoCo 4.0.1's renderer draws an mjGEOM_ARROW of ``size[2]`` = L only L / 2 long (measured: a
-#: capsule connector between the same points spans them, the arrow half; tests/envs/test_render.py.py
+#: capsule connector between the same points spans them, the arrow half; tests/envs/test_render.py
 #: checks drawn lengths against a projection), so arrows are given twice their vector.
 ARROW_DRAW_FACTOR = 2.0
 #: Contact force arrows (MuJoCo's own, mjVIS_CONTACTFORCE), m per N, also rerun's: a landing's

@@ -16,7 +16,7 @@ cores, each with its own ``MjModel`` copy and ``MjData``) per call:
 * **episode logic exactly as the single env** (:class:`~rfc_gym.envs.humanoid_env.RFCHumanoidEnv`,
   same kwargs, same reset via :func:`~rfc_gym.envs.humanoid_env.initial_state`): for the same
   seeds and actions the transitions equal those of N single envs ``gym.make(id, ...)`` reset with
-  seeds ``seed + i`` (tests/envs/test_vector.py.py checks it, through autoresets).
+  seeds ``seed + i`` (tests/envs/test_vector.py checks it, through autoresets).
 
 Autoreset follows Gymnasium 1.x (``autoreset_mode``): ``NEXT_STEP`` (default): the step after an
 episode ends ignores that env's action and returns its reset observation with reward 0 and

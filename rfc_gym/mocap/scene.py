@@ -11,7 +11,7 @@ a fill light, a larger offscreen buffer and two cameras:
   crosses the frame.
 
 Visuals only: no body, joint, geom size, collision bit or option that the physics reads changes
-(``tests/envs/test_render.py.py`` steps a model with and without the decoration and compares).
+(``tests/envs/test_render.py`` steps a model with and without the decoration and compares).
 
 The colour scheme (RGBA in [0, 1]) is shared by the MuJoCo renders (``render_mode="rgb_array"``,
 mp4 videos) and the rerun logs (:mod:`rfc_gym.viz.rerun_log`): the simulated humanoid is

@@ -56,14 +56,13 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-import importlib
-
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, EventCallback
 from stable_baselines3.common.logger import TensorBoardOutputFormat
 
 from rfc_gym._atomic import atomic_write_text
 from rfc_gym.metrics import aggregate
 from rfc_gym.sb3.evaluate import LoadedPolicy, finite_or_none, record_metrics, rollout_episode
+from rfc_gym.sb3.recipe import import_class
 
 __all__ = [
     "EVALUATIONS_NAME",
@@ -269,14 +268,7 @@ def build_callback(spec: BaseCallback | Mapping[str, Any] | str | list | None) -
     if not (isinstance(spec, Mapping) and len(spec) == 1):
         raise ValueError(f"a callback is a class path or {{class path: {{kwargs}}}}, got {spec!r}; fix the YAML.")
     path, kwargs = next(iter(spec.items()))
-    module, _, name = str(path).rpartition(".")
-    try:
-        cls = getattr(importlib.import_module(module), name)
-    except (ImportError, AttributeError, ValueError) as exc:
-        raise ValueError(f"cannot import callback {path!r} ({exc}); fix the dotted path.") from exc
-    if not (isinstance(cls, type) and issubclass(cls, BaseCallback)):
-        raise ValueError(f"{path!r} is not an SB3 callback class (stable_baselines3.common.callbacks.BaseCallback).")
-    return cls(**dict(kwargs or {}))
+    return import_class(str(path), "callback", BaseCallback)(**dict(kwargs or {}))
 
 
 class ImitationEvalCallback(EventCallback):

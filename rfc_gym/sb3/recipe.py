@@ -36,9 +36,11 @@ __all__ = [
     "hyperparams_entry",
     "import_class",
     "installed_config",
+    "base_env_id",
     "load_hyperparams",
     "parse_expression",
     "recipe_entries",
+    "synthesis_env_id",
 ]
 
 #: Environment variable naming the YAML when it is not passed explicitly.
@@ -162,8 +164,23 @@ def read_table(config: str | os.PathLike | None) -> tuple[Path, Any]:
         raise ValueError(f"cannot read the hyper-parameter YAML {path} ({exc}); pass --config zoo_configs/ppo.yml or fix it.") from exc
 
 
-def _residual_mode(env_id: str) -> str | None:
-    return {**rfc_gym.ENV_IDS, **rfc_gym.SYNTHESIS_ENV_IDS}.get(env_id)
+def _same_mode_id(env_id: str, targets: dict[str, str]) -> str:
+    """The id in ``targets`` (id → residual mode) with ``env_id``'s residual mode."""
+    modes = {**rfc_gym.ENV_IDS, **rfc_gym.SYNTHESIS_ENV_IDS}
+    if env_id not in modes:
+        raise ValueError(f"unknown env id {env_id!r}; valid: {', '.join(modes)}.")
+    return next(t for t, m in targets.items() if m == modes[env_id])
+
+
+def synthesis_env_id(env_id: str) -> str:
+    """The synthesis id with ``env_id``'s residual mode (``RFCHumanoid-Implicit-v0`` →
+    ``RFCHumanoidSynthesis-Implicit-v0``); a synthesis id maps to itself."""
+    return _same_mode_id(env_id, rfc_gym.SYNTHESIS_ENV_IDS)
+
+
+def base_env_id(env_id: str) -> str:
+    """The RFC (mocap) id with ``env_id``'s residual mode; an RFC id maps to itself."""
+    return _same_mode_id(env_id, rfc_gym.ENV_IDS)
 
 
 def hyperparams_entry(env_id: str, entries: Any) -> str | None:
@@ -174,10 +191,8 @@ def hyperparams_entry(env_id: str, entries: Any) -> str | None:
         return None
     if env_id in entries:
         return env_id
-    if env_id in rfc_gym.SYNTHESIS_ENV_IDS:
-        base = next(i for i, m in rfc_gym.ENV_IDS.items() if m == rfc_gym.SYNTHESIS_ENV_IDS[env_id])
-        if base in entries:
-            return base
+    if env_id in rfc_gym.SYNTHESIS_ENV_IDS and base_env_id(env_id) in entries:
+        return base_env_id(env_id)
     return None
 
 
@@ -323,9 +338,7 @@ def load_hyperparams(
     :raises ValueError: unknown env id, an override of a non-size key, a number out of its bound,
         a key or a class we do not support.
     """
-    if _residual_mode(env_id) is None:
-        known = ", ".join([*rfc_gym.ENV_IDS, *rfc_gym.SYNTHESIS_ENV_IDS])
-        raise ValueError(f"unknown env id {env_id!r}; valid: {known}.")
+    base_env_id(env_id)  # refuses an unknown id, naming the valid ones
     path, table = read_table(config)
     entry = hyperparams_entry(env_id, table)
     if entry is None:

@@ -50,14 +50,11 @@ from rfc_gym.envs.residual import residual_wrench_indices, residual_wrench_is_to
 from rfc_gym.sb3.schedules import Ramp, apply_mean_penalty, check_policy, set_wrench_std
 from rfc_gym.sb3.vec_regularizer import require_residual
 
-__all__ = ["BudgetState", "ResidualBudget", "RECORD_KEY"]
+__all__ = ["ResidualBudget", "RECORD_KEY"]
 
-#: Key of the controller's state in each evaluation record.
+#: Key of the controller's state in each evaluation record: ``{"weight_force", "weight_torque",
+#: "best_level", "completed_at"}`` (JSON-able).
 RECORD_KEY = "residual_budget"
-
-
-class BudgetState(dict):
-    """``{"weight_force", "weight_torque", "best_level", "completed_at"}`` (JSON-able)."""
 
 
 def _positive(owner: str, name: str, value: float, above_one: bool = False) -> float:
@@ -121,7 +118,7 @@ class ResidualBudget(BaseCallback):
         self.fall = _positive(owner, "fall", fall, above_one=True)
         self.noise = Ramp(_positive(owner, "start_std", start_std), _positive(owner, "end_std", end_std),
                           0.0, float(tighten), "geometric", owner)
-        self.state = BudgetState(weight_force=0.0, weight_torque=0.0, best_level=0, completed_at=None)
+        self.state: dict[str, Any] = {"weight_force": 0.0, "weight_torque": 0.0, "best_level": 0, "completed_at": None}
         self._indices: th.Tensor | None = None
         self._is_torque: np.ndarray | None = None
         self._world = True
@@ -143,17 +140,17 @@ class ResidualBudget(BaseCallback):
         weight = min(weight, self.weight_max)
         return weight if weight >= 0.01 * self.weight_start else 0.0
 
-    def budget_factor(self, state: BudgetState, samples: int) -> float:
+    def budget_factor(self, state: dict[str, Any], samples: int) -> float:
         """The factor on both budgets for an evaluation at ``samples`` (module docstring)."""
         if state["best_level"] >= 2 or state["completed_at"] is None:
             return 1.0
         return self.looseness.at(samples - state["completed_at"])
 
-    def update(self, record: dict[str, Any]) -> BudgetState:
+    def update(self, record: dict[str, Any]) -> dict[str, Any]:
         """Apply one evaluation record to the state (the rule of the module docstring)."""
         frame0 = record.get("frame0") or {}
         level = self.level(frame0)
-        state = BudgetState(self.state)
+        state = dict(self.state)
         if level == 0 and state["best_level"] == 0:
             return state
         if state["completed_at"] is None:
@@ -189,7 +186,7 @@ class ResidualBudget(BaseCallback):
         # The state as the run's last evaluation left it (a resumed run's records are reloaded).
         for record in reversed(self.parent.records):
             if RECORD_KEY in record:
-                self.state = BudgetState(record[RECORD_KEY])
+                self.state = dict(record[RECORD_KEY])
                 break
 
     def _on_step(self) -> bool:

@@ -21,7 +21,7 @@ import rfc_gym
 from rfc_gym.envs.residual import RESIDUAL_SCALE
 from rfc_gym.sb3.callbacks import ResidualActionLayout
 from rfc_gym.sb3.loading import load_vec_normalize
-from rfc_gym.sb3.recipe import ZooHyperparams
+from rfc_gym.sb3.recipe import ZooHyperparams, base_env_id, synthesis_env_id
 from rfc_gym.sb3.vec_regularizer import VecResidualRegularizer, residual_layout
 
 __all__ = [
@@ -31,11 +31,9 @@ __all__ = [
     "SYNTHESIS_ENV_IDS",
     "TRAIN_ENV_IDS",
     "VEC_ENV_KINDS",
-    "base_env_id",
     "make_train_env",
     "residual_action_layout",
     "resolve_env",
-    "synthesis_env_id",
     "wrap_train_env",
 ]
 
@@ -51,25 +49,6 @@ CVAE_KWARG = "cvae_model"
 VEC_ENV_KINDS: tuple[str, ...] = ("auto", "fast", "dummy", "subproc")
 #: Class path of the Gymnasium regulariser in the YAML; rfc-gym train applies its VecEnv twin.
 REGULARIZER_WRAPPER = "rfc_gym.wrappers.residual_regularizer.ResidualRegularizer"
-
-
-def _same_mode_id(env_id: str, targets: dict[str, str]) -> str:
-    """The id in ``targets`` (id → residual mode) with ``env_id``'s residual mode."""
-    modes = {**rfc_gym.ENV_IDS, **rfc_gym.SYNTHESIS_ENV_IDS}
-    if env_id not in modes:
-        raise ValueError(f"unknown env id {env_id!r}; valid: {', '.join(TRAIN_ENV_IDS)}.")
-    return next(t for t, m in targets.items() if m == modes[env_id])
-
-
-def synthesis_env_id(env_id: str) -> str:
-    """The synthesis id with ``env_id``'s residual mode (``RFCHumanoid-Implicit-v0`` →
-    ``RFCHumanoidSynthesis-Implicit-v0``); a synthesis id maps to itself."""
-    return _same_mode_id(env_id, rfc_gym.SYNTHESIS_ENV_IDS)
-
-
-def base_env_id(env_id: str) -> str:
-    """The RFC (mocap) id with ``env_id``'s residual mode; an RFC id maps to itself."""
-    return _same_mode_id(env_id, rfc_gym.ENV_IDS)
 
 
 def make_train_env(

@@ -5,7 +5,7 @@ line (parsers) or the argument and its allowed range (env, CLI), a flagged episo
 bounded observation; never a hang, a traceback or a NaN.
 
 Expected lines are found in the CMU files' own text here (``_line_of``), not taken from the
-code under test. Run-folder cases (lock, resume, TensorBoard) are in tests/sb3/test_run_lock.py.py.
+code under test. Run-folder cases (lock, resume, TensorBoard) are in tests/sb3/test_run_lock.py.
 """
 
 from __future__ import annotations

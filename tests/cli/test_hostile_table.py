@@ -1,8 +1,8 @@
 """Hostile input as a table: each row a case a hostile user tries, and the one-line error (its
 key words) or the right result it must end in. Loading rows use the shipped models' files
 (their step counts are the manifests' ``num_timesteps``); env rows name every bound; the CVAE
-rows use the tiny synthetic run of tests/kinematic/test_cvae.py.py. Longer runs (training, RL Zoo) are in
-tests/sb3/test_loaders.py.py and tests/cli/test_hostile_input.py.py.
+rows use the tiny synthetic run of tests/kinematic/test_cvae.py. Longer runs (training, RL Zoo) are in
+tests/sb3/test_loaders.py and tests/cli/test_hostile_input.py.
 """
 
 from __future__ import annotations
@@ -274,7 +274,7 @@ def test_mujoco_warnings_reach_python_once_per_episode(tmp_path: Path, monkeypat
 
 @pytest.fixture(scope="module")
 def cvae_run(tmp_path_factory) -> Path:
-    from test_cvae import TINY, _synthetic_clip
+    from kinematic.test_cvae import TINY, _synthetic_clip  # tests/ is on the path (setup.cfg)
 
     from rfc_gym.kinematic.train import train_cvae
 

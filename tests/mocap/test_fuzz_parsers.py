@@ -17,7 +17,7 @@ Anything else fails the test: another exception type, an error blaming the other
 outside the file, a NaN/inf in the reference, or a case running past :data:`CASE_TIME_LIMIT_S`
 (a hang, e.g. a cycle in the skeleton graph; SIGALRM interrupts the Python loop).
 
-Run it alone with ``python tests/mocap/test_fuzz_parsers.py.py`` to print the table of cases by kind and
+Run it alone with ``python tests/mocap/test_fuzz_parsers.py`` to print the table of cases by kind and
 outcome (BENCHMARKS.md, "Reliability").
 """
 

@@ -122,7 +122,7 @@ def test_it_composes_as_the_evaluations_child():
     assert parent.callback.force_n == 7
     with pytest.raises(ValueError, match="callback_after_eval"):
         ResidualBudget().init_callback(model=None)
-    with pytest.raises(ValueError, match="not an SB3 callback"):
+    with pytest.raises(ValueError, match="not a stable_baselines3.common.callbacks.BaseCallback"):
         build_callback({"rfc_gym.sb3.residual_budget.RECORD_KEY": {}})
 
 

@@ -326,7 +326,7 @@ def test_torch_threads_switch_between_rollout_and_update(tmp_path: Path, cmu_env
 
 
 # ------------------------------------------------------------------ --cvae: motion synthesis
-# Tiny CVAE (as tests/wrappers/test_kinematic_targets.py.py): p = 4 past, f = 5 future frames, z_dim = 8.
+# Tiny CVAE (as tests/wrappers/test_kinematic_targets.py): p = 4 past, f = 5 future frames, z_dim = 8.
 CVAE_P, CVAE_F, CVAE_Z = 4, 5, 8
 NH = 52  # skeleton 08 hinges
 SYNTH_ID = "RFCHumanoidSynthesis-Implicit-v0"

@@ -48,7 +48,7 @@ def test_enjoy_headless(zoo_run: Path) -> None:
 def test_record_video_headless(zoo_run: Path, tmp_path: Path) -> None:
     pytest.importorskip("moviepy", reason="rl_zoo3.record_video needs moviepy (pip install 'rfc_gym[zoo]')")
     imageio = pytest.importorskip("imageio")
-    from test_render import gl_problem
+    from envs.test_render import gl_problem  # tests/ is on the path (setup.cfg)
 
     why = gl_problem()
     if why is not None:
