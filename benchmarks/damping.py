@@ -4,7 +4,7 @@ For each kd ratio: (1) the still frames of ``benchmarks/standing.py`` held for 1
 ``hold`` (PD targets = the pose, zero velocity, zero residual): frames that stand and the
 largest |Δ root height|;
 (2) the cartwheel from frame 0 with the joints on the reference and a root PD wrench in the
-implicit residual (the controller of ``tests/mocap/test_feasible_clips.py.py``): steps completed and mean
+implicit residual (the controller of ``tests/mocap/test_feasible_clips.py``): steps completed and mean
 |Δ joint angle| to the reference (rad) — how well the PD servos track the clip when the root is
 carried; (3) zero action from frame 0 on the cartwheel: steps until the fall.
 
