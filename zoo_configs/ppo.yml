@@ -31,6 +31,7 @@ RFCHumanoid-Implicit-v0: &implicit
         every: 1
         callback_after_eval: {rfc_gym.sb3.residual_budget.ResidualBudget: {force_n: 10, torque_nm: 45}}
     - rfc_gym.sb3.callbacks.RFCTensorboardCallback
+    - rfc_gym.sb3.zoo_best_model.ZooBestModelStatistics  # best_model.zip's own statistics beside it
 
 # RFC-Explicit on the root, feet and hands: 100 N of exploration on the root, 10 N on the 0.7-1.3 kg
 # limbs, whose 100 N fells the body.
@@ -40,6 +41,7 @@ RFCHumanoid-Explicit-v0: &explicit
     - rfc_gym.sb3.schedules.ResidualStdSchedule: {start_std: 0.01, end_std: 0.01, bodies: [lfoot, rfoot, lwrist, rwrist]}
     - rfc_gym.sb3.callbacks.RFCTensorboardCallback
     - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
+    - rfc_gym.sb3.zoo_best_model.ZooBestModelStatistics
 
 # The baseline without a residual: the same PPO and env settings, nothing to regularise.
 RFCHumanoid-NoResidual-v0: &noresidual
@@ -48,6 +50,7 @@ RFCHumanoid-NoResidual-v0: &noresidual
   callback:
     - rfc_gym.sb3.callbacks.RFCTensorboardCallback
     - rfc_gym.sb3.eval_callback.ImitationEvalCallback: {every: 5}
+    - rfc_gym.sb3.zoo_best_model.ZooBestModelStatistics
 
 # Extended motion synthesis: the humanoid tracks what a CVAE proposes (env kwarg cvae_model: an
 # `rfc-gym cvae train` folder; rfc-gym train --cvae DIR); 30 s episodes, no clip to evaluate on.
@@ -56,6 +59,7 @@ RFCHumanoidSynthesis-Implicit-v0:
   n_timesteps: !!float 2e7
   callback:
     - rfc_gym.sb3.callbacks.RFCTensorboardCallback
+    - rfc_gym.sb3.zoo_best_model.ZooBestModelStatistics
 
 RFCHumanoidSynthesis-Explicit-v0:
   <<: *explicit
@@ -63,9 +67,11 @@ RFCHumanoidSynthesis-Explicit-v0:
   callback:
     - rfc_gym.sb3.schedules.ResidualStdSchedule: {start_std: 0.01, end_std: 0.01, bodies: [lfoot, rfoot, lwrist, rwrist]}
     - rfc_gym.sb3.callbacks.RFCTensorboardCallback
+    - rfc_gym.sb3.zoo_best_model.ZooBestModelStatistics
 
 RFCHumanoidSynthesis-NoResidual-v0:
   <<: *noresidual
   n_timesteps: !!float 2e7
   callback:
     - rfc_gym.sb3.callbacks.RFCTensorboardCallback
+    - rfc_gym.sb3.zoo_best_model.ZooBestModelStatistics

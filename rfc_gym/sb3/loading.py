@@ -19,9 +19,13 @@ shipped model ``models/NAME`` (``manifest.json``)    like a run folder (:mod:`rf
 RL Zoo run folder ``logs/ppo/ENV_ID_N``              ``ENV_ID.zip`` + ``ENV_ID/vecnormalize.pkl``
                                                      (saved together at the end of training); clip
                                                      and env kwargs from ``ENV_ID/args.yml`` and
-                                                     ``config.yml``
-RL Zoo ``best_model.zip``                            ``ENV_ID/vecnormalize.pkl`` only if it is of
-                                                     the same moment (RL Zoo overwrites it at the
+                                                     ``config.yml``, read as ``rl_zoo3.enjoy`` reads
+                                                     them (the ``zoo`` extra)
+RL Zoo ``best_model.zip``                            ``best_model_vecnormalize.pkl`` beside it, which
+                                                     the YAML callback ``ZooBestModelStatistics``
+                                                     (:mod:`rfc_gym.sb3.zoo_best_model`) writes;
+                                                     without it ``ENV_ID/vecnormalize.pkl`` only if
+                                                     of the same moment (RL Zoo overwrites it at the
                                                      end of training; checked, see below)
 RL Zoo ``rl_model_N_steps.zip``                      ``rl_model_vecnormalize_N_steps.pkl`` (same N)
 any other model ``.zip``                             ``vec_normalize=``, else ``vecnormalize.pkl`` /
@@ -74,7 +78,7 @@ from rfc_gym.sb3.checkpoint import (
 
 __all__ = [
     "PairingError", "LoadedPolicy", "load_policy", "load_vec_normalize", "model_num_timesteps",
-    "check_same_moment", "read_zoo_yaml", "SHIPPED_MANIFEST", "SHIPPED_FIELDS",
+    "check_same_moment", "read_zoo_settings", "ZOO_BEST_STATS", "ZOO_BEST_CALLBACK", "SHIPPED_MANIFEST", "SHIPPED_FIELDS",
 ]
 
 #: The manifest of a shipped model folder (``models/NAME``; :mod:`rfc_gym.models`) and of a
@@ -87,6 +91,10 @@ SHIPPED_FIELDS: dict[str, type | tuple[type, ...]] = {
 _ENV_IDS: tuple[str, ...] = tuple(rfc_gym.ENV_IDS) + tuple(rfc_gym.SYNTHESIS_ENV_IDS)
 #: Env kwargs of the training run that an evaluation does not reuse (it sets its own).
 _EVAL_OVERRIDDEN_KWARGS = ("clip", "start_frame", "render_mode")
+#: The statistics of RL Zoo's ``best_model.zip``, beside it (:mod:`rfc_gym.sb3.zoo_best_model`).
+ZOO_BEST_STATS = "best_model_vecnormalize.pkl"
+#: The YAML callback that writes them (named in the refusal when they are missing).
+ZOO_BEST_CALLBACK = "rfc_gym.sb3.zoo_best_model.ZooBestModelStatistics"
 _CKPT_RE = re.compile(r"^model_it(\d+)\.zip$")
 _ZOO_CKPT_RE = re.compile(r"^(?P<prefix>.+)_(?P<steps>\d+)_steps\.zip$")
 
@@ -221,25 +229,34 @@ def _verified_bytes(path: Path, entry: dict[str, str] | None) -> bytes | None:
     return data if hashlib.sha256(data).hexdigest() == entry.get("sha256") else None
 
 
-class _ZooLoader(yaml.SafeLoader):
-    """Safe YAML loader that also reads RL Zoo's ``!!python/object/apply:collections.OrderedDict``."""
-
-
-def _ordered_dict(loader: yaml.Loader, node: yaml.Node) -> dict[str, Any]:
-    (pairs,) = loader.construct_sequence(node, deep=True)
-    return {k: v for k, v in pairs}
-
-
-_ZooLoader.add_constructor("tag:yaml.org,2002:python/object/apply:collections.OrderedDict", _ordered_dict)
-
-
-def read_zoo_yaml(path: Path) -> dict[str, Any]:
-    """An RL Zoo ``args.yml`` / ``config.yml`` as a plain dict (no arbitrary Python objects)."""
+def _rl_zoo_utils() -> Any:
+    """``rl_zoo3.utils``, imported when an RL Zoo run is read (the ``zoo`` extra; about 0.2 s once
+    SB3 is loaded), or an ImportError that names the extra."""
     try:
-        value = yaml.load(path.read_text(), Loader=_ZooLoader)  # noqa: S506 - a safe loader subclass
-    except yaml.YAMLError as exc:
-        raise CheckpointError(f"cannot read {path} ({exc}); the RL Zoo run folder is damaged.") from exc
-    return dict(value or {})
+        import rl_zoo3.utils
+    except ImportError as exc:
+        raise ImportError(
+            f"reading an RL Zoo run folder needs rl_zoo3 ({exc}): pip install 'rfc_gym[zoo]'."
+        ) from exc
+    return rl_zoo3.utils
+
+
+def read_zoo_settings(env_dir: Path) -> tuple[dict[str, Any], dict[str, Any]]:
+    """(``args.yml``, ``config.yml``) of an RL Zoo run's ``ENV_ID/`` folder, as ``rl_zoo3.enjoy``
+    reads them: config.yml through ``rl_zoo3.utils.get_saved_hyperparams`` (which resolves
+    ``normalize``: False when the entry has none), args.yml with PyYAML's unsafe loader (both hold
+    Python objects: OrderedDicts, tuples of ``--env-kwargs``). The run folder is trusted as a whole
+    (its model and statistics are pickles too). A missing args.yml reads as {}."""
+    utils = _rl_zoo_utils()
+    try:
+        config, _ = utils.get_saved_hyperparams(str(env_dir))
+        args: dict[str, Any] = {}
+        if (env_dir / "args.yml").is_file():
+            with open(env_dir / "args.yml") as fh:
+                args = dict(yaml.load(fh, Loader=yaml.UnsafeLoader) or {})  # noqa: S506 - as rl_zoo3.enjoy
+    except Exception as exc:  # noqa: BLE001 - YAML or eval errors of the files RL Zoo wrote: a damaged folder
+        raise CheckpointError(f"cannot read the RL Zoo settings in {env_dir} ({exc}); the run folder is damaged.") from exc
+    return args, dict(config)
 
 
 def _eval_kwargs(kwargs: dict[str, Any]) -> dict[str, Any]:
@@ -378,41 +395,62 @@ def _zoo_env_folder(run: Path) -> Path | None:
     return found[0] if len(found) == 1 else None
 
 
-def _zoo_settings(env_dir: Path) -> tuple[str, dict[str, Any], dict[str, Any]]:
-    """(env id, env kwargs, hyperparameters) of an RL Zoo run, as rl_zoo3.enjoy reads them."""
-    args = read_zoo_yaml(env_dir / "args.yml") if (env_dir / "args.yml").is_file() else {}
-    config = read_zoo_yaml(env_dir / "config.yml") if (env_dir / "config.yml").is_file() else {}
-    kwargs = dict(config.get("env_kwargs") or {})
-    kwargs.update(args.get("env_kwargs") or {})
+def _zoo_settings(env_dir: Path) -> tuple[str, dict[str, Any], bool]:
+    """(env id, env kwargs, whether observations were normalised) of an RL Zoo run, as
+    ``rl_zoo3.enjoy`` reads them: the env kwargs of args.yml (the command line's, which replaced
+    the YAML's in training) when it has any, else config.yml's. Without a config.yml (which RL Zoo
+    always writes) the statistics file says whether observations were normalised: the policy must
+    not silently act on raw ones."""
+    args, config = read_zoo_settings(env_dir)
+    kwargs = dict(args.get("env_kwargs") or config.get("env_kwargs") or {})
     env_id = str(args.get("env") or env_dir.name)
-    return env_id, kwargs, config
+    if not (env_dir / "config.yml").is_file():
+        return env_id, kwargs, (env_dir / "vecnormalize.pkl").is_file()
+    return env_id, kwargs, bool(config.get("normalize"))
+
+
+def _zoo_best_stats(path: Path, final: Path) -> Path:
+    """The statistics of RL Zoo's ``best_model.zip`` at ``path``: its own copy beside it
+    (:data:`ZOO_BEST_STATS`), else the run's ``final`` ones (accepted only if of the same moment)."""
+    own = path.parent / ZOO_BEST_STATS
+    if own.is_file():
+        return own
+    if not final.is_file():
+        raise PairingError(f"{path}: the run was trained with normalisation but neither {own} nor {final} exists.")
+    return final
+
+
+def _zoo_stats(path: Path, env_dir: Path) -> Path:
+    """The statistics file of the RL Zoo model ``path`` (the module docstring's table), or
+    :class:`PairingError` when the one of its moment does not exist."""
+    final = env_dir / "vecnormalize.pkl"
+    m = _ZOO_CKPT_RE.match(path.name)
+    if path.name == "best_model.zip":
+        return _zoo_best_stats(path, final)
+    if m:
+        stats = path.parent / f"{m['prefix']}_vecnormalize_{m['steps']}_steps.pkl"
+        if not stats.is_file():
+            raise PairingError(
+                f"{path} needs the statistics of the same step, {stats}, which do not exist: RL Zoo saves "
+                f"checkpoints without them, and {final} is from the end of training (another moment). Evaluate "
+                f"the final model {path.parent / (env_dir.name + '.zip')}, or pass --vec-normalize FILE."
+            )
+        return stats
+    if not final.is_file():  # the final model (saved together with them) or another model
+        raise PairingError(f"{path}: the run was trained with normalisation but {final} does not exist.")
+    return final
 
 
 def _zoo_file(path: Path, env_dir: Path, normalize: bool, vec_normalize: Path | None) -> LoadedPolicy:
-    env_id, kwargs, config = _zoo_settings(env_dir)
-    trained_normalized = bool(config.get("normalize", (env_dir / "vecnormalize.pkl").is_file()))
-    final = env_dir / "vecnormalize.pkl"
+    env_id, kwargs, trained_normalized = _zoo_settings(env_dir)
     stats: Path | None = None
     if normalize and trained_normalized:
-        m = _ZOO_CKPT_RE.match(path.name)
-        if vec_normalize is not None:
-            stats = vec_normalize
-        elif path.name == f"{env_dir.name}.zip":
-            stats = final  # saved together at the end of training
-        elif m and path.name != "best_model.zip":
-            stats = path.parent / f"{m['prefix']}_vecnormalize_{m['steps']}_steps.pkl"
-            if not stats.is_file():
-                raise PairingError(
-                    f"{path} needs the statistics of the same step, {stats}, which do not exist: RL Zoo saves "
-                    f"checkpoints without them, and {final} is from the end of training (another moment). Evaluate "
-                    f"the final model {path.parent / (env_dir.name + '.zip')}, or pass --vec-normalize FILE."
-                )
-        else:
-            stats = final
-            if not stats.is_file():
-                raise PairingError(f"{path}: the run was trained with normalisation but {stats} does not exist.")
-    hint = ("RL Zoo saves ENV_ID/vecnormalize.pkl with each new best model and overwrites it at the end of "
-            "training. " if path.name == "best_model.zip" and vec_normalize is None else "")
+        stats = vec_normalize if vec_normalize is not None else _zoo_stats(path, env_dir)
+    hint = (f"RL Zoo saves ENV_ID/vecnormalize.pkl with each new best model and overwrites it at the end of "
+            f"training; add {ZOO_BEST_CALLBACK} to the YAML entry's callback list to keep the best model's "
+            f"own statistics ({ZOO_BEST_STATS}). "
+            if path.name == "best_model.zip" and vec_normalize is None and stats == env_dir / "vecnormalize.pkl"
+            else "")
     stats_data = _read(stats, "VecNormalize statistics") if stats is not None else None
     clip = kwargs.get("clip") or _default_clip()
     return _policy(path, _read(path, "model"), stats, stats_data, env_id, _eval_kwargs(kwargs), clip, str(path), hint)

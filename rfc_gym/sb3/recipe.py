@@ -81,6 +81,7 @@ LIMITS: dict[str, tuple[float, float, bool]] = {
 _ACTIVATIONS = {name: getattr(nn, name) for name in ("ReLU", "Tanh", "ELU", "LeakyReLU", "SiLU", "GELU", "Sigmoid")}
 
 
+# Not rl_zoo3's linear_schedule (nor get_class_by_name for import_class): rfc-gym trains without the zoo extra.
 class LinearSchedule:
     """``initial · progress_remaining`` (RL Zoo's ``lin_<value>`` schedules), picklable."""
 

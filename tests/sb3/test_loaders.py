@@ -11,7 +11,10 @@ from __future__ import annotations
 
 import json
 import pickle
+import re
 import shutil
+import sys
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +27,7 @@ import gymnasium as gym  # noqa: E402
 import rfc_gym  # noqa: E402, F401
 from conftest import ZOO_ENV_ID, ZOO_KWARGS, ZOO_STEPS  # noqa: E402
 from rfc_gym.cli import main  # noqa: E402
-from rfc_gym.sb3.loading import PairingError, load_policy  # noqa: E402
+from rfc_gym.sb3.loading import ZOO_BEST_CALLBACK, ZOO_BEST_STATS, PairingError, load_policy  # noqa: E402
 
 ENV_ID = "RFCHumanoid-Implicit-v0"
 N_ENVS, N_STEPS = 2, 16
@@ -138,7 +141,7 @@ def test_zoo_run_folder_reads_clip_and_env_kwargs(zoo_run: Path, tmp_path: Path)
                            ("vec_normalize", zoo_run / ZOO_ENV_ID / "vecnormalize.pkl", "vec_normalize_it000001.pkl")):
         shutil.copyfile(src, ours / "checkpoints" / name)
         files[key] = {"path": f"checkpoints/{name}", "sha256": hashlib.sha256(src.read_bytes()).hexdigest()}
-    data = json.loads(__import__("zipfile").ZipFile(zoo_run / f"{ZOO_ENV_ID}.zip").read("data"))
+    data = json.loads(zipfile.ZipFile(zoo_run / f"{ZOO_ENV_ID}.zip").read("data"))
     spaces = gym.make(ZOO_ENV_ID, **ZOO_KWARGS)
     (ours / "checkpoint.json").write_text(json.dumps({
         "format": MANIFEST_FORMAT, "env_id": ZOO_ENV_ID, "clip": ZOO_KWARGS["clip"], "env_kwargs": ZOO_KWARGS,
@@ -153,18 +156,54 @@ def test_zoo_run_folder_reads_clip_and_env_kwargs(zoo_run: Path, tmp_path: Path)
             assert a[key] == pytest.approx(b[key], rel=1e-9), (mode, key)
 
 
+def zip_num_timesteps(path: Path) -> int:
+    """The model's step count, read from its zip's ``data`` JSON."""
+    with zipfile.ZipFile(path) as zf:
+        return json.loads(zf.read("data"))["num_timesteps"]
+
+
+def pickled_ret_count(path: Path) -> int:
+    """The env steps VecNormalize statistics have counted (``ret_rms``: one per step)."""
+    with open(path, "rb") as fh:
+        return round(float(pickle.load(fh).ret_rms.count))
+
+
+def test_zoo_best_model_has_the_statistics_of_its_moment(zoo_run: Path) -> None:
+    best, own = zoo_run / "best_model.zip", zoo_run / ZOO_BEST_STATS
+    assert pickled_ret_count(own) == zip_num_timesteps(best)
+    policy = load_policy(best)
+    assert (policy.model_path, policy.stats_path) == (best, own)
+    # Its deterministic action: the model's on an observation normalised by hand with those statistics.
+    with open(own, "rb") as fh:
+        stats = pickle.load(fh)
+    rms = stats.obs_rms
+    obs = rms.mean + 3.0 * np.sqrt(rms.var) * np.random.default_rng(4).standard_normal(rms.mean.shape)
+    by_hand = np.clip((obs - rms.mean) / np.sqrt(rms.var + stats.epsilon), -stats.clip_obs, stats.clip_obs)
+    expected, _ = policy.model.predict(by_hand, deterministic=True)
+    np.testing.assert_array_equal(policy.act(obs), expected)
+
+
+def test_zoo_run_needs_the_zoo_extra(zoo_run: Path, monkeypatch) -> None:
+    monkeypatch.setitem(sys.modules, "rl_zoo3.utils", None)  # as if rl_zoo3 were not installed
+    with pytest.raises(ImportError, match=re.escape("pip install 'rfc_gym[zoo]'")):
+        load_policy(zoo_run)
+
+
 def test_zoo_best_model_and_checkpoints_are_not_paired_with_final_statistics(zoo_run: Path, tmp_path: Path) -> None:
-    steps = json.loads(__import__("zipfile").ZipFile(zoo_run / "best_model.zip").read("data"))["num_timesteps"]
-    if steps < ZOO_STEPS:  # RL Zoo overwrote vecnormalize.pkl at the end: another moment
-        with pytest.raises(PairingError, match=r"best_model\.zip.*not from the same moment|not from the same moment.*best_model"):
-            load_policy(zoo_run / "best_model.zip")
-    else:  # the best model is the final one: its statistics are of the same moment
-        assert load_policy(zoo_run / "best_model.zip").stats_path == zoo_run / ZOO_ENV_ID / "vecnormalize.pkl"
+    copy = tmp_path / "zoo"
+    shutil.copytree(zoo_run, copy)
+    # Without its own statistics, a best model of step 128 gets the final ones (step 256): refused,
+    # naming the callback that keeps them.
+    (copy / ZOO_BEST_STATS).unlink()
+    shutil.copyfile(copy / "rl_model_128_steps.zip", copy / "best_model.zip")
+    with pytest.raises(PairingError, match=r"not from the same moment.*" + re.escape(ZOO_BEST_CALLBACK)):
+        load_policy(copy / "best_model.zip")
+    # A best model of the last step is of the final statistics' moment: they are its own.
+    shutil.copyfile(copy / f"{ZOO_ENV_ID}.zip", copy / "best_model.zip")
+    assert load_policy(copy / "best_model.zip").stats_path == copy / ZOO_ENV_ID / "vecnormalize.pkl"
     with pytest.raises(PairingError, match=r"rl_model_vecnormalize_128_steps\.pkl"):
         load_policy(zoo_run / "rl_model_128_steps.zip")
     # SB3's CheckpointCallback(save_vecnormalize=True) naming: the pair of the same step loads.
-    copy = tmp_path / "zoo"
-    shutil.copytree(zoo_run, copy)
     shutil.copyfile(copy / ZOO_ENV_ID / "vecnormalize.pkl", copy / f"rl_model_vecnormalize_{ZOO_STEPS}_steps.pkl")
     policy = load_policy(copy / f"rl_model_{ZOO_STEPS}_steps.zip")
     assert policy.stats_path == copy / f"rl_model_vecnormalize_{ZOO_STEPS}_steps.pkl"

@@ -21,6 +21,8 @@ pytestmark = pytest.mark.slow  # RL Zoo's CLI in subprocesses
 
 ENV_IDS = ("RFCHumanoid-Implicit-v0", "RFCHumanoid-Explicit-v0", "RFCHumanoid-NoResidual-v0")
 REGULARIZER = "rfc_gym.wrappers.residual_regularizer.ResidualRegularizer"
+#: The callback that keeps RL Zoo's best model's own observation statistics.
+BEST_STATS = "rfc_gym.sb3.zoo_best_model.ZooBestModelStatistics"
 REPO = Path(__file__).resolve().parents[2]
 CONFIG = REPO / "zoo_configs" / "ppo.yml"
 
@@ -39,6 +41,67 @@ def test_yaml_has_the_paper_hyperparameters(env_id: str):
     assert entry["max_grad_norm"] >= 1e9  # SB3's joint actor+critic clip never binds
     assert eval(entry["normalize"]) == {"norm_obs": True, "norm_reward": False}
     assert entry["env_wrapper"] == (None if env_id.endswith("NoResidual-v0") else REGULARIZER)
+
+
+def test_every_normalising_entry_keeps_the_best_models_statistics():
+    for env_id in yaml.safe_load(CONFIG.read_text()):
+        hp = load_hyperparams(env_id)
+        if hp.normalize_kwargs and hp.normalize_kwargs.get("norm_obs", True):
+            assert BEST_STATS in [name for name, _ in hp.callbacks], env_id
+
+
+def _best_model_run(tmp_path: Path, monkeypatch, scores: list[float]) -> tuple[Path, Path]:
+    """SB3 PPO on CartPole with RL Zoo's evaluation (EvalCallback with SaveVecNormalizeCallback,
+    after the YAML's callbacks, as ExperimentManager builds it) every 16 steps, whose mean rewards
+    are ``scores``; then RL Zoo's final save of the statistics. Returns (best_model.zip, its statistics)."""
+    import gymnasium as gym
+    from rl_zoo3.callbacks import SaveVecNormalizeCallback
+    from stable_baselines3 import PPO
+    from stable_baselines3.common import callbacks as sb3_callbacks
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    from rfc_gym.sb3.zoo_best_model import ZooBestModelStatistics
+
+    rewards = iter(scores)
+    monkeypatch.setattr(sb3_callbacks, "evaluate_policy", lambda *a, **k: ([next(rewards)], [1]))
+
+    def make() -> VecNormalize:
+        return VecNormalize(DummyVecEnv([lambda: gym.make("CartPole-v1")]), norm_reward=False)
+
+    params = tmp_path / "CartPole-v1"
+    evaluation = sb3_callbacks.EvalCallback(
+        make(), eval_freq=16, n_eval_episodes=1, best_model_save_path=str(tmp_path), verbose=0,
+        callback_on_new_best=SaveVecNormalizeCallback(save_freq=1, save_path=str(params)))
+    model = PPO("MlpPolicy", make(), n_steps=16, batch_size=16, n_epochs=1, seed=0, device="cpu")
+    model.learn(16 * len(scores), callback=[ZooBestModelStatistics(), evaluation])
+    model.get_vec_normalize_env().save(str(params / "vecnormalize.pkl"))  # save_trained_model
+    return tmp_path / "best_model.zip", tmp_path / "best_model_vecnormalize.pkl"
+
+
+@pytest.mark.parametrize("scores, best_step", [([1.0, 3.0, 2.0], 32), ([1.0, 2.0, 3.0], 48)], ids=["middle", "last"])
+def test_the_best_models_statistics_are_of_its_moment(tmp_path: Path, monkeypatch, scores, best_step):
+    # A best in the middle is copied at the next step; one at the last step when training ends.
+    pytest.importorskip("rl_zoo3")
+    from rfc_gym.sb3.loading import load_vec_normalize, model_num_timesteps
+
+    best, stats = _best_model_run(tmp_path, monkeypatch, scores)
+    assert model_num_timesteps(best) == best_step
+    assert round(float(load_vec_normalize(stats).ret_rms.count)) == best_step
+    assert round(float(load_vec_normalize(tmp_path / "CartPole-v1" / "vecnormalize.pkl").ret_rms.count)) == 48
+
+
+def test_the_callback_does_nothing_without_rl_zoos_evaluation(caplog, capsys):
+    import logging
+
+    from stable_baselines3 import PPO
+
+    from rfc_gym.sb3.zoo_best_model import ZooBestModelStatistics
+
+    caplog.set_level(logging.DEBUG, logger="rfc_gym.sb3.zoo_best_model")
+    model = PPO("MlpPolicy", "CartPole-v1", n_steps=16, batch_size=16, n_epochs=1, device="cpu")
+    model.learn(32, callback=ZooBestModelStatistics())  # as under rfc-gym train: no RL Zoo EvalCallback
+    assert [r.levelno for r in caplog.records] == [logging.DEBUG]
+    assert capsys.readouterr().out == ""
 
 
 def test_rfc_gym_train_reads_the_same_file():
@@ -63,7 +126,7 @@ def test_rfc_gym_train_reads_the_same_file():
     no_residual = load_hyperparams("RFCHumanoid-NoResidual-v0")
     assert no_residual.wrappers == [] and no_residual.env_kwargs == {}
     assert [name for name, _ in no_residual.callbacks] == [
-        "rfc_gym.sb3.callbacks.RFCTensorboardCallback", "rfc_gym.sb3.eval_callback.ImitationEvalCallback"]
+        "rfc_gym.sb3.callbacks.RFCTensorboardCallback", "rfc_gym.sb3.eval_callback.ImitationEvalCallback", BEST_STATS]
     with pytest.raises(ValueError, match="only sizes"):
         load_hyperparams("RFCHumanoid-Explicit-v0", overrides={"gamma": 1})
     with pytest.raises(ValueError, match="unknown env id 'Humanoid-v5'"):
