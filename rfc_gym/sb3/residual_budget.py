@@ -16,8 +16,11 @@ After each evaluation of its parent
 
 * the *tracking level* of an evaluation is 0 when it falls, 1 when it completes and 2 when it
   also succeeds (every body within 0.5 m of the reference throughout; world-reward clips only, as
-  the heading-frame reward does not ask for the world path). Tracking *holds* when the level is
-  the best reached so far in the run, and *slips* when it is below it;
+  the heading-frame reward does not ask for the world path). Tracking *slips* when an evaluation
+  falls after the clip was first completed, and *holds* otherwise: a clip at the edge of success
+  (a backflip 0.2-0.3 m off its path) loses and regains it from one evaluation to the next, and
+  counting each loss as a slip halves the weights faster than they rise, so the residual is
+  never pressed (a backflip's force stays at 84-121 N over 0.5 M samples);
 * until the clip is first completed from frame 0 the weights are 0: the residual is free, so the
   policy can find what the joints cannot do;
 * from the first completion the budgets are ``loose`` times larger and tighten geometrically to
@@ -28,6 +31,13 @@ After each evaluation of its parent
 * while tracking holds, a weight whose quantity is over its budget rises by ``rise`` (from
   ``weight_start``), one under its budget relaxes by ``relax``; when tracking slips both fall by
   ``fall``. Each clip's balance between help and size is thus found by the run, not set per clip;
+* a weight whose quantity already fell by ``pace`` or more since the previous evaluation holds
+  instead of rising: the policy's answer to a weight lags it by a few updates, and a weight that
+  kept rising meanwhile overshoots (a backflip whose force went 63 → 41 N in one evaluation at
+  a rising weight dropped to 17 N in the next and lost its landing);
+* the force is pressed first: while the force is over its budget the torque counts as within
+  its own, so the torque may stand in for force the policy gives up (a backflip lands on ~80 N·m
+  of root torque once its root force is gone) and is pressed once the force meets its budget;
 * over the same window the residual's exploration noise falls geometrically from ``start_std``
   to ``end_std`` (action units): 100 N of noise scatters a body by ~0.5 m/s over a clip once it
   tracks, and it flattens the sampled regulariser ``r_reg`` so that only the mean penalty pulls.
@@ -53,7 +63,8 @@ from rfc_gym.sb3.vec_regularizer import require_residual
 __all__ = ["ResidualBudget", "RECORD_KEY"]
 
 #: Key of the controller's state in each evaluation record: ``{"weight_force", "weight_torque",
-#: "best_level", "completed_at"}`` (JSON-able).
+#: "best_level", "completed_at", "force_n", "torque_nm"}`` (JSON-able; the last two are the
+#: evaluation's own residual, N and N·m, that the next one's ``pace`` compares with).
 RECORD_KEY = "residual_budget"
 
 
@@ -81,6 +92,8 @@ class ResidualBudget(BaseCallback):
     :param weight_max: the weights' ceiling.
     :param rise, relax, fall: factors > 1 by which a weight grows (holds, over budget), shrinks
         (holds, under budget) and falls (tracking slips) after an evaluation.
+    :param pace: fraction in (0, 1): a quantity that fell by at least this much since the previous
+        evaluation keeps its weight where it is instead of raising it.
     :param start_std, end_std: exploration std of the wrench dimensions (action units) before the
         first completion and from ``tighten`` samples after it.
     """
@@ -96,6 +109,7 @@ class ResidualBudget(BaseCallback):
         rise: float = 1.5,
         relax: float = 1.25,
         fall: float = 2.0,
+        pace: float = 0.15,
         start_std: float = 0.1,
         end_std: float = 0.03,
         verbose: int = 0,
@@ -116,9 +130,13 @@ class ResidualBudget(BaseCallback):
         self.rise = _positive(owner, "rise", rise, above_one=True)
         self.relax = _positive(owner, "relax", relax, above_one=True)
         self.fall = _positive(owner, "fall", fall, above_one=True)
+        if not (math.isfinite(pace) and 0 < pace < 1):
+            raise ValueError(f"{owner}: pace must be a fraction in (0, 1), got {pace!r}.")
+        self.pace = float(pace)
         self.noise = Ramp(_positive(owner, "start_std", start_std), _positive(owner, "end_std", end_std),
                           0.0, float(tighten), "geometric", owner)
-        self.state: dict[str, Any] = {"weight_force": 0.0, "weight_torque": 0.0, "best_level": 0, "completed_at": None}
+        self.state: dict[str, Any] = {"weight_force": 0.0, "weight_torque": 0.0, "best_level": 0, "completed_at": None,
+                                      "force_n": None, "torque_nm": None}
         self._indices: th.Tensor | None = None
         self._is_torque: np.ndarray | None = None
         self._world = True
@@ -130,11 +148,13 @@ class ResidualBudget(BaseCallback):
             return 0
         return 2 if self._world and frame0.get("success") else 1
 
-    def _step_weight(self, weight: float, holds: bool, value: float | None, budget: float) -> float:
+    def _step_weight(self, weight: float, holds: bool, value: float | None, before: float | None,
+                     budget: float) -> float:
         if not holds:
             weight /= self.fall
         elif value is not None and value > budget:
-            weight = max(weight * self.rise, self.weight_start)
+            if before is None or value > (1.0 - self.pace) * before:
+                weight = max(weight * self.rise, self.weight_start)
         else:
             weight /= self.relax
         weight = min(weight, self.weight_max)
@@ -155,13 +175,19 @@ class ResidualBudget(BaseCallback):
             return state
         if state["completed_at"] is None:
             state["completed_at"] = int(record["samples"])
-        holds = level >= state["best_level"]
+        holds = level >= 1
         state["best_level"] = max(state["best_level"], level)
         factor = self.budget_factor(state, int(record["samples"]))
         force = frame0.get("residual_force_total_n")
         torque = frame0.get("residual_torque_mean_nm")
-        state["weight_force"] = self._step_weight(state["weight_force"], holds, force, factor * self.force_n)
-        state["weight_torque"] = self._step_weight(state["weight_torque"], holds, torque, factor * self.torque_nm)
+        force_budget = factor * self.force_n
+        # The torque is pressed only once the force meets its budget (module docstring).
+        torque_budget = math.inf if force is not None and force > force_budget else factor * self.torque_nm
+        state["weight_force"] = self._step_weight(
+            state["weight_force"], holds, force, state.get("force_n"), force_budget)
+        state["weight_torque"] = self._step_weight(
+            state["weight_torque"], holds, torque, state.get("torque_nm"), torque_budget)
+        state["force_n"], state["torque_nm"] = force, torque
         return state
 
     def std_at(self, samples: int) -> float:

@@ -43,24 +43,41 @@ def test_rise_relax_and_fall_by_hand():
     budget = ResidualBudget(force_n=10, torque_nm=40, loose=1.0, weight_start=0.1, rise=1.5, relax=1.25, fall=2.0)
     steps = run_rule(budget, [
         record(100_000, force=20, torque=30),   # completes: force over budget starts at 0.1; torque under stays 0
-        record(150_000, force=15, torque=50),   # holds: force 0.1 * 1.5; torque over: starts at 0.1
-        record(200_000, force=5, torque=50),    # holds: force under -> 0.15 / 1.25; torque 0.1 * 1.5
+        record(150_000, force=19, torque=50),   # holds: force fell 5 % only, 0.1 * 1.5; torque waits for the force
+        record(200_000, force=5, torque=50),    # force under -> 0.15 / 1.25; force met, torque over: starts at 0.1
         record(250_000, completed=False),       # slips below level 1: both halve
     ])
-    expected = [(0.1, 0.0, 1), (0.15, 0.1, 1), (0.12, 0.15, 1), (0.06, 0.075, 1)]
+    expected = [(0.1, 0.0, 1), (0.15, 0.0, 1), (0.12, 0.1, 1), (0.06, 0.05, 1)]
     for got, want in zip(steps, expected):
         assert got[0] == pytest.approx(want[0]) and got[1] == pytest.approx(want[1]) and got[2] == want[2]
     assert budget.state["completed_at"] == 100_000
+    assert (budget.state["force_n"], budget.state["torque_nm"]) == (20.0, 30.0)  # the last evaluation's
 
 
-def test_success_raises_the_level_and_losing_it_is_a_slip_on_world_clips():
+def test_a_weight_holds_while_its_quantity_falls_at_pace():
+    budget = ResidualBudget(force_n=10, torque_nm=40, loose=1.0, weight_start=0.1, rise=1.5, pace=0.15)
+    steps = run_rule(budget, [
+        record(0, force=40, torque=200),   # 0.1; the torque is far over its budget but waits for the force
+        record(1, force=30, torque=200),   # fell 25 % >= 15 %: held at 0.1
+        record(2, force=28, torque=200),   # fell 6.7 %: 0.15
+        record(3, force=27, torque=200),   # fell 3.6 %: 0.225
+        record(4, force=9, torque=200),    # under its budget: 0.225 / 1.25; the torque starts
+        record(5, force=9, torque=160),    # the torque fell 20 %: held
+    ])
+    assert [s[0] for s in steps] == pytest.approx([0.1, 0.1, 0.15, 0.225, 0.18, 0.144])
+    assert [s[1] for s in steps] == pytest.approx([0.0, 0.0, 0.0, 0.0, 0.1, 0.1])
+
+
+def test_success_raises_the_level_and_only_a_fall_is_a_slip():
     budget = ResidualBudget(force_n=10, torque_nm=40)  # success: the budgets at once, not loose
     steps = run_rule(budget, [
-        record(0, success=True, force=20, torque=10),    # level 2 at once
-        record(1, success=False, force=20, torque=10),   # completes without success: below level 2, slips
+        record(0, success=True, force=20, torque=10),     # level 2 at once
+        record(1, success=False, force=20, torque=10),    # completes without success: holds, rises
+        record(2, completed=False, force=20, torque=10),  # falls: slips, halves
     ])
     assert steps[0] == (0.1, 0.0, 2)
-    assert steps[1][0] == pytest.approx(0.05) and steps[1][2] == 2
+    assert steps[1][0] == pytest.approx(0.15) and steps[1][2] == 2
+    assert steps[2][0] == pytest.approx(0.075) and steps[2][2] == 2
 
 
 def test_heading_frame_clips_do_not_ask_for_success():
@@ -90,10 +107,10 @@ def test_the_budgets_start_loose_and_tighten_until_the_clip_succeeds():
     assert budget.budget_factor(budget.state, 2_500_000) == pytest.approx(2.0)  # halfway: sqrt(4)
     run_rule(budget, [record(2_500_000, force=25, torque=10)])  # over the 20 N of halfway
     assert budget.state["weight_force"] == pytest.approx(0.1)
-    run_rule(budget, [record(3_500_000, force=15, torque=10)])  # past the window: 10 N
+    run_rule(budget, [record(3_500_000, force=22, torque=10)])  # past the window: 10 N
     assert budget.state["weight_force"] == pytest.approx(0.15)
     fresh = ResidualBudget(force_n=10, torque_nm=40, loose=4.0)
-    run_rule(fresh, [record(0, force=25), record(1, success=True, force=12)])  # success: 10 N at once
+    run_rule(fresh, [record(0, force=25), record(1, success=True, force=24)])  # success: 10 N at once
     assert fresh.state["weight_force"] == pytest.approx(0.1)
 
 
@@ -107,7 +124,7 @@ def test_noise_falls_geometrically_from_the_first_completion():
 
 @pytest.mark.parametrize("kwargs, words", [
     ({"force_n": 0}, "force_n"), ({"torque_nm": math.inf}, "torque_nm"), ({"rise": 1.0}, "rise"),
-    ({"loose": 0.5}, "loose"), ({"tighten": -1}, "tighten"),
+    ({"loose": 0.5}, "loose"), ({"tighten": -1}, "tighten"), ({"pace": 1.0}, "pace"),
     ({"weight_start": 1.0, "weight_max": 0.5}, "weight_max"), ({"end_std": 0}, "end_std"),
 ])
 def test_bad_settings_are_refused(kwargs, words):
