@@ -1,6 +1,7 @@
 """``rfc-gym cvae``: train the CVAE kinematic policy and sample continuations from it.
 
-* ``rfc-gym cvae train [--clips NAME...] --out DIR [--epochs N] [--resume] [--seed S] ...``
+* ``rfc-gym cvae train [--clips NAME...] --out DIR [--epochs N] [--resume] [--seed S]
+  [--compute-dtype auto|float32|bfloat16] [--threads N] ...``
 * ``rfc-gym cvae sample --model DIR --clip NAME [--n 5] --out samples.npz [--seed S] [--start F]``
 
 ``sample`` takes the clip's ``p`` frames from ``--start`` (default: its opening frames),
@@ -79,6 +80,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     t.add_argument("--checkpoint-every", type=int, default=20, help="epochs between checkpoints")
     t.add_argument("--skeleton", default=None, help="CMU skeleton subject, e.g. 08")
     t.add_argument("--data-dir", default=None, help="extra data root searched first")
+    t.add_argument("--compute-dtype", choices=["auto", "float32", "bfloat16"], default="auto",
+                   help="dtype of the training step's matrix products (default auto: bfloat16 where the "
+                        "CPU has native bfloat16 kernels, else float32)")
+    t.add_argument("--threads", type=int, default=None, metavar="N",
+                   help="torch threads while training (default: torch's own setting)")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.set_defaults(func=cmd_train)
 
@@ -103,6 +109,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             batch_size=args.batch_size, p=args.past, f=args.future, seed=args.seed,
             resume=args.resume, progress=not args.no_progress, heldout_fraction=args.heldout_fraction,
             checkpoint_every=args.checkpoint_every, skeleton=args.skeleton, data_dir=args.data_dir,
+            compute_dtype=args.compute_dtype, threads=args.threads,
         )
     except FileExistsError as exc:
         print(f"rfc-gym: error: {exc}", file=sys.stderr)

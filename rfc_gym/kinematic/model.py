@@ -11,6 +11,16 @@ decoder proposes the next ``f`` frames ``x̃_{t:t+f}`` from a latent code ``z``:
   prediction: frame-to-frame changes are small, so the net starts near "hold still");
 * **prior** ``p(z) = N(0, I)``, used by :meth:`CVAE.sample`.
 
+The decoder's GRU cell (``dec_cell``, a :class:`torch.nn.GRUCell` over ``[x_prev, h_past, z]``)
+is evaluated with its gate equations written out, which computes the same function with less
+work per frame: the ``[h_past, z]`` columns of its input weights meet the same vector at every
+frame, so that part of the input projection (with ``b_ih``) is computed once per window and
+each frame multiplies only the previous frame by the remaining columns; and the new hidden
+state's two consumers, the next frame's recurrent projection and the head's first layer, are
+one matrix product with the two weight matrices stacked. Under CPU autocast (bfloat16
+training, :func:`~rfc_gym.kinematic.train.train_cvae`) these per-window weights are cast once,
+not at every frame. ``tests/kinematic`` checks values and gradients against ``nn.GRUCell``.
+
 The past GRU is shared by encoder and decoder. All of this works on **normalised** states
 ``(x − mean) / std``, with ``mean`` / ``std`` stored as buffers so a checkpoint carries them;
 the public methods take and return states in their physical units (module ``state``).
@@ -170,13 +180,47 @@ class CVAE(nn.Module):
         return mu, logvar
 
     def _decode_n(self, past_n: torch.Tensor, h_past: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """Decoder mean (normalised), ``(B, f, D)``: the GRU cell of the module docstring."""
+        d, h, f = self.config.state_dim, self.config.hidden_size, self.config.future_frames
+        cell = self.dec_cell
+        lins = [m for m in self.dec_head if isinstance(m, nn.Linear)]  # tanh between them
+        if torch.is_autocast_enabled("cpu"):
+            # Slices and concatenations of weights are not leaf tensors, so autocast would
+            # cast them again at every frame: cast them once here.
+            dtype = torch.get_autocast_dtype("cpu")
+            cast = lambda t: t.to(dtype)  # noqa: E731
+        else:
+            cast = lambda t: t  # noqa: E731
         cond = torch.cat([h_past, z], dim=-1)
         hid = torch.tanh(self.dec_init(cond))
+        # Input projection [x_prev, h_past, z] W_ih^T + b_ih, split into its constant part
+        # (computed once) and the previous frame's part (computed per frame).
+        gi_cond = cast(torch.addmm(cell.bias_ih, cond, cell.weight_ih[:, d:].t()))
+        w_prev = cast(cell.weight_ih[:, :d].t())
+        # h_t feeds the next frame's recurrent projection and the head's first layer.
+        w_hh_head = cast(torch.cat([cell.weight_hh, lins[0].weight]).t())
+        b_hh_head = cast(torch.cat([cell.bias_hh, lins[0].bias]))
+        w_head0, b_head0 = cast(lins[0].weight.t()), cast(lins[0].bias)
+        rest = [(cast(lin.weight.t()), cast(lin.bias)) for lin in lins[1:]]
+        gh = torch.addmm(cast(cell.bias_hh), hid, cast(cell.weight_hh.t()))
         prev = past_n[:, -1]
         out = []
-        for _ in range(self.config.future_frames):
-            hid = self.dec_cell(torch.cat([prev, cond], dim=-1), hid)
-            prev = prev + self.dec_head(hid)
+        for t in range(f):
+            # torch.nn.GRUCell: r, u = σ(gi + gh) (reset, update); n = tanh(gi_n + r ⊙ gh_n);
+            # h' = (1 − u) ⊙ n + u ⊙ h.
+            gi = torch.addmm(gi_cond, prev, w_prev)
+            ru = torch.sigmoid(gi[:, : 2 * h] + gh[:, : 2 * h])
+            r, u = ru[:, :h], ru[:, h:]
+            n = torch.tanh(gi[:, 2 * h :] + r * gh[:, 2 * h :])
+            hid = n + u * (hid - n)
+            if t + 1 < f:
+                both = torch.addmm(b_hh_head, hid, w_hh_head)
+                gh, a = both[:, : 3 * h], both[:, 3 * h :]
+            else:
+                a = torch.addmm(b_head0, hid, w_head0)
+            for w, b in rest:
+                a = torch.addmm(b, torch.tanh(a), w)
+            prev = prev + a
             out.append(prev)
         return torch.stack(out, dim=1)
 
@@ -215,9 +259,11 @@ class CVAE(nn.Module):
         past_n, future_n = self.normalize(past), self.normalize(future)
         h_past = self._encode_past(past_n)
         mu, logvar = self._posterior(h_past, future_n)
+        # The KL, the sample and the loss in the states' dtype (float32 also under bfloat16 autocast).
+        mu, logvar = mu.to(future_n.dtype), logvar.to(future_n.dtype)
         eps = torch.randn(mu.shape, generator=generator, dtype=mu.dtype, device=mu.device)
         z = mu + eps * torch.exp(0.5 * logvar)
-        recon_n = self._decode_n(past_n, h_past, z)
+        recon_n = self._decode_n(past_n, h_past, z).to(future_n.dtype)
         out = cvae_loss(future_n, recon_n, mu, logvar, self.config.beta, self.config.kl_tolerance)
         out["recon_x"] = self.denormalize(recon_n)
         return out

@@ -4,6 +4,17 @@ Schedule (RFC): Adam at ``lr`` for ``lr_fixed_epochs`` epochs, then linearly dec
 ``lr_decay_epochs`` more (``LambdaLR``, stepped once per epoch). One epoch is
 ``windows_per_epoch`` windows drawn at random (:class:`~rfc_gym.kinematic.dataset.WindowSampler`).
 
+Compute dtype (``compute_dtype``): ``"bfloat16"`` runs each training step's forward pass under
+``torch.autocast`` (CPU, bfloat16): the matrix products multiply in bfloat16 with float32
+accumulation and the activations between them (GRU gates and hidden states, MLP layers) are
+bfloat16, while the weights, their gradients, the Adam state, the decoder's running output
+frame, the KL and the losses stay float32. On CPUs with native bfloat16 kernels (AVX512-BF16, AMX) a step
+takes less than half its float32 time (``benchmarks/cvae_speed.py`` measures it); elsewhere
+bfloat16 is emulated and slower, which is why ``"auto"`` (the default) picks bfloat16 only
+where oneDNN reports native support.
+``"float32"`` keeps every step in float32. Held-out evaluation always runs in float32, so its
+numbers compare across compute dtypes.
+
 Output directory layout::
 
     OUT/cvae.pt          latest checkpoint (atomic; every ``checkpoint_every`` epochs and at the end)
@@ -38,6 +49,8 @@ __all__ = [
     "load_checkpoint",
     "resolve_checkpoint",
     "lr_factor",
+    "COMPUTE_DTYPES",
+    "resolve_compute_dtype",
 ]
 
 #: File name of the checkpoint inside a training output directory.
@@ -51,6 +64,8 @@ CHECKPOINT_VERSION = 1
 _EVAL_SEED = 12345
 #: Held-out windows evaluated per evaluation (a fixed, evenly spaced subset).
 _EVAL_MAX_WINDOWS = 2048
+#: ``compute_dtype`` values (besides ``"auto"``): the dtype of the training step's matrix products.
+COMPUTE_DTYPES: dict[str, torch.dtype] = {"float32": torch.float32, "bfloat16": torch.bfloat16}
 
 
 class CheckpointError(ValueError):
@@ -78,6 +93,20 @@ def lr_factor(epoch: int, fixed_epochs: int, decay_epochs: int) -> float:
     if decay_epochs <= 0:
         return 0.0
     return max(0.0, 1.0 - (epoch - fixed_epochs) / decay_epochs)
+
+
+def resolve_compute_dtype(compute_dtype: str) -> str:
+    """``"float32"`` or ``"bfloat16"``; ``"auto"`` is bfloat16 where oneDNN has native bfloat16
+    kernels on this CPU (AVX512-BF16 / AMX), else float32."""
+    if compute_dtype == "auto":
+        try:
+            native = bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+        except (AttributeError, RuntimeError):  # a build without oneDNN
+            native = False
+        return "bfloat16" if native else "float32"
+    if compute_dtype not in COMPUTE_DTYPES:
+        raise ValueError(f"compute_dtype must be 'auto' or one of {', '.join(COMPUTE_DTYPES)}, got {compute_dtype!r}")
+    return compute_dtype
 
 
 def resolve_checkpoint(path_or_dir: str | os.PathLike) -> Path:
@@ -197,6 +226,8 @@ def train_cvae(
     checkpoint_every: int = 20,
     skeleton: str | None = None,
     data_dir: str | os.PathLike | None = None,
+    compute_dtype: str = "auto",
+    threads: int | None = None,
 ) -> TrainResult:
     """Train the CVAE on ``clips`` (registry names, default all 8, or name → (qpos, qvel)).
 
@@ -207,6 +238,10 @@ def train_cvae(
         (:func:`~rfc_gym.kinematic.dataset.split_heldout`); 0 trains on everything.
     :param resume: continue ``OUT/cvae.pt``. Without it an existing checkpoint is refused
         rather than silently overwritten.
+    :param compute_dtype: ``"auto"``, ``"float32"`` or ``"bfloat16"`` (module docstring); the
+        resolved value is a training setting, so a resumed run must use the same.
+    :param threads: torch intra-op threads during training (None: leave torch's setting);
+        restored on return.
     :raises CheckpointError: resuming a corrupt checkpoint or one with other settings.
     """
     from rfc_gym.cli.checks import validate_out_dir  # noqa: PLC0415 - the CLI's own check of a folder to write
@@ -223,6 +258,10 @@ def train_cvae(
         )
     if batch_size < 1 or windows_per_epoch < 1 or checkpoint_every < 1:
         raise ValueError("batch_size, windows_per_epoch and checkpoint_every must be ≥ 1")
+    if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
+        raise ValueError(f"threads must be an integer ≥ 1 or None, got {threads!r}")
+    compute_dtype = resolve_compute_dtype(compute_dtype)
+    low_precision = compute_dtype != "float32"
 
     seqs = clip_state_sequences(clips, skeleton=skeleton, data_dir=data_dir)
     split = split_heldout(seqs, p + f, heldout_fraction)
@@ -239,6 +278,7 @@ def train_cvae(
         "lr_decay_epochs": int(lr_decay_epochs),
         "seed": int(seed),
         "heldout_fraction": float(heldout_fraction),
+        "compute_dtype": compute_dtype,
     }
     frames = train_sampler.frames()
     config = CVAEConfig(
@@ -312,6 +352,9 @@ def train_cvae(
     history: list[dict[str, float]] = []
     # purge_step drops events a crashed run logged after its last checkpoint.
     writer = SummaryWriter(log_dir=str(out / "tensorboard"), purge_step=start_epoch if resume else None)
+    caller_threads = torch.get_num_threads()
+    if threads is not None:
+        torch.set_num_threads(threads)
     model.train()
     try:
         bar = tqdm(range(start_epoch, epochs), initial=start_epoch, total=max(epochs, start_epoch),
@@ -323,7 +366,8 @@ def train_cvae(
             for i in range(0, windows_per_epoch, batch_size):
                 past = torch.from_numpy(past_np[i : i + batch_size])
                 fut = torch.from_numpy(fut_np[i : i + batch_size])
-                terms = model.loss(past, fut, generator=noise)
+                with torch.autocast("cpu", dtype=COMPUTE_DTYPES[compute_dtype], enabled=low_precision):
+                    terms = model.loss(past, fut, generator=noise)
                 optimizer.zero_grad(set_to_none=True)
                 terms["loss"].backward()
                 optimizer.step()
@@ -344,6 +388,7 @@ def train_cvae(
             bar.set_postfix(loss=f"{row['loss']:.3g}", recon=f"{row['recon']:.3g}", kl=f"{row['kl']:.3g}")
     finally:
         writer.close()
+        torch.set_num_threads(caller_threads)
     if not ckpt_path.exists():  # e.g. resume with epochs already reached and nothing saved yet
         _save(ckpt_path, payload(start_epoch))
     model.eval()

@@ -23,7 +23,14 @@ from rfc_gym.kinematic.state import (
     states_to_qpos,
     states_to_qvel,
 )
-from rfc_gym.kinematic.train import CheckpointError, lr_factor, load_checkpoint, load_cvae, train_cvae
+from rfc_gym.kinematic.train import (
+    CheckpointError,
+    load_checkpoint,
+    load_cvae,
+    lr_factor,
+    resolve_compute_dtype,
+    train_cvae,
+)
 
 SHARED = Path("/work/shared/cmu_mocap")
 DT = 1.0 / 30.0
@@ -336,6 +343,24 @@ def test_bad_checkpoints_are_refused(tmp_path):
         load_cvae(tmp_path / "missing")
 
 
+def test_compute_dtype_is_a_training_setting(tmp_path):
+    clips = {"synthetic": _synthetic_clip()}
+    kw = dict(windows_per_epoch=16, batch_size=16, p=4, f=6, heldout_fraction=0.0, **TINY)
+    before = torch.get_num_threads()
+    res = train_cvae(clips, tmp_path, epochs=1, compute_dtype="bfloat16", threads=2, **kw)
+    assert torch.get_num_threads() == before  # restored
+    assert np.isfinite(res.history[0]["loss"])
+    assert load_checkpoint(tmp_path)["settings"]["compute_dtype"] == "bfloat16"
+    with pytest.raises(CheckpointError, match=r"settings\.compute_dtype"):
+        train_cvae(clips, tmp_path, epochs=2, resume=True, compute_dtype="float32", **kw)
+    with pytest.raises(ValueError, match="compute_dtype"):
+        train_cvae(clips, tmp_path / "b", epochs=1, compute_dtype="float16", **kw)
+    with pytest.raises(ValueError, match="threads"):
+        train_cvae(clips, tmp_path / "c", epochs=1, threads=0, **kw)
+    assert resolve_compute_dtype("auto") in ("float32", "bfloat16")
+    assert resolve_compute_dtype("float32") == "float32"
+
+
 # -- CLI -------------------------------------------------------------------------------------------
 def test_cli_parses_and_samples_write_npz(tmp_path):
     from rfc_gym.cli import cvae_cmd
@@ -346,6 +371,9 @@ def test_cli_parses_and_samples_write_npz(tmp_path):
     assert (args.n, args.seed, args.func) == (5, 0, cvae_cmd.cmd_sample)
     args = parser.parse_args(["cvae", "train", "--clips", "a", "b", "--out", "d", "--resume"])
     assert args.clips == ["a", "b"] and args.resume and args.epochs == 1000
+    assert (args.compute_dtype, args.threads) == ("auto", None)
+    args = parser.parse_args(["cvae", "train", "--out", "d", "--compute-dtype", "float32", "--threads", "1"])
+    assert (args.compute_dtype, args.threads) == ("float32", 1)
 
     qpos, qvel = _synthetic_clip(T=40)
     (seq,) = clip_state_sequences({"synthetic": (qpos, qvel)})
