@@ -6,7 +6,8 @@
 Reads ``RUNS/<clip>-s<seed>/evaluations.jsonl`` (the periodic evaluations of ``rfc-gym train
 --env RFCHumanoid-Implicit-v0 --clip CLIP --timesteps 5000000 --seed SEED``; copy a run's file
 there to add it) and prints, per run, the samples and training minutes of its first completion
-and first evaluation meeting the must-targets (``targets_met.must``), and its last evaluation.
+and first evaluation meeting the must-targets (``targets_met.must``), how many evaluations meet
+them from that one on, and its last evaluation.
 The figure has one column per quantity (root-relative and global MPJPE, mean residual force and
 torque) and one line per run; markers are filled where the frame-0 episode completed.
 """
@@ -41,12 +42,22 @@ def _first(records: list[dict[str, Any]], key: str) -> str:
     return "—" if hit is None else f"{hit['samples'] / 1e6:.2f} M ({hit['wall_s'] / 60:.0f} min)"
 
 
+def _share_after_first(records: list[dict[str, Any]], key: str) -> str:
+    """Evaluations meeting ``key`` from the first that does on, as "k of n"."""
+    hits = [bool(r.get("targets_met", {}).get(key)) for r in records]
+    if True not in hits:
+        return "—"
+    after = hits[hits.index(True):]
+    return f"{sum(after)} of {len(after)}"
+
+
 def table(runs: dict[str, list[dict[str, Any]]]) -> str:
-    rows = ["| run | first completes | first meets must | samples | root-rel. mm | global mm | force N | torque N·m | must |",
-            "|---|---|---|---|---|---|---|---|---|"]
+    rows = ["| run | first completes | first meets must | meets must from then | samples | root-rel. mm | global mm | force N | torque N·m | must |",
+            "|---|---|---|---|---|---|---|---|---|---|"]
     for name, records in runs.items():
         last, f = records[-1], records[-1]["frame0"]
-        rows.append(f"| {name} | {_first(records, 'completes')} | {_first(records, 'must')} | {last['samples'] / 1e6:.2f} M "
+        rows.append(f"| {name} | {_first(records, 'completes')} | {_first(records, 'must')} | {_share_after_first(records, 'must')} "
+                    f"| {last['samples'] / 1e6:.2f} M "
                     f"| {f['mpjpe_root_relative_mm']:.1f} | {f['mpjpe_global_mm']:.1f} | {f.get('residual_force_total_n', 0):.1f} "
                     f"| {f.get('residual_torque_mean_nm', 0):.1f} | {'yes' if last['targets_met'].get('must') else 'no'} |")
     return "\n".join(rows)
