@@ -20,7 +20,7 @@ After each evaluation of its parent
   falls after the clip was first completed, and *holds* otherwise: a clip at the edge of success
   (a backflip 0.2-0.3 m off its path) loses and regains it from one evaluation to the next, and
   counting each loss as a slip halves the weights faster than they rise, so the residual is
-  never pressed (a backflip's force stays at 84-121 N over 0.5 M samples);
+  never pressed (a backflip's force stays at 84-121 N over 0.45 M samples);
 * until the clip is first completed from frame 0 the weights are 0: the residual is free, so the
   policy can find what the joints cannot do;
 * from the first completion the budgets are ``loose`` times larger and tighten geometrically to
@@ -36,7 +36,7 @@ After each evaluation of its parent
   kept rising meanwhile overshoots (a backflip whose force went 63 → 41 N in one evaluation at
   a rising weight dropped to 17 N in the next and lost its landing);
 * the force is pressed first: while the force is over its budget the torque counts as within
-  its own, so the torque may stand in for force the policy gives up (a backflip lands on ~80 N·m
+  its own, so the torque may stand in for force the policy gives up (a backflip lands on ~90 N·m
   of root torque once its root force is gone) and is pressed once the force meets its budget;
 * over the same window the residual's exploration noise falls geometrically from ``start_std``
   to ``end_std`` (action units): 100 N of noise scatters a body by ~0.5 m/s over a clip once it
