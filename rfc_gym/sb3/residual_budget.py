@@ -89,7 +89,11 @@ class ResidualBudget(BaseCallback):
         exploration noise to ``end_std``.
     :param weight_start: the weights' first non-zero value (reward units per step per 100 N or
         100 N·m).
-    :param weight_max: the weights' ceiling.
+    :param weight_max: the weights' ceiling. At 0.8, 100 N of mean residual costs 0.8 per step,
+        most of what a step of imitation earns (at most 1); higher, a weight crushes the residual
+        faster than the policy can replace its help (a jump kick's torque pressed at 1.28 fell from
+        67 to 33 N·m in one evaluation, and the clip was not completed again in the 0.5 M samples
+        that followed).
     :param rise, relax, fall: factors > 1 by which a weight grows (holds, over budget), shrinks
         (holds, under budget) and falls (tracking slips) after an evaluation.
     :param pace: fraction in (0, 1): a quantity that fell by at least this much since the previous
@@ -105,7 +109,7 @@ class ResidualBudget(BaseCallback):
         loose: float = 3.0,
         tighten: float = 500_000,
         weight_start: float = 0.1,
-        weight_max: float = 5.0,
+        weight_max: float = 0.8,
         rise: float = 1.5,
         relax: float = 1.25,
         fall: float = 2.0,
