@@ -29,7 +29,8 @@ import shutil
 from pathlib import Path
 from typing import Any
 
-__all__ = ["MODELS_ENV", "models_dir", "available", "resolve", "load", "make_env", "package", "strip_optimizer_state"]
+__all__ = ["MODELS_ENV", "models_dir", "available", "resolve", "load", "make_env", "package", "resolved_env_kwargs",
+           "strip_optimizer_state"]
 
 #: Environment variable naming another folder of shipped models.
 MODELS_ENV = "RFC_GYM_MODELS_DIR"
@@ -138,7 +139,7 @@ def package(
 
     Copies the verified model (without the optimizer's state, :func:`strip_optimizer_state`) and
     statistics, each written atomically, and writes manifest.json last (atomically). The manifest
-    carries the env id, clip, env kwargs, recipe (hyperparams), seed, samples, the run's
+    carries the env id, clip, env kwargs (every setting, resolved: :func:`resolved_env_kwargs`), recipe (hyperparams), seed, samples, the run's
     wall-clock (``train_wall_s``) and its periodic evaluation summary (first crossings of the
     targets), ``notes`` and, if given, an ``rfc-gym eval --json`` report of the checkpoint
     (``eval``: what the shipped-model test compares against; the paths it names are rewritten
@@ -169,7 +170,9 @@ def package(
         files[key] = {"path": name, "sha256": sha256_file(out / name)}
     manifest = {
         "format": 1,
-        **{k: m.get(k) for k in ("env_id", "clip", "cvae", "env_kwargs", "num_timesteps", "iteration", "seed",
+        "env_kwargs": resolved_env_kwargs(m["env_id"], {**(m.get("env_kwargs") or {}),
+                                                        **({"clip": m["clip"]} if m.get("clip") else {})}),
+        **{k: m.get(k) for k in ("env_id", "clip", "cvae", "num_timesteps", "iteration", "seed",
                                   "hyperparams", "hyperparams_entry", "compute_dtype", "rfc_gym_version",
                                   "train_wall_s", "evaluation")},
         **({"milestone": m["milestone"]} if m.get("milestone") else {}),
@@ -180,6 +183,50 @@ def package(
     path = out / "manifest.json"
     atomic_write_text(path, json.dumps(manifest, indent=2, sort_keys=True) + "\n")
     return path
+
+
+#: Env kwargs that say where data lives or how frames are drawn, not what the policy was trained on.
+_MACHINE_KWARGS = ("data_dir", "render_mode", "width", "height", "camera_name", "start_frame")
+
+
+def resolved_env_kwargs(env_id: str, env_kwargs: dict[str, Any]) -> dict[str, Any]:
+    """Every setting of ``env_id`` built with ``env_kwargs`` that decides what the policy acts in,
+    with the values the env resolved (a default of None becomes what it stood for), so a shipped
+    model keeps its env when the defaults change. Leaves out what says where data lives or how
+    frames are drawn (``_MACHINE_KWARGS``) and the default ``config``; an env built from other
+    objects (a ``config`` or ``reference`` of its own) is refused: a manifest holds JSON."""
+    import gymnasium as gym
+
+    import rfc_gym  # noqa: F401 - registers the ids
+    from rfc_gym.config import DEFAULT_HUMANOID
+
+    if gym.spec(env_id).entry_point != "rfc_gym.envs.humanoid_env:RFCHumanoidEnv":
+        # A synthesis env's settings are its wrapper's (cvae, horizon) on top of a generated
+        # reference: the run's own kwargs are what rebuilds it.
+        return dict(env_kwargs)
+    env = gym.make(env_id, **env_kwargs)
+    try:
+        base = env.unwrapped
+        given = dict(getattr(base, "_ezpickle_kwargs", {}))
+        resolved = {"feedforward": getattr(base, "feedforward", None),
+                    "kd_ratio": getattr(getattr(base, "config", None), "kd_ratio", None)}
+    finally:
+        env.close()
+    out: dict[str, Any] = {}
+    for key, value in given.items():
+        if key in _MACHINE_KWARGS or (key == "config" and value == DEFAULT_HUMANOID) or (key == "reference" and value is None):
+            continue
+        if value is None and resolved.get(key) is not None:
+            value = resolved[key]
+        if isinstance(value, tuple):
+            value = list(value)
+        try:
+            json.dumps(value)
+        except TypeError as exc:
+            raise ValueError(f"{env_id}'s {key}={value!r} cannot go in a manifest (not JSON); package a run "
+                             "whose env is built from named settings.") from exc
+        out[key] = value
+    return out
 
 
 def _shipped_paths(report: dict, out: Path) -> dict[str, str]:

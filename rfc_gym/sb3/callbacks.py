@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import time
 import warnings
 from collections import defaultdict
@@ -366,7 +367,9 @@ def resume_logger(tensorboard_log: str, tb_log_name: str, verbose: int, resume_s
     ``resume_step + 1``: TensorBoard then discards the events a killed run wrote after its last
     checkpoint (``resume_step``), so no step is shown twice. (A ``SessionLog.START`` event at
     step s makes TensorBoard purge every earlier-loaded event with step ≥ s; ``SummaryWriter``'s
-    ``purge_step`` writes it, in the same file as what follows, so the order is certain.)"""
+    ``purge_step`` writes it, in the same file as what follows. TensorBoard loads a folder's files
+    in name order, so the new file must sort after the killed run's: see
+    :func:`_wait_past_event_files`.)"""
     from stable_baselines3.common.utils import configure_logger
     from torch.utils.tensorboard import SummaryWriter
 
@@ -375,8 +378,33 @@ def resume_logger(tensorboard_log: str, tb_log_name: str, verbose: int, resume_s
         if isinstance(fmt, TensorBoardOutputFormat):
             log_dir = fmt.writer.log_dir
             fmt.writer.close()
+            _wait_past_event_files(log_dir)
             fmt.writer = SummaryWriter(log_dir=log_dir, purge_step=int(resume_step) + 1)
     return logger
+
+
+_EVENT_FILE_STAMP = re.compile(r"events\.out\.tfevents\.(\d+)\.")
+
+
+def _wait_past_event_files(log_dir: str, max_wait_s: float = 2.0) -> None:
+    """Return once the clock's whole second is later than every event file's in ``log_dir``.
+
+    An event file is named ``events.out.tfevents.<unix second>.<host>.<pid>.<counter>``, and the
+    counter compares as text ("10" before "9"): a file opened in the same second as an earlier one
+    may sort before it, and TensorBoard would then apply the restart before the events it purges.
+    (SB3's logger has just opened a file of its own, so a resume waits under 1 s.)"""
+    stamps = [int(m.group(1)) for name in os.listdir(log_dir) if (m := _EVENT_FILE_STAMP.match(name))]
+    if not stamps:
+        return
+    deadline = time.monotonic() + max_wait_s
+    while int(time.time()) <= max(stamps):
+        if time.monotonic() > deadline:
+            warnings.warn(
+                f"{log_dir} holds TensorBoard event files stamped after this machine's clock; "
+                "TensorBoard may show the steps after the resume twice. Check the clock.",
+                RuntimeWarning, stacklevel=3)
+            return
+        time.sleep(0.02)
 
 
 class SamplesProgressBar(ProgressBarCallback):

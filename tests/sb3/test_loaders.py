@@ -301,3 +301,32 @@ def test_a_packaged_manifest_names_no_machine_path(run: Path, tmp_path: Path) ->
         "models/x", "models/x/model.zip", "models/x/vecnormalize.pkl")
     assert str(tmp_path) not in path.read_text() and str(run) not in path.read_text()
     assert "commit" not in manifest and "source_run" not in manifest and manifest["notes"] == "a note"
+
+
+def test_a_packaged_manifest_keeps_the_settings_when_the_defaults_change(run: Path, tmp_path: Path,
+                                                                          monkeypatch) -> None:
+    """The run recorded only its clip; the shipped manifest holds every setting with the value it
+    had (kd_ratio: the humanoid table's 0.1, feedforward: on for reference targets with gains), so a
+    later change of a default does not change the env a shipped model loads with."""
+    import json
+
+    import rfc_gym.models as models
+    from rfc_gym.envs import humanoid_env
+
+    assert json.loads((run / "checkpoint.json").read_text())["env_kwargs"] in ({}, {"clip": "cartwheel"})
+    path = models.package(run, tmp_path / "models" / "x")
+    kwargs = json.loads(path.read_text())["env_kwargs"]
+    assert kwargs["clip"] == "cartwheel" and kwargs["kd_ratio"] == 0.1 and kwargs["feedforward"] is True
+    assert kwargs["residual"] == "implicit" and kwargs["frame_skip"] == 15 and kwargs["residual_scale"] == 1000.0
+    assert not {"data_dir", "render_mode", "width", "height", "camera_name", "start_frame", "config"} & set(kwargs)
+
+    # A default changed after packaging: the shipped model's env keeps the packaged value.
+    init = humanoid_env.RFCHumanoidEnv.__init__
+    names = init.__code__.co_varnames[1:init.__code__.co_argcount]
+    defaults = dict(zip(names[-len(init.__defaults__):], init.__defaults__))
+    monkeypatch.setattr(init, "__defaults__", tuple({**defaults, "termination_margin": 0.3}.values()))
+    import gymnasium as gym
+
+    assert gym.make(ENV_ID, clip="cartwheel").unwrapped.termination_margin == 0.3  # the patch took
+    _, env = models.load(tmp_path / "models" / "x")
+    assert kwargs["termination_margin"] == 0.1 == env.venv.envs[0].unwrapped.termination_margin

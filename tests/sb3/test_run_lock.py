@@ -157,6 +157,20 @@ def test_tensorboard_shows_no_step_twice_after_a_resume(tmp_path):
     assert steps == [PER_ITER * k for k in range(1, 6)]  # 32 … 160, each once
 
 
+def test_resumed_event_file_sorts_after_the_killed_runs(tmp_path):
+    """TensorBoard loads event files in name order; a name's counter compares as text ("10" before
+    "9"), so a file opened in the same second as the killed run's must wait for the next second."""
+    import time
+
+    from rfc_gym.sb3.callbacks import _wait_past_event_files
+
+    now = int(time.time())
+    (tmp_path / f"events.out.tfevents.{now:010d}.host.1.9").write_bytes(b"")
+    _wait_past_event_files(str(tmp_path))
+    later = f"events.out.tfevents.{int(time.time()):010d}.host.1.10"
+    assert sorted([later, f"events.out.tfevents.{now:010d}.host.1.9"])[-1] == later
+
+
 def _rewrite_manifest(run: Path, edit) -> None:
     path = run / MANIFEST_NAME
     m = json.loads(path.read_text())
