@@ -139,12 +139,12 @@ def package(
 
     Copies the verified model (without the optimizer's state, :func:`strip_optimizer_state`) and
     statistics, each written atomically, and writes manifest.json last (atomically). The manifest
-    carries the env id, clip, env kwargs (every setting, resolved: :func:`resolved_env_kwargs`), recipe (hyperparams), seed, samples, the run's
-    wall-clock (``train_wall_s``) and its periodic evaluation summary (first crossings of the
-    targets), ``notes`` and, if given, an ``rfc-gym eval --json`` report of the checkpoint
-    (``eval``: what the shipped-model test compares against; the paths it names are rewritten
-    as ``models/NAME/...``, so the manifest names no machine path). Returns the manifest
-    path.
+    carries the env id, clip, env kwargs (every setting, resolved: :func:`resolved_env_kwargs`),
+    recipe (hyperparams), seed, samples, the run's wall-clock (``train_wall_s``) and its periodic
+    evaluation summary (first crossings of the targets), ``notes`` and, if given, an ``rfc-gym
+    eval --json`` report of the checkpoint (``eval``: what the shipped-model test compares
+    against; the paths it names are rewritten as ``models/NAME/...``, so the manifest names no
+    machine path). Returns the manifest path.
     """
     from rfc_gym._atomic import atomic_path, atomic_write_text
     from rfc_gym.mocap.data import sha256_file
@@ -214,7 +214,8 @@ def resolved_env_kwargs(env_id: str, env_kwargs: dict[str, Any]) -> dict[str, An
         env.close()
     out: dict[str, Any] = {}
     for key, value in given.items():
-        if key in _MACHINE_KWARGS or (key == "config" and value == DEFAULT_HUMANOID) or (key == "reference" and value is None):
+        default_object = (key == "config" and value == DEFAULT_HUMANOID) or (key == "reference" and value is None)
+        if key in _MACHINE_KWARGS or default_object:
             continue
         if value is None and resolved.get(key) is not None:
             value = resolved[key]
