@@ -66,16 +66,19 @@ def table_row(name: str, manifest: dict[str, Any]) -> str:
     clip = str(manifest.get("clip"))
     residual = not str(manifest.get("env_id", "")).endswith("NoResidual-v0")
     completed = frame0.get("completed_rate") == 1.0
+    target = CLIP_TARGETS.get(clip)
+    success = "yes" if frame0.get("success_rate") == 1.0 else "no"
+    if success == "no" and target is not None and not target.needs_success:
+        success = "no (not asked)"  # the heading-frame reward's clips: success is no target there
     ours = [
         _number(frame0.get("mpjpe_root_relative_mm")), _number(frame0.get("mpjpe_global_mm")),
         _number(frame0.get("residual_force_total_n")) if residual else "—",
         _number(frame0.get("residual_torque_mean_nm")) if residual else "—",
-        ("yes" if frame0.get("success_rate") == 1.0 else "no") if completed else f"falls at frame {_number(frame0.get('num_frames'), 0)}",
+        success if completed else f"falls at frame {_number(frame0.get('num_frames'), 0)}",
         f"{manifest['num_timesteps'] / 1e6:.2f} M",
         _crossing(manifest.get("evaluation") or {}, "completes"),
         _crossing(manifest.get("evaluation") or {}, "must"),
     ]
-    target = CLIP_TARGETS.get(clip)
     torque = ORIGINAL_TORQUE_NM.get(clip)
     theirs = ["—"] * 4 if target is None else [
         _number(target.root_relative_mm, 0), _number(target.global_mm, 0), _number(target.residual_force_n),

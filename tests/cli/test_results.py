@@ -34,6 +34,11 @@ def test_rows_without_residual_without_crossings_and_for_other_clips():
     assert "| — | — | falls at frame 40 | 3.25 M | — | — |" in fall
     other = table_row("y", manifest(clip="124_03"))
     assert other.endswith("| — | — | — | — |")
+    # A ballet is scored in the heading frame: success is no target of it (nor of a clip outside
+    # the eight, whose row says plainly "no").
+    ballet = table_row("z", manifest(clip="ballet2", success=0.0))
+    assert "| 30.0 | no (not asked) | 3.25 M |" in ballet and "| 120 | 675 | 15.6 | 40 (20.9) |" in ballet
+    assert "| 30.0 | no | 3.25 M |" in table_row("w", manifest(clip="124_03", success=0.0))
 
 
 def test_bad_folders_are_named(tmp_path: Path):
