@@ -6,7 +6,8 @@
 
 ``sample`` takes the clip's ``p`` frames from ``--start`` (default: its opening frames),
 draws ``--n`` continuations of ``f`` frames and writes them with the writer registered for the
-output's suffix in :data:`SAMPLE_WRITERS` (``.npz`` here; other formats plug in there).
+output's suffix in :data:`SAMPLE_WRITERS`: ``.npz`` (the arrays), ``.rrd`` (rerun) or ``.mp4``
+(each continuation in turn with the clip as its ghost; the ``video`` extra).
 """
 
 from __future__ import annotations
@@ -35,10 +36,18 @@ def write_samples_npz(path: Path, samples: SampleSet) -> None:
         )
 
 
-#: Output suffix → writer. Add e.g. ``".rrd"`` here to write another format.
+def write_samples_mp4(path: Path, samples: SampleSet) -> None:
+    """Write ``samples`` as an mp4, one continuation after the other (the ``video`` extra)."""
+    from rfc_gym.viz.video import write_samples_video
+
+    write_samples_video(samples, path)
+
+
+#: Output suffix → writer.
 SAMPLE_WRITERS: dict[str, Callable[[Path, SampleSet], None]] = {
     ".npz": write_samples_npz,
     ".rrd": write_samples_rrd,
+    ".mp4": write_samples_mp4,
 }
 
 

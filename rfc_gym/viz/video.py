@@ -450,3 +450,53 @@ def write_reference_video(
             caption = [f"{clip} reference  frame {first_frame + k}/{last}  t {(first_frame + k) / fps:.2f} s"]
             writer.append(renderer.render(data, recolor=scene.REF_SOLID_RGBA, caption=caption))
     return len(qpos)
+
+
+def write_samples_video(
+    samples: Any,
+    path: str | os.PathLike,
+    width: int = DEFAULT_WIDTH,
+    height: int = DEFAULT_HEIGHT,
+    camera: CameraSettings | str = scene.TRACK_CAMERA,
+    backend: str | None = None,
+) -> int:
+    """``rfc-gym cvae sample --out X.mp4``: each sampled continuation of a
+    :class:`~rfc_gym.kinematic.samples.SampleSet` in turn, kinematics only, with the clip's own
+    frames over the same span as the ghost; returns the number of video frames.
+
+    A sample's first ``p`` frames are the observed ones (drawn in the reference blue), the rest
+    its continuation (drawn in the sample's own colour); the caption says which, and the clip
+    frame. Where the clip ends before a continuation, the ghost stays at the clip's last frame.
+    """
+    import mujoco
+
+    from rfc_gym.mocap.reference import load_reference
+    from rfc_gym.viz.recording import SAMPLE_PALETTE, reference_model
+
+    model = reference_model(load_reference(samples.clip))
+    qpos = np.asarray(samples.qpos, dtype=float)
+    if qpos.ndim != 3 or qpos.shape[-1] != model.nq:
+        raise ValueError(f"samples must have qpos (n, T, {model.nq}) for {samples.clip!r}'s humanoid, got {qpos.shape}")
+    reference = np.asarray(samples.reference_qpos, dtype=float)
+    past = len(samples.past_qpos)
+    data, ghost = mujoco.MjData(model), mujoco.MjData(model)
+    written = 0
+    with OffscreenRenderer(model, width, height, camera, backend, contacts=False) as renderer, \
+            Mp4Writer(path, width, height, samples.fps) as writer:
+        for i, sample in enumerate(qpos):
+            colour = SAMPLE_PALETTE[i % len(SAMPLE_PALETTE)]
+            for k, q in enumerate(sample):
+                data.qpos[:] = q
+                ghost.qpos[:] = reference[min(k, len(reference) - 1)]
+                for d in (data, ghost):
+                    mujoco.mj_kinematics(model, d)
+                    mujoco.mj_comPos(model, d)  # the track camera follows the COM
+                mujoco.mj_camlight(model, data)
+                observed = k < past
+                frame = samples.start + k
+                caption = [f"{samples.clip} CVAE sample {i + 1}/{len(qpos)}  frame {frame}  t {frame / samples.fps:.2f} s",
+                           "observed" if observed else "proposed (ghost: the clip)"]
+                writer.append(renderer.render(data, ghost=ghost, caption=caption,
+                                              recolor=scene.REF_SOLID_RGBA if observed else colour))
+                written += 1
+    return written

@@ -232,6 +232,35 @@ def test_cvae_samples_rrd_writer(tmp_path: Path, cartwheel) -> None:
     assert static_value_list(rows, "world/samples", "past_frames") == [p]
 
 
+def test_cvae_samples_mp4_writer(tmp_path: Path, cartwheel) -> None:
+    """Each sample's p + f frames in turn, with the clip as the ghost: the two samples' observed
+    frames (the same clip frames) look alike below the caption; their proposals (sample 0: the
+    clip itself, sample 1: the clip 10 frames later) do not."""
+    need_video()
+    from rfc_gym.cli.cvae_cmd import SAMPLE_WRITERS, SampleSet, write_samples
+
+    assert ".mp4" in SAMPLE_WRITERS
+    p, f, start = 4, 6, 20
+    window = cartwheel.qpos[start:start + p + f]
+    later = np.concatenate([window[:p], cartwheel.qpos[start + p + 10:start + p + 10 + f]])
+    samples = SampleSet(clip="cartwheel", start=start, fps=cartwheel.fps, past_qpos=window[:p],
+                        qpos=np.stack([window, later]), future_x=np.zeros((2, f, 3)), reference_qpos=window)
+    out = tmp_path / "samples.mp4"
+    write_samples(out, samples)
+    frames = read_video(out)
+    assert len(frames) == 2 * (p + f) and frames[0].shape == (480, 640, 3)
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["samples.mp4"]  # no temporaries
+
+    def body(k: int) -> np.ndarray:  # below the caption
+        return frames[k][160:].astype(int)
+
+    # Sample 0 observed frame p-1 vs sample 1 observed frame p-1: same pose, same colour.
+    same = np.abs(body(p - 1) - body(p + f + p - 1)).mean()
+    # Sample 0 proposed frame p+2 (on the clip, its own colour) vs sample 1's (10 frames later).
+    apart = np.abs(body(p + 2) - body(p + f + p + 2)).mean()
+    assert same < 3.0 and apart > 10 * same  # same: H.264's noise only (measured 1.5 against 33)
+
+
 # ------------------------------------------------------------------------------ video
 
 
