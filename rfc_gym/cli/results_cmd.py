@@ -4,7 +4,8 @@
   (``models/<clip>-<variant>/manifest.json``): its frame-0 deterministic evaluation (the
   manifest's ``rfc-gym eval --json`` report), the samples it was trained on, the training time to
   its run's first completion and first evaluation meeting the must-targets, and the original's
-  numbers on the same clip. The README's results table is this command's output.
+  numbers on the same clip, then a row for each of the original's eight clips that no shipped
+  model imitates yet. The README's results table is this command's output.
 """
 
 from __future__ import annotations
@@ -87,17 +88,31 @@ def table_row(name: str, manifest: dict[str, Any]) -> str:
     return "| " + " | ".join([name, *ours, *theirs]) + " |"
 
 
+def missing_row(clip: str) -> str:
+    """The row of one of the original's clips that no shipped model imitates: its numbers alone."""
+    from rfc_gym.sb3.eval_callback import CLIP_TARGETS  # noqa: PLC0415
+
+    target, torque = CLIP_TARGETS[clip], ORIGINAL_TORQUE_NM[clip]
+    theirs = [_number(target.root_relative_mm, 0), _number(target.global_mm, 0), _number(target.residual_force_n),
+              f"{torque * WEIGHT_RATIO:.0f} ({torque})"]
+    return "| " + " | ".join([f"{clip}: no model yet", *["—"] * 8, *theirs]) + " |"
+
+
 def results_table(models: Path) -> str:
-    """The markdown table of every model folder under ``models`` (sorted by folder name)."""
-    rows = []
+    """The markdown table of every model folder under ``models`` (sorted by folder name), then a
+    row for each of the original's clips that none of them imitates."""
+    rows, clips = [], set()
     for manifest_path in sorted(models.glob("*/manifest.json")):
         try:
             manifest = json.loads(manifest_path.read_text())
             rows.append(table_row(manifest_path.parent.name, manifest))
         except (OSError, ValueError, KeyError, TypeError) as exc:
             raise ValueError(f"{manifest_path} has no usable evaluation report ({exc!r}); re-package the model.") from exc
+        if not str(manifest.get("env_id", "")).endswith("NoResidual-v0"):
+            clips.add(manifest.get("clip"))
     if not rows:
         raise ValueError(f"no shipped models under {models} (folders with a manifest.json).")
+    rows += [missing_row(clip) for clip in ORIGINAL_TORQUE_NM if clip not in clips]
     separator = "|" + "---|" * (_HEADER.count("|") - 1)
     return "\n".join([_HEADER, separator, *rows])
 

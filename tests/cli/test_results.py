@@ -56,3 +56,15 @@ def test_the_readme_table_is_the_command_s_output(capsys):
     readme = (REPO / "README.md").read_text()
     table = readme[readme.index(BEGIN) + len(BEGIN):readme.index(END)].strip()
     assert table == printed, "README.md's results table is stale: paste `rfc-gym results` between its markers"
+
+
+def test_the_original_s_clips_without_a_model_get_their_own_row(tmp_path: Path):
+    for name, env_id, clip in (("a", "RFCHumanoid-Implicit-v0", "side_flip"), ("b", "RFCHumanoid-NoResidual-v0", "ballet1")):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "manifest.json").write_text(json.dumps(manifest(env_id=env_id, clip=clip)))
+    rows = results_table(tmp_path).splitlines()[2:]
+    missing = [r.split(" | ")[0].lstrip("| ") for r in rows if "no model yet" in r]
+    # Every clip of the original's eight but the side flip (a no-residual baseline is no model of it).
+    assert missing == [f"{c}: no model yet" for c in ("ballet1", "ballet2", "ballet3", "backflip", "cartwheel",
+                                                      "jump_kick", "handspring")]
+    assert rows[-1] == "| handspring: no model yet | — | — | — | — | — | — | — | — | 50 | 90 | 23.2 | 46 (24.0) |"
