@@ -18,7 +18,7 @@ if TYPE_CHECKING:
 
 __all__ = ["SAMPLE_PALETTE", "reference_model", "open_stream", "log_poses", "write_samples_rrd"]
 
-#: Colours of CVAE samples in ``.rrd`` files (RGBA in [0, 1]), cycled.
+#: Colours of CVAE samples in ``.rrd`` files and mp4 videos (RGBA in [0, 1]), cycled.
 SAMPLE_PALETTE: tuple[tuple[float, float, float, float], ...] = (
     (0.95, 0.45, 0.2, 0.85), (0.3, 0.75, 0.35, 0.85), (0.85, 0.3, 0.7, 0.85),
     (0.95, 0.8, 0.2, 0.85), (0.3, 0.8, 0.85, 0.85),
