@@ -28,16 +28,17 @@ from rfc_gym.sb3.loading import load_policy
 
 
 def heading_error_deg(sim_root_quat: np.ndarray, ref_root_quat: np.ndarray) -> np.ndarray:
-    """(T,) yaw of the simulated root minus the reference root's, wrapped to (−180, 180] degrees."""
+    """(T,) yaw of the simulated root minus the reference root's (both (T, 4), MuJoCo's w, x, y, z),
+    wrapped to (−180, 180] degrees."""
     d = heading_yaw(sim_root_quat) - heading_yaw(ref_root_quat)
     return np.degrees(np.angle(np.exp(1j * d)))
 
 
 def heading_aligned(sim_pos: np.ndarray, yaw_error_deg: np.ndarray) -> np.ndarray:
-    """Body positions (T, nb, 3) turned about each frame's root by −(heading error)."""
+    """Body positions (T, nb, 3) world m, turned about each frame's root (body 0) by −(heading
+    error) about world +z."""
     root = sim_pos[:, :1]
-    turn = yaw_quat(-np.radians(yaw_error_deg))[:, None, :].repeat(sim_pos.shape[1], axis=1)
-    return root + quat_rotate(turn, sim_pos - root)
+    return root + quat_rotate(yaw_quat(-np.radians(yaw_error_deg))[:, None, :], sim_pos - root)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -190,11 +190,12 @@ _MACHINE_KWARGS = ("data_dir", "render_mode", "width", "height", "camera_name", 
 
 
 def resolved_env_kwargs(env_id: str, env_kwargs: dict[str, Any]) -> dict[str, Any]:
-    """Every setting of ``env_id`` built with ``env_kwargs`` that decides what the policy acts in,
-    with the values the env resolved (a default of None becomes what it stood for), so a shipped
-    model keeps its env when the defaults change. Leaves out what says where data lives or how
-    frames are drawn (``_MACHINE_KWARGS``) and the default ``config``; an env built from other
-    objects (a ``config`` or ``reference`` of its own) is refused: a manifest holds JSON."""
+    """Every setting of ``env_id`` built with ``env_kwargs`` that decides what the policy acts in:
+    the env's pickled kwargs, which hold what its None defaults stood for (``kd_ratio``,
+    ``feedforward``), so a shipped model keeps its env when the defaults change. Leaves out what
+    says where data lives or how frames are drawn (``_MACHINE_KWARGS``) and the default
+    ``config``; an env built from other objects (a ``config`` or ``reference`` of its own) is
+    refused: a manifest holds JSON."""
     import gymnasium as gym
 
     import rfc_gym  # noqa: F401 - registers the ids
@@ -205,20 +206,13 @@ def resolved_env_kwargs(env_id: str, env_kwargs: dict[str, Any]) -> dict[str, An
         # reference: the run's own kwargs are what rebuilds it.
         return dict(env_kwargs)
     env = gym.make(env_id, **env_kwargs)
-    try:
-        base = env.unwrapped
-        given = dict(getattr(base, "_ezpickle_kwargs", {}))
-        resolved = {"feedforward": getattr(base, "feedforward", None),
-                    "kd_ratio": getattr(getattr(base, "config", None), "kd_ratio", None)}
-    finally:
-        env.close()
+    given = dict(env.unwrapped._ezpickle_kwargs)  # gymnasium.utils.EzPickle's record of them
+    env.close()
     out: dict[str, Any] = {}
     for key, value in given.items():
         default_object = (key == "config" and value == DEFAULT_HUMANOID) or (key == "reference" and value is None)
         if key in _MACHINE_KWARGS or default_object:
             continue
-        if value is None and resolved.get(key) is not None:
-            value = resolved[key]
         if isinstance(value, tuple):
             value = list(value)
         try:

@@ -80,22 +80,24 @@ def table_row(name: str, manifest: dict[str, Any]) -> str:
         _crossing(manifest.get("evaluation") or {}, "completes"),
         _crossing(manifest.get("evaluation") or {}, "must"),
     ]
-    torque = ORIGINAL_TORQUE_NM.get(clip)
-    theirs = ["—"] * 4 if target is None else [
-        _number(target.root_relative_mm, 0), _number(target.global_mm, 0), _number(target.residual_force_n),
-        f"{torque * WEIGHT_RATIO:.0f} ({torque})" if torque is not None else "—",
-    ]
-    return "| " + " | ".join([name, *ours, *theirs]) + " |"
+    return "| " + " | ".join([name, *ours, *_original_cells(clip)]) + " |"
+
+
+def _original_cells(clip: str) -> list[str]:
+    """The original's root-relative and global MPJPE (mm), force (N) and torque × weight ratio
+    (N·m, its own in brackets) on ``clip``; dashes for a clip outside its eight."""
+    from rfc_gym.sb3.eval_callback import CLIP_TARGETS  # noqa: PLC0415
+
+    target, torque = CLIP_TARGETS.get(clip), ORIGINAL_TORQUE_NM.get(clip)
+    if target is None:
+        return ["—"] * 4
+    return [_number(target.root_relative_mm, 0), _number(target.global_mm, 0), _number(target.residual_force_n),
+            f"{torque * WEIGHT_RATIO:.0f} ({torque})" if torque is not None else "—"]
 
 
 def missing_row(clip: str) -> str:
     """The row of one of the original's clips that no shipped model imitates: its numbers alone."""
-    from rfc_gym.sb3.eval_callback import CLIP_TARGETS  # noqa: PLC0415
-
-    target, torque = CLIP_TARGETS[clip], ORIGINAL_TORQUE_NM[clip]
-    theirs = [_number(target.root_relative_mm, 0), _number(target.global_mm, 0), _number(target.residual_force_n),
-              f"{torque * WEIGHT_RATIO:.0f} ({torque})"]
-    return "| " + " | ".join([f"{clip}: no model yet", *["—"] * 8, *theirs]) + " |"
+    return "| " + " | ".join([f"{clip}: no model yet", *["—"] * 8, *_original_cells(clip)]) + " |"
 
 
 def results_table(models: Path) -> str:

@@ -319,13 +319,17 @@ class RFCHumanoidEnv(gym.Env, EzPickle):
         anchor_root: bool = False,
         feedforward: bool | None = None,
     ):
+        # The pickled kwargs hold what a None stood for, so a copy of this env (and a shipped
+        # model's manifest, rfc_gym.models.resolved_env_kwargs) stays this env when a default changes.
+        if feedforward is None:  # zero gains have no servo to give the torques through
+            feedforward = target_mode == "reference" and gain_multiplier != 0
+        if kd_ratio is None and isinstance(config, HumanoidConfig):
+            kd_ratio = config.kd_ratio
         EzPickle.__init__(self, **{k: v for k, v in locals().items() if k not in ("self", "__class__")})
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         if not isinstance(anchor_root, (bool, np.bool_)):
             raise ValueError(f"anchor_root must be True or False, got {anchor_root!r}")
-        if feedforward is None:  # zero gains have no servo to give the torques through
-            feedforward = target_mode == "reference" and gain_multiplier != 0
         if not isinstance(feedforward, (bool, np.bool_)):
             raise ValueError(f"feedforward must be True, False or None, got {feedforward!r}")
         if feedforward and target_mode != "reference":

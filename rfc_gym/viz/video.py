@@ -488,9 +488,9 @@ def write_samples_video(
             for k, q in enumerate(sample):
                 data.qpos[:] = q
                 ghost.qpos[:] = reference[min(k, len(reference) - 1)]
-                for d in (data, ghost):
-                    mujoco.mj_kinematics(model, d)
-                    mujoco.mj_comPos(model, d)  # the track camera follows the COM
+                mujoco.mj_kinematics(model, data)
+                mujoco.mj_kinematics(model, ghost)
+                mujoco.mj_comPos(model, data)  # the track camera follows the sample's COM
                 mujoco.mj_camlight(model, data)
                 observed = k < past
                 frame = samples.start + k
